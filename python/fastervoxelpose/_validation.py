@@ -1,0 +1,35 @@
+"""Argument checks shared by the public API: every failure names the argument, what was
+expected and what came."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def as_float_array(value: Any, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """`value` as a finite float64 array of `shape` (None = any length)."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected numbers of shape {_shape_text(shape)}, got {type(value).__name__}") from exc
+    check_shape(array, name, shape)
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name}: expected finite values, got {array.ravel()[~np.isfinite(array.ravel())][:3]}")
+    return array
+
+
+def check_shape(array: np.ndarray, name: str, shape: tuple[int | None, ...]) -> None:
+    if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
+        raise ValueError(f"{name}: expected shape {_shape_text(shape)}, got {tuple(array.shape)}")
+
+
+def positive_int(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+    return int(value)
+
+
+def _shape_text(shape: tuple[int | None, ...]) -> str:
+    return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"

@@ -1,0 +1,66 @@
+"""Heatmap geometry: how a view's original image maps onto its heatmap.
+
+Heatmaps are usually computed on a resized network input (the reference letterboxes 1920x1080
+frames to 960x512 and its backbone has stride 4, giving 240x128 heatmaps). A heatmap pixel
+coordinate is ``A @ [u, v, 1]`` for an original-image pixel ``(u, v)``, with ``A`` the 2x3
+``image_to_heatmap`` affine. Heatmap pixel ``k`` sits at coordinate ``k`` (align-corners), as in
+the reference: sampling at coordinate 3.0 reads pixel 3 exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validation import as_float_array
+
+
+@dataclass(frozen=True)
+class HeatmapGeometry:
+    """One view's original image size ``(W, H)``, heatmap size ``(w, h)`` and 2x3 image->heatmap
+    affine."""
+
+    image_size: tuple[int, int]
+    heatmap_size: tuple[int, int]
+    image_to_heatmap: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("image_size", "heatmap_size"):
+            size = tuple(int(v) for v in getattr(self, name))
+            minimum = 2 if name == "heatmap_size" else 1
+            if len(size) != 2 or min(size) < minimum:
+                raise ValueError(f"{name}: expected (width, height) >= {minimum}, got {getattr(self, name)}")
+            object.__setattr__(self, name, size)
+        affine = as_float_array(self.image_to_heatmap, "image_to_heatmap", (2, 3))
+        affine.setflags(write=False)
+        object.__setattr__(self, "image_to_heatmap", affine)
+
+    @classmethod
+    def letterbox(cls, image_size: tuple[int, int], input_size: tuple[int, int],
+                  heatmap_size: tuple[int, int]) -> "HeatmapGeometry":
+        """The reference's resize: the image is scaled uniformly to fit ``input_size`` with its
+        centre on the input's centre (padding bars on the short side), then the network maps
+        input pixels to heatmap pixels by the factor ``heatmap_size / input_size`` (1/4 in every
+        reference config), with no half-pixel shift."""
+        (W, H), (Wi, Hi), (Wh, Hh) = image_size, input_size, heatmap_size
+        s = min(Wi / W, Hi / H)
+        to_input = np.array([[s, 0.0, (Wi - s * W) / 2], [0.0, s, (Hi - s * H) / 2]])
+        to_heatmap = np.diag([Wh / Wi, Hh / Hi]) @ to_input
+        return cls(image_size, heatmap_size, to_heatmap)
+
+    @classmethod
+    def resize(cls, image_size: tuple[int, int], heatmap_size: tuple[int, int]) -> "HeatmapGeometry":
+        """Heatmaps computed on the whole image resized to ``heatmap_size`` (per-axis scale)."""
+        (W, H), (Wh, Hh) = image_size, heatmap_size
+        return cls(image_size, heatmap_size, np.array([[Wh / W, 0.0, 0.0], [0.0, Hh / H, 0.0]]))
+
+    def image_to_heatmap_points(self, pixels: np.ndarray) -> np.ndarray:
+        """Original-image pixels ``(N, 2)`` -> heatmap coordinates ``(N, 2)``."""
+        pixels = np.asarray(pixels, dtype=np.float64)
+        return pixels @ self.image_to_heatmap[:, :2].T + self.image_to_heatmap[:, 2]
+
+    def heatmap_to_image_points(self, coords: np.ndarray) -> np.ndarray:
+        """Heatmap coordinates ``(N, 2)`` -> original-image pixels ``(N, 2)``."""
+        A = self.image_to_heatmap
+        return (np.asarray(coords, dtype=np.float64) - A[:, 2]) @ np.linalg.inv(A[:, :2]).T

@@ -1,0 +1,71 @@
+"""Voxel spaces: a regular grid over an axis-aligned box of world space (mm)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validation import as_float_array
+
+
+@dataclass(frozen=True)
+class Space:
+    """A box of ``size_mm`` centred at ``center_mm`` with ``voxels`` grid points per axis.
+
+    Voxel centres include both edges of the box, as the reference implementation places them:
+    along axis ``a`` the centres are ``center - size/2 + i * size/(n - 1)`` for ``i = 0 .. n-1``,
+    so the spacing is ``size / (n - 1)`` (not ``size / n``) and the first and last centres lie on
+    the box's faces. Example: 8000 mm with 80 voxels has a spacing of 101.27 mm.
+    """
+
+    size_mm: tuple[float, float, float]
+    center_mm: tuple[float, float, float]
+    voxels: tuple[int, int, int]
+
+    def __post_init__(self) -> None:
+        size = as_float_array(self.size_mm, "size_mm", (3,))
+        center = as_float_array(self.center_mm, "center_mm", (3,))
+        if np.any(size <= 0):
+            raise ValueError(f"size_mm: expected three sizes > 0 mm, got {size.tolist()}")
+        voxels = np.asarray(self.voxels)
+        if voxels.shape != (3,) or not np.issubdtype(voxels.dtype, np.integer) or np.any(voxels < 2):
+            raise ValueError(f"voxels: expected three integers >= 2 (centres include both edges), got {self.voxels}")
+        object.__setattr__(self, "size_mm", tuple(float(v) for v in size))
+        object.__setattr__(self, "center_mm", tuple(float(v) for v in center))
+        object.__setattr__(self, "voxels", tuple(int(v) for v in voxels))
+
+    @property
+    def spacing_mm(self) -> np.ndarray:
+        return np.asarray(self.size_mm) / (np.asarray(self.voxels) - 1)
+
+    @property
+    def origin_mm(self) -> np.ndarray:
+        """World position of voxel (0, 0, 0), the box's minimum corner."""
+        return np.asarray(self.center_mm) - np.asarray(self.size_mm) / 2
+
+    @property
+    def bounds_mm(self) -> np.ndarray:
+        """``(2, 3)``: minimum and maximum corner."""
+        return np.stack([self.origin_mm, self.origin_mm + np.asarray(self.size_mm)])
+
+    @property
+    def num_voxels(self) -> int:
+        return int(np.prod(self.voxels))
+
+    def axis_centres(self, axis: int) -> np.ndarray:
+        """Voxel centre coordinates along one axis (0 = x, 1 = y, 2 = z)."""
+        return self.origin_mm[axis] + np.arange(self.voxels[axis]) * self.spacing_mm[axis]
+
+    def voxel_centres(self) -> np.ndarray:
+        """``(X, Y, Z, 3)`` world positions of all voxel centres."""
+        grids = np.meshgrid(*(self.axis_centres(a) for a in range(3)), indexing="ij")
+        return np.stack(grids, axis=-1)
+
+    def index_to_world(self, index: np.ndarray) -> np.ndarray:
+        """Voxel indices ``(..., 3)`` (integer or fractional) -> world mm."""
+        return self.origin_mm + np.asarray(index, dtype=np.float64) * self.spacing_mm
+
+    def world_to_index(self, points: np.ndarray) -> np.ndarray:
+        """World mm ``(..., 3)`` -> fractional voxel indices."""
+        return (np.asarray(points, dtype=np.float64) - self.origin_mm) / self.spacing_mm

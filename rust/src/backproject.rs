@@ -1,0 +1,137 @@
+//! Back-projection kernels over a sampling table: the full volume (parity/debug path), the fused
+//! bird's-eye map (max over z; the volume is never stored) and height columns at given cells.
+
+use rayon::prelude::*;
+
+use crate::error::{CoreError, Result};
+use crate::heatmaps::{clamp_unit, non_finite_error, Heatmaps};
+use crate::sampling::accumulate_tap;
+use crate::table::SamplingTable;
+
+fn check_matches(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<()> {
+    let [w, h] = table.heatmap_size;
+    if heatmaps.views != table.num_views || heatmaps.width != w || heatmaps.height != h {
+        return Err(CoreError::new(
+            "heatmaps",
+            format!(
+                "expected (V={}, H={h}, W={w}, J) as the table was built for, got ({}, {}, {}, {})",
+                table.num_views, heatmaps.views, heatmaps.height, heatmaps.width, heatmaps.joints
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Aggregated, clamped value of every joint at one voxel, written to `out` (length J).
+#[inline]
+fn voxel_values(table: &SamplingTable, heatmaps: &Heatmaps, voxel: usize, out: &mut [f32], finite: &mut bool) {
+    out.fill(0.0);
+    let stride = heatmaps.row_stride();
+    for tap in table.taps_of(voxel) {
+        accumulate_tap(out, heatmaps.data, tap, heatmaps.joints, stride);
+    }
+    for v in out.iter_mut() {
+        *v = clamp_unit(*v, finite);
+    }
+}
+
+/// `(positions, channels)` -> `(channels, positions)`.
+pub fn channels_first(data: &[f32], channels: usize) -> Vec<f32> {
+    let positions = data.len() / channels;
+    let mut out = vec![0.0; data.len()];
+    for (p, values) in data.chunks_exact(channels).enumerate() {
+        for (c, &v) in values.iter().enumerate() {
+            out[c * positions + p] = v;
+        }
+    }
+    out
+}
+
+/// The full volume `(J, X, Y, Z)`.
+pub fn volume(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
+    check_matches(table, heatmaps)?;
+    let joints = heatmaps.joints;
+    let mut channel_last = vec![0.0f32; table.space.num_voxels() * joints];
+    let finite = channel_last
+        .par_chunks_mut(joints * table.space.voxels[2])
+        .enumerate()
+        .map(|(column, out)| {
+            let nz = table.space.voxels[2];
+            let mut finite = true;
+            for (iz, values) in out.chunks_exact_mut(joints).enumerate() {
+                voxel_values(table, heatmaps, column * nz + iz, values, &mut finite);
+            }
+            finite
+        })
+        .reduce(|| true, |a, b| a && b);
+    if !finite {
+        return Err(non_finite_error());
+    }
+    Ok(channels_first(&channel_last, joints))
+}
+
+/// The bird's-eye map `(J, X, Y)`: the max over z of the volume, without storing the volume.
+pub fn bev(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
+    check_matches(table, heatmaps)?;
+    let joints = heatmaps.joints;
+    let [nx, ny, nz] = table.space.voxels;
+    let mut channel_last = vec![0.0f32; nx * ny * joints];
+    let finite = channel_last
+        .par_chunks_mut(ny * joints)
+        .enumerate()
+        .map(|(ix, row)| {
+            let mut values = vec![0.0f32; joints];
+            let mut finite = true;
+            for (iy, column_max) in row.chunks_exact_mut(joints).enumerate() {
+                let first_voxel = (ix * ny + iy) * nz;
+                for voxel in first_voxel..first_voxel + nz {
+                    voxel_values(table, heatmaps, voxel, &mut values, &mut finite);
+                    for (m, &v) in column_max.iter_mut().zip(&values) {
+                        *m = m.max(v);
+                    }
+                }
+            }
+            finite
+        })
+        .reduce(|| true, |a, b| a && b);
+    if !finite {
+        return Err(non_finite_error());
+    }
+    Ok(channels_first(&channel_last, joints))
+}
+
+/// Height columns `(K, J, Z)` at the given `(ix, iy)` cells, without the volume.
+pub fn columns(table: &SamplingTable, heatmaps: &Heatmaps, cells: &[[i64; 2]]) -> Result<Vec<f32>> {
+    check_matches(table, heatmaps)?;
+    let [nx, ny, nz] = table.space.voxels;
+    for (k, &[ix, iy]) in cells.iter().enumerate() {
+        if !(0..nx as i64).contains(&ix) || !(0..ny as i64).contains(&iy) {
+            return Err(CoreError::new(
+                format!("cells[{k}]"),
+                format!("expected 0 <= ix < {nx} and 0 <= iy < {ny}, got ({ix}, {iy})"),
+            ));
+        }
+    }
+    let joints = heatmaps.joints;
+    let mut out = vec![0.0f32; cells.len() * joints * nz];
+    let finite = out
+        .par_chunks_mut(joints * nz)
+        .zip(cells.par_iter())
+        .map(|(column, &[ix, iy])| {
+            let mut values = vec![0.0f32; joints];
+            let mut finite = true;
+            let first_voxel = (ix as usize * ny + iy as usize) * nz;
+            for iz in 0..nz {
+                voxel_values(table, heatmaps, first_voxel + iz, &mut values, &mut finite);
+                for (j, &v) in values.iter().enumerate() {
+                    column[j * nz + iz] = v;
+                }
+            }
+            finite
+        })
+        .reduce(|| true, |a, b| a && b);
+    if !finite {
+        return Err(non_finite_error());
+    }
+    Ok(out)
+}

@@ -1,0 +1,19 @@
+//! The volume core of fastervoxelpose: multi-view heatmap back-projection for Faster VoxelPose.
+//!
+//! Plain Rust (no Python types): cameras and views ([`camera`], [`views`]), voxel spaces
+//! ([`space`]), bilinear taps ([`sampling`]), the per-rig sampling table ([`table`]), the
+//! table-driven kernels ([`backproject`]: volume, bird's-eye map, columns) and the on-the-fly
+//! person planes ([`person`]). The pyo3 binding lives in `python.rs` behind the `python` feature.
+
+pub mod backproject;
+pub mod camera;
+pub mod error;
+pub mod heatmaps;
+pub mod person;
+pub mod sampling;
+pub mod space;
+pub mod table;
+pub mod views;
+
+#[cfg(feature = "python")]
+mod python;

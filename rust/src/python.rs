@@ -1,0 +1,286 @@
+//! The thin pyo3 layer: array checks, GIL release, error mapping. Every kernel runs with the GIL
+//! released, and every output is an owned array handed to numpy without a copy.
+
+use numpy::ndarray::{Array, IxDyn};
+use numpy::prelude::*;
+use numpy::{PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArray4};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+use crate::backproject;
+use crate::camera::{Camera, PACKED_CAMERA_LEN};
+use crate::error::CoreError;
+use crate::heatmaps::Heatmaps;
+use crate::person::{self, Bounds, Cube, Proposal};
+use crate::sampling::Aggregation;
+use crate::space::Space;
+use crate::table;
+use crate::views;
+
+fn value_error(e: CoreError) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+fn contiguous<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
+    array: &'a numpy::PyReadonlyArray<'_, T, D>,
+    name: &str,
+) -> PyResult<&'a [T]> {
+    array
+        .as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{name}: expected a C-contiguous array, got a strided one")))
+}
+
+fn to_numpy<'py, T: numpy::Element>(py: Python<'py>, data: Vec<T>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    let array = Array::from_shape_vec(IxDyn(shape), data).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(array.into_pyarray(py))
+}
+
+fn heatmaps_view<'a>(array: &'a PyReadonlyArray4<'_, f32>, rig: &views::Rig) -> PyResult<Heatmaps<'a>> {
+    let s = array.shape();
+    let data = contiguous(array, "heatmaps")?;
+    Heatmaps::new(data, [s[0], s[1], s[2], s[3]], rig).map_err(value_error)
+}
+
+/// Cameras, original image sizes and image->heatmap affines of every view.
+#[pyclass(module = "fastervoxelpose._core", frozen)]
+pub struct Rig {
+    inner: views::Rig,
+}
+
+#[pymethods]
+impl Rig {
+    #[new]
+    fn new(
+        cameras: PyReadonlyArray2<'_, f64>,
+        image_sizes: PyReadonlyArray2<'_, i64>,
+        affines: PyReadonlyArray3<'_, f64>,
+        heatmap_size: (i64, i64),
+    ) -> PyResult<Self> {
+        if cameras.shape()[1] != PACKED_CAMERA_LEN {
+            return Err(PyValueError::new_err(format!(
+                "cameras: expected shape (V, {PACKED_CAMERA_LEN}), got {:?}",
+                cameras.shape()
+            )));
+        }
+        if affines.shape()[1..] != [2, 3] {
+            return Err(PyValueError::new_err(format!(
+                "affines: expected shape (V, 2, 3), got {:?}",
+                affines.shape()
+            )));
+        }
+        let inner = views::Rig::from_packed(
+            contiguous(&cameras, "cameras")?,
+            contiguous(&image_sizes, "image_sizes")?,
+            contiguous(&affines, "affines")?,
+            [heatmap_size.0, heatmap_size.1],
+        )
+        .map_err(value_error)?;
+        Ok(Self { inner })
+    }
+
+    #[getter]
+    fn num_views(&self) -> usize {
+        self.inner.num_views()
+    }
+
+    #[getter]
+    fn heatmap_size(&self) -> (usize, usize) {
+        (self.inner.heatmap_size[0], self.inner.heatmap_size[1])
+    }
+}
+
+/// Projects `(N, 3)` world points through one packed camera: pixels `(N, 2)` (NaN where
+/// invalid) and validity `(N,)` (in front of the camera and inside the monotonic distortion).
+#[pyfunction]
+fn project_points<'py>(
+    py: Python<'py>,
+    camera: PyReadonlyArray1<'_, f64>,
+    points: PyReadonlyArray2<'_, f64>,
+) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<bool>>)> {
+    let camera = Camera::from_packed(contiguous(&camera, "camera")?).map_err(value_error)?;
+    if points.shape()[1] != 3 {
+        return Err(PyValueError::new_err(format!(
+            "points: expected shape (N, 3), got {:?}",
+            points.shape()
+        )));
+    }
+    let points = contiguous(&points, "points")?;
+    let (pixels, valid) = py.detach(|| {
+        let mut pixels = Vec::with_capacity(points.len() / 3 * 2);
+        let mut valid = Vec::with_capacity(points.len() / 3);
+        for p in points.chunks_exact(3) {
+            match camera.project(&nalgebra::Vector3::new(p[0], p[1], p[2])) {
+                Some(q) => {
+                    pixels.extend([q.u, q.v]);
+                    valid.push(true);
+                }
+                None => {
+                    pixels.extend([f64::NAN, f64::NAN]);
+                    valid.push(false);
+                }
+            }
+        }
+        (pixels, valid)
+    });
+    let n = valid.len();
+    Ok((to_numpy(py, pixels, &[n, 2])?, to_numpy(py, valid, &[n])?))
+}
+
+/// The per-(rig, space, aggregation) sampling table and the kernels that use it.
+#[pyclass(module = "fastervoxelpose._core", frozen)]
+pub struct SamplingTable {
+    rig: views::Rig,
+    table: table::SamplingTable,
+}
+
+#[pymethods]
+impl SamplingTable {
+    #[new]
+    fn new(
+        py: Python<'_>,
+        rig: &Rig,
+        space_size: [f64; 3],
+        space_center: [f64; 3],
+        voxels: [usize; 3],
+        aggregation: &str,
+        memory_limit_bytes: usize,
+    ) -> PyResult<Self> {
+        let space = Space::new(space_size, space_center, voxels).map_err(value_error)?;
+        let aggregation = Aggregation::parse(aggregation).map_err(value_error)?;
+        let rig = rig.inner.clone();
+        let table = py
+            .detach(|| table::SamplingTable::build(&rig, space, aggregation, memory_limit_bytes))
+            .map_err(value_error)?;
+        Ok(Self { rig, table })
+    }
+
+    /// Bytes held by the table.
+    #[getter]
+    fn nbytes(&self) -> usize {
+        self.table.nbytes()
+    }
+
+    /// Share of (voxel, view) pairs with at least one heatmap tap.
+    #[getter]
+    fn occupancy(&self) -> f64 {
+        self.table.occupancy()
+    }
+
+    /// The full volume `(J, X, Y, Z)`.
+    fn volume<'py>(&self, py: Python<'py>, heatmaps: PyReadonlyArray4<'py, f32>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let hm = heatmaps_view(&heatmaps, &self.rig)?;
+        let out = py.detach(|| backproject::volume(&self.table, &hm)).map_err(value_error)?;
+        let [x, y, z] = self.table.space.voxels;
+        to_numpy(py, out, &[hm.joints, x, y, z])
+    }
+
+    /// The bird's-eye map `(J, X, Y)` = max over z, fused.
+    fn bev<'py>(&self, py: Python<'py>, heatmaps: PyReadonlyArray4<'py, f32>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let hm = heatmaps_view(&heatmaps, &self.rig)?;
+        let out = py.detach(|| backproject::bev(&self.table, &hm)).map_err(value_error)?;
+        let [x, y, _] = self.table.space.voxels;
+        to_numpy(py, out, &[hm.joints, x, y])
+    }
+
+    /// Columns `(K, J, Z)` at `(K, 2)` integer cells `(ix, iy)`.
+    fn columns<'py>(
+        &self,
+        py: Python<'py>,
+        heatmaps: PyReadonlyArray4<'py, f32>,
+        cells: PyReadonlyArray2<'py, i64>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let hm = heatmaps_view(&heatmaps, &self.rig)?;
+        if cells.shape()[1] != 2 {
+            return Err(PyValueError::new_err(format!(
+                "cells: expected shape (K, 2), got {:?}",
+                cells.shape()
+            )));
+        }
+        let cells: Vec<[i64; 2]> = contiguous(&cells, "cells")?.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
+        let out = py.detach(|| backproject::columns(&self.table, &hm, &cells)).map_err(value_error)?;
+        to_numpy(py, out, &[cells.len(), hm.joints, self.table.space.voxels[2]])
+    }
+}
+
+type PlanesResult<'py> = (Bound<'py, PyArrayDyn<f32>>, Bound<'py, PyArrayDyn<f64>>, f64);
+
+/// Person planes `(K, 3, J, N, N)`, cube origins `(K, 3)` and spacing (mm).
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+fn person_planes<'py>(
+    py: Python<'py>,
+    rig: &Rig,
+    heatmaps: PyReadonlyArray4<'py, f32>,
+    centres: PyReadonlyArray2<'py, f64>,
+    box_sizes: PyReadonlyArray2<'py, f64>,
+    cube_size_mm: f64,
+    cube_voxels: usize,
+    aggregation: &str,
+    bounds: Option<PyReadonlyArray2<'py, f64>>,
+    memory_limit_bytes: usize,
+) -> PyResult<PlanesResult<'py>> {
+    let hm = heatmaps_view(&heatmaps, &rig.inner)?;
+    let aggregation = Aggregation::parse(aggregation).map_err(value_error)?;
+    if centres.shape()[1] != 3 || box_sizes.shape() != [centres.shape()[0], 2] {
+        return Err(PyValueError::new_err(format!(
+            "centres, box_sizes: expected shapes (K, 3) and (K, 2), got {:?} and {:?}",
+            centres.shape(),
+            box_sizes.shape()
+        )));
+    }
+    let proposals: Vec<Proposal> = contiguous(&centres, "centres")?
+        .chunks_exact(3)
+        .zip(contiguous(&box_sizes, "box_sizes")?.chunks_exact(2))
+        .map(|(c, b)| Proposal {
+            centre: [c[0], c[1], c[2]],
+            box_size: [b[0], b[1]],
+        })
+        .collect();
+    let bounds = match &bounds {
+        None => None,
+        Some(b) => {
+            let v = contiguous(b, "bounds")?;
+            if v.len() != 6 {
+                return Err(PyValueError::new_err(format!(
+                    "bounds: expected shape (2, 3) = (min, max), got {:?}",
+                    b.shape()
+                )));
+            }
+            Some(Bounds {
+                min: [v[0], v[1], v[2]],
+                max: [v[3], v[4], v[5]],
+            })
+        }
+    };
+    let cube = Cube {
+        size_mm: cube_size_mm,
+        voxels: cube_voxels,
+    };
+    let out = py
+        .detach(|| person::person_planes(&rig.inner, aggregation, &hm, &proposals, cube, bounds, memory_limit_bytes))
+        .map_err(value_error)?;
+    let k = proposals.len();
+    Ok((
+        to_numpy(py, out.planes, &[k, 3, hm.joints, cube_voxels, cube_voxels])?,
+        to_numpy(py, out.origins, &[k, 3])?,
+        out.spacing,
+    ))
+}
+
+/// Bytes a sampling table for `voxels` and `num_views` would need.
+#[pyfunction]
+fn required_table_bytes(voxels: [usize; 3], num_views: usize) -> PyResult<usize> {
+    let space = Space::new([1.0; 3], [0.0; 3], voxels).map_err(value_error)?;
+    Ok(table::SamplingTable::required_bytes(&space, num_views))
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Rig>()?;
+    m.add_class::<SamplingTable>()?;
+    m.add_function(wrap_pyfunction!(project_points, m)?)?;
+    m.add_function(wrap_pyfunction!(person_planes, m)?)?;
+    m.add_function(wrap_pyfunction!(required_table_bytes, m)?)?;
+    m.add("PACKED_CAMERA_LEN", PACKED_CAMERA_LEN)?;
+    Ok(())
+}

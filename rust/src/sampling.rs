@@ -1,0 +1,136 @@
+//! Bilinear taps with zero padding and align-corners semantics (as `grid_sample` with
+//! `align_corners=True, padding_mode="zeros"`), and how views are combined.
+
+use crate::error::{CoreError, Result};
+
+/// How the per-view samples of one voxel are combined.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Aggregation {
+    /// Mean over all views; views the voxel does not project into contribute 0
+    /// (Faster VoxelPose).
+    Mean,
+    /// Mean over the views in which the voxel projects inside the original image (VoxelPose).
+    Visible,
+}
+
+impl Aggregation {
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "mean" => Ok(Self::Mean),
+            "visible" => Ok(Self::Visible),
+            other => Err(CoreError::new(
+                "aggregation",
+                format!("expected \"mean\" or \"visible\", got {other:?}"),
+            )),
+        }
+    }
+}
+
+/// Four bilinear taps of one voxel in one view: the pixel index (in the stacked `V*H*W` pixel
+/// grid) of the top-left tap and the weights of top-left, top-right, bottom-left, bottom-right,
+/// already multiplied by the view-aggregation factor. All four taps are always in bounds: taps
+/// that fall outside the heatmap get weight 0 and the 2x2 window is shifted inside.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Tap {
+    pub pixel: u32,
+    pub w: [f32; 4],
+}
+
+/// 1D part of a tap: the first of two neighbouring in-bounds indices and their weights.
+#[inline]
+fn axis_taps(coord: f64, size: usize) -> Option<(usize, f64, f64)> {
+    if !(coord > -1.0 && coord < size as f64) {
+        return None; // no tap inside the heatmap (also catches NaN)
+    }
+    let floor = coord.floor();
+    let frac = coord - floor;
+    let first = floor as i64;
+    Some(if first < 0 {
+        (0, frac, 0.0) // tap -1 is padding; tap 0 gets `frac`
+    } else if first as usize >= size - 1 {
+        (size - 2, 0.0, 1.0 - frac) // tap `size` is padding
+    } else {
+        (first as usize, 1.0 - frac, frac)
+    })
+}
+
+/// The taps of heatmap coordinate (hx, hy) in view `view` of `height x width` heatmaps, with
+/// weights scaled by `scale`; `None` when every tap is padding.
+#[inline]
+pub fn bilinear_tap(view: usize, hx: f64, hy: f64, width: usize, height: usize, scale: f64) -> Option<Tap> {
+    let (x0, wx0, wx1) = axis_taps(hx, width)?;
+    let (y0, wy0, wy1) = axis_taps(hy, height)?;
+    let pixel = (view * height + y0) * width + x0;
+    Some(Tap {
+        pixel: pixel as u32,
+        w: [
+            (scale * wy0 * wx0) as f32,
+            (scale * wy0 * wx1) as f32,
+            (scale * wy1 * wx0) as f32,
+            (scale * wy1 * wx1) as f32,
+        ],
+    })
+}
+
+/// `acc[j] += sum of the four weighted taps of joint j`, for channel-last heatmaps with
+/// `joints` channels and `row_stride = width * joints`.
+#[inline(always)]
+pub fn accumulate_tap(acc: &mut [f32], heatmaps: &[f32], tap: &Tap, joints: usize, row_stride: usize) {
+    let base = tap.pixel as usize * joints;
+    let top = &heatmaps[base..base + 2 * joints];
+    let bottom = &heatmaps[base + row_stride..base + row_stride + 2 * joints];
+    let (top_left, top_right) = top.split_at(joints);
+    let (bottom_left, bottom_right) = bottom.split_at(joints);
+    let [w0, w1, w2, w3] = tap.w;
+    for j in 0..acc.len().min(joints) {
+        acc[j] += w0 * top_left[j] + w1 * top_right[j] + w2 * bottom_left[j] + w3 * bottom_right[j];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Brute-force bilinear sample with zero padding.
+    fn sample(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> f64 {
+        let (x0, y0) = (x.floor() as i64, y.floor() as i64);
+        let mut s = 0.0;
+        for (dy, wy) in [(0, 1.0 - (y - y0 as f64)), (1, y - y0 as f64)] {
+            for (dx, wx) in [(0, 1.0 - (x - x0 as f64)), (1, x - x0 as f64)] {
+                let (xi, yi) = (x0 + dx, y0 + dy);
+                if xi >= 0 && yi >= 0 && (xi as usize) < w && (yi as usize) < h {
+                    s += wx * wy * img[yi as usize * w + xi as usize] as f64;
+                }
+            }
+        }
+        s
+    }
+
+    #[test]
+    fn taps_match_brute_force_bilinear_including_borders() {
+        let (w, h) = (5, 4);
+        let img: Vec<f32> = (0..w * h).map(|i| 1.0 + i as f32 * 0.37).collect();
+        let coords = [-1.5, -1.0, -0.999, -0.25, 0.0, 0.5, 2.3, 3.0, 3.999, 4.0, 4.2, 4.99, 5.0, 6.0];
+        for &x in &coords {
+            for &y in &coords {
+                let expected = sample(&img, w, h, x, y);
+                let got = match bilinear_tap(0, x, y, w, h, 1.0) {
+                    None => 0.0,
+                    Some(t) => {
+                        let mut acc = [0.0f32];
+                        accumulate_tap(&mut acc, &img, &t, 1, w);
+                        acc[0] as f64
+                    }
+                };
+                assert!((got - expected).abs() < 1e-5, "({x}, {y}): {got} vs {expected}");
+            }
+        }
+    }
+
+    #[test]
+    fn aggregation_names() {
+        assert_eq!(Aggregation::parse("mean").unwrap(), Aggregation::Mean);
+        assert_eq!(Aggregation::parse("visible").unwrap(), Aggregation::Visible);
+        assert_eq!(Aggregation::parse("max").unwrap_err().argument, "aggregation");
+    }
+}
