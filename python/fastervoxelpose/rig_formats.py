@@ -1,12 +1,29 @@
-"""Reading camera rigs from the formats people have. Every reader returns a :class:`CameraRig`
-in the project's convention (``x_cam = R (X - centre)``, world mm, z up)."""
+"""Reading and writing camera rigs in the formats people have.
+
+Every reader returns a :class:`CameraRig` in the project's convention (``x_cam = R (X - centre)``,
+world mm, z up, OpenCV distortion ``k1 k2 p1 p2 k3``); every writer takes one. Formats:
+
+=====================  ==========================================  ===============================
+format                 reader / writer                              native convention
+=====================  ==========================================  ===============================
+canonical JSON         :func:`load_canonical` / :func:`save_canonical`  ours, exactly
+CMU Panoptic JSON      :func:`load_panoptic` / :func:`save_panoptic`    ``R X + t``, cm, y down
+VoxelPose JSON         :func:`load_voxelpose_json` / :func:`save_voxelpose_json`
+                                                                    ``R (X - T)``, mm, z up
+OpenCV YAML (EasyMocap) :func:`load_opencv_yaml` / :func:`save_opencv_yaml`  ``R X + T``, metres
+Pose2Sim TOML          :func:`load_pose2sim_toml` / :func:`save_pose2sim_toml`  Rodrigues, metres
+=====================  ==========================================  ===============================
+
+See ``docs/cameras.md`` for each convention and how to convert from an OpenCV ``R|t``.
+"""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
+import cv2
 import numpy as np
 
 from .cameras import Camera, CameraRig
@@ -16,49 +33,285 @@ from .cameras import Camera, CameraRig
 PANOPTIC_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
+def _field(doc: dict, key: str, path: str | Path, where: str) -> Any:
+    if not isinstance(doc, dict) or key not in doc:
+        raise ValueError(f"{path}: {where} lacks field {key!r}")
+    return doc[key]
+
+
+def _array(value: Any, shape: tuple[int, ...], path: str | Path, where: str) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: {where}: expected numbers, got {value!r}") from exc
+    if array.size != int(np.prod(shape)) or not np.all(np.isfinite(array)):
+        raise ValueError(f"{path}: {where}: expected {int(np.prod(shape))} finite numbers {shape}, "
+                         f"got shape {array.shape}")
+    return array.reshape(shape)
+
+
+def _camera(path: str | Path, where: str, build: Any) -> Camera:
+    """Runs a Camera constructor and names the file and camera when it rejects the values."""
+    try:
+        return build()
+    except ValueError as exc:
+        raise ValueError(f"{path}: {where}: {exc}") from exc
+
+
+# --- canonical JSON -------------------------------------------------------------------------------
+def load_canonical(path: str | Path) -> CameraRig:
+    """Our canonical rig JSON (``"format": "fastervoxelpose.rig/1"``, see :meth:`CameraRig.to_json`)."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from exc
+    if not isinstance(doc, dict) or doc.get("format") != "fastervoxelpose.rig/1":
+        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise ValueError(f"{path}: field 'format': expected 'fastervoxelpose.rig/1', got {got!r}")
+    cameras = []
+    for i, d in enumerate(_field(doc, "cameras", path, "the document")):
+        where = f"cameras[{i}]"
+        for key in ("R", "centre_mm", "fx", "fy", "cx", "cy", "dist_k1_k2_p1_p2_k3"):
+            _field(d, key, path, where)
+        cameras.append(_camera(path, where, lambda d=d: Camera.from_dict(d)))
+    return CameraRig(tuple(cameras))
+
+
+def save_canonical(rig: CameraRig, path: str | Path) -> None:
+    """Writes our canonical rig JSON (lossless: floats are written with full precision)."""
+    rig.to_json(path)
+
+
+# --- CMU Panoptic -------------------------------------------------------------------------------
 def load_panoptic(path: str | Path, names: Sequence[str]) -> CameraRig:
     """CMU Panoptic calibration JSON (``{"cameras": [{"name", "K", "distCoef", "R", "t", ...}]}``,
-    y-down, cm), cameras selected and ordered by ``names`` (e.g. ``["00_03", "00_06"]``)."""
-    doc = json.loads(Path(path).read_text())
-    by_name = {c.get("name"): c for c in doc.get("cameras", [])}
+    y-down, cm), cameras selected and ordered by ``names`` (e.g. ``["00_03", "00_06"]``).
+
+    The result is z-up and in mm: ``R = R_pan @ M``, ``centre = 10 M^T (-R_pan^T t_pan)`` with
+    ``M = PANOPTIC_TO_Z_UP``; ``distCoef`` is already OpenCV ``k1 k2 p1 p2 k3``; the skew ``K[0,1]``
+    is dropped (it is 0 for the HD cameras)."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from exc
+    by_name = {c.get("name"): c for c in _field(doc, "cameras", path, "the document")}
     cameras = []
     for name in names:
         if name not in by_name:
             raise ValueError(f"{path}: no camera named {name!r}; HD cameras are "
                              f"{sorted(n for n in by_name if str(n).startswith('00_'))}")
         c = by_name[name]
-        R_pan = np.asarray(c["R"], dtype=np.float64)
-        t_pan = np.asarray(c["t"], dtype=np.float64).reshape(3)
+        where = f"camera {name!r}"
+        R_pan = _array(_field(c, "R", path, where), (3, 3), path, f"{where} field 'R'")
+        t_pan = _array(_field(c, "t", path, where), (3,), path, f"{where} field 't'")
+        K = _array(_field(c, "K", path, where), (3, 3), path, f"{where} field 'K'")
+        dist = np.asarray(_field(c, "distCoef", path, where), dtype=np.float64).ravel()
         centre = 10.0 * PANOPTIC_TO_Z_UP.T @ (-R_pan.T @ t_pan)
         size = tuple(c["resolution"]) if "resolution" in c else None
-        cameras.append(Camera.from_rotation_centre(R_pan @ PANOPTIC_TO_Z_UP, centre, np.asarray(c["K"]),
-                                                   np.asarray(c["distCoef"]).ravel(), image_size=size, name=name))
+        cameras.append(_camera(path, where, lambda: Camera.from_rotation_centre(
+            R_pan @ PANOPTIC_TO_Z_UP, centre, K, dist, image_size=size, name=name)))
     return CameraRig(tuple(cameras))
 
 
+def save_panoptic(rig: CameraRig, path: str | Path) -> None:
+    """Writes a Panoptic-style calibration JSON (y-down, cm, ``R X + t``) that :func:`load_panoptic`
+    reads back to the same rig (up to float rounding). Camera names are kept; ``type`` is "hd"."""
+    cams = []
+    for cam in rig:
+        R_pan = cam.R @ PANOPTIC_TO_Z_UP.T
+        centre_pan = PANOPTIC_TO_Z_UP @ cam.centre / 10.0
+        entry: dict[str, Any] = {"name": cam.name, "type": "hd", "K": cam.K.tolist(),
+                                 "distCoef": cam.dist.tolist(), "R": R_pan.tolist(),
+                                 "t": (-R_pan @ centre_pan).reshape(3, 1).tolist()}
+        if cam.image_size is not None:
+            entry["resolution"] = list(cam.image_size)
+        cams.append(entry)
+    Path(path).write_text(json.dumps({"calibDataSource": "fastervoxelpose", "cameras": cams}, indent=1))
+
+
+# --- VoxelPose / Faster VoxelPose ---------------------------------------------------------------
 def load_voxelpose_json(path: str | Path, image_size: tuple[int, int] | None = None,
                         sequence: str | None = None) -> CameraRig:
     """The VoxelPose / Faster VoxelPose camera JSON: Shelf/Campus style ``{"0": cam, "1": cam}`` or
     the demo style ``{sequence: [cam, ...]}``; each camera has ``R`` (world->camera), ``T`` (the
-    camera centre in world mm), ``fx fy cx cy``, ``k`` (k1 k2 k3) and ``p`` (p1 p2)."""
-    doc = json.loads(Path(path).read_text())
+    camera centre in world mm), ``fx fy cx cy``, ``k`` (k1 k2 k3) and ``p`` (p1 p2). The format
+    carries no image size: pass ``image_size`` (W, H) to attach one to every camera."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from exc
+    if not isinstance(doc, dict) or not doc:
+        raise ValueError(f"{path}: expected a dict of cameras or of sequences, got {type(doc).__name__}")
     if all(isinstance(v, list) for v in doc.values()):
         if sequence is None:
             if len(doc) != 1:
                 raise ValueError(f"{path}: holds sequences {list(doc)}; pass sequence=")
             sequence = next(iter(doc))
-        entries = list(enumerate(doc[sequence]))
+        if sequence not in doc:
+            raise ValueError(f"{path}: no sequence {sequence!r}; sequences are {list(doc)}")
+        entries = [(str(i), c) for i, c in enumerate(doc[sequence])]
     else:
-        entries = sorted(((int(k), v) for k, v in doc.items()), key=lambda kv: kv[0])
+        try:
+            entries = [(str(k), v) for k, v in sorted(doc.items(), key=lambda kv: int(kv[0]))]
+        except ValueError as exc:
+            raise ValueError(f"{path}: expected camera keys '0', '1', ..., got {list(doc)}") from exc
     cameras = []
     for key, c in entries:
+        where = f"camera {key}"
+        if not isinstance(c, dict):
+            raise ValueError(f"{path}: {where}: expected a dict, got {type(c).__name__}")
         missing = {"R", "T", "fx", "fy", "cx", "cy"} - set(c)
         if missing:
-            raise ValueError(f"{path}: camera {key} lacks fields {sorted(missing)}")
-        k = np.asarray(c.get("k", [0, 0, 0]), dtype=np.float64).ravel()
-        p = np.asarray(c.get("p", [0, 0]), dtype=np.float64).ravel()
-        K = np.array([[c["fx"], 0.0, c["cx"]], [0.0, c["fy"], c["cy"]], [0.0, 0.0, 1.0]])
-        cameras.append(Camera.from_rotation_centre(np.asarray(c["R"]), np.asarray(c["T"]).ravel(), K,
-                                                   [k[0], k[1], p[0], p[1], k[2]], image_size=image_size,
-                                                   name=str(key)))
+            raise ValueError(f"{path}: {where} lacks fields {sorted(missing)}")
+        R = _array(c["R"], (3, 3), path, f"{where} field 'R'")
+        T = _array(c["T"], (3,), path, f"{where} field 'T'")
+        k = _array(c.get("k", [0, 0, 0]), (3,), path, f"{where} field 'k'")
+        p = _array(c.get("p", [0, 0]), (2,), path, f"{where} field 'p'")
+        K = np.array([[c["fx"], 0.0, c["cx"]], [0.0, c["fy"], c["cy"]], [0.0, 0.0, 1.0]], dtype=np.float64)
+        cameras.append(_camera(path, where, lambda: Camera.from_rotation_centre(
+            R, T, K, [k[0], k[1], p[0], p[1], k[2]], image_size=image_size, name=c.get("name", key))))
     return CameraRig(tuple(cameras))
+
+
+def voxelpose_camera_dict(cam: Camera) -> dict[str, Any]:
+    """One camera in the VoxelPose internal format (nested lists, as the demo file writes them)."""
+    return {"R": cam.R.tolist(), "T": cam.centre.reshape(3, 1).tolist(), "fx": cam.fx, "fy": cam.fy,
+            "cx": cam.cx, "cy": cam.cy, "k": cam.dist[[0, 1, 4]].reshape(3, 1).tolist(),
+            "p": cam.dist[[2, 3]].reshape(2, 1).tolist()}
+
+
+def save_voxelpose_json(rig: CameraRig, path: str | Path, sequence: str | None = None) -> None:
+    """Writes the VoxelPose JSON: demo style ``{sequence: [cam, ...]}`` when ``sequence`` is given,
+    else Shelf/Campus style ``{"0": cam, ...}``. Names and image sizes are not part of the format."""
+    cams = [voxelpose_camera_dict(c) for c in rig]
+    doc: dict[str, Any] = {sequence: cams} if sequence is not None else {str(i): c for i, c in enumerate(cams)}
+    Path(path).write_text(json.dumps(doc, indent=1))
+
+
+# --- OpenCV FileStorage YAML (EasyMocap intri.yml / extri.yml) -----------------------------------
+def _read_names(fs: cv2.FileStorage, path: str | Path) -> list[str]:
+    node = fs.getNode("names")
+    if node.empty():
+        raise ValueError(f"{path}: lacks field 'names'")
+    return [node.at(i).string() for i in range(node.size())]
+
+
+def _read_mat(fs: cv2.FileStorage, key: str, path: str | Path) -> np.ndarray:
+    node = fs.getNode(key)
+    if node.empty():
+        raise ValueError(f"{path}: lacks field {key!r}")
+    mat = node.mat()
+    if mat is None:
+        raise ValueError(f"{path}: field {key!r} is not an OpenCV matrix")
+    return np.asarray(mat, dtype=np.float64)
+
+
+def load_opencv_yaml(intri_path: str | Path, extri_path: str | Path, units_per_mm: float = 1e-3) -> CameraRig:
+    """EasyMocap-style OpenCV FileStorage pair: ``intri.yml`` with ``names``, ``K_<name>``,
+    ``dist_<name>`` (and optional ``H_<name>``, ``W_<name>``) and ``extri.yml`` with ``R_<name>``
+    (Rodrigues) or ``Rot_<name>`` (3x3), and ``T_<name>``, OpenCV ``x_cam = R X + T``.
+
+    ``units_per_mm`` is the file's length unit per mm: 1e-3 for metres (EasyMocap's default),
+    1.0 for mm. The world frame is taken as is: it must be z-up (check with ``rig_check``)."""
+    fi = cv2.FileStorage(str(intri_path), cv2.FILE_STORAGE_READ)
+    fe = cv2.FileStorage(str(extri_path), cv2.FILE_STORAGE_READ)
+    if not fi.isOpened():
+        raise ValueError(f"{intri_path}: cannot be opened as OpenCV FileStorage")
+    if not fe.isOpened():
+        raise ValueError(f"{extri_path}: cannot be opened as OpenCV FileStorage")
+    cameras = []
+    for name in _read_names(fi, intri_path):
+        K = _read_mat(fi, f"K_{name}", intri_path)
+        dist = _read_mat(fi, f"dist_{name}", intri_path).ravel()
+        rot = fe.getNode(f"Rot_{name}")
+        if not rot.empty():
+            R = np.asarray(rot.mat(), dtype=np.float64)
+        else:
+            R = cv2.Rodrigues(_read_mat(fe, f"R_{name}", extri_path).reshape(3, 1))[0]
+        T = _read_mat(fe, f"T_{name}", extri_path).ravel() / units_per_mm
+        w, h = fi.getNode(f"W_{name}"), fi.getNode(f"H_{name}")
+        size = (int(w.real()), int(h.real())) if not w.empty() and not h.empty() else None
+        cameras.append(_camera(extri_path, f"camera {name!r}", lambda: Camera.from_opencv(
+            K, dist, R=R, tvec=T, image_size=size, name=name)))
+    fi.release()
+    fe.release()
+    return CameraRig(tuple(cameras))
+
+
+def save_opencv_yaml(rig: CameraRig, intri_path: str | Path, extri_path: str | Path,
+                     units_per_mm: float = 1e-3) -> None:
+    """Writes the EasyMocap pair read by :func:`load_opencv_yaml` (translations in the file's unit)."""
+    names = [c.name or str(i) for i, c in enumerate(rig)]
+    fi = cv2.FileStorage(str(intri_path), cv2.FILE_STORAGE_WRITE)
+    fe = cv2.FileStorage(str(extri_path), cv2.FILE_STORAGE_WRITE)
+    for fs in (fi, fe):
+        fs.startWriteStruct("names", cv2.FILE_NODE_SEQ)
+        for n in names:
+            fs.write("", n)
+        fs.endWriteStruct()
+    for name, cam in zip(names, rig):
+        fi.write(f"K_{name}", cam.K)
+        fi.write(f"dist_{name}", cam.dist.reshape(1, 5))
+        if cam.image_size is not None:
+            fi.write(f"W_{name}", int(cam.image_size[0]))
+            fi.write(f"H_{name}", int(cam.image_size[1]))
+        fe.write(f"R_{name}", cam.rvec.reshape(3, 1))
+        fe.write(f"Rot_{name}", np.asarray(cam.R))
+        fe.write(f"T_{name}", (cam.tvec * units_per_mm).reshape(3, 1))
+    fi.release()
+    fe.release()
+
+
+# --- Pose2Sim TOML ------------------------------------------------------------------------------
+def load_pose2sim_toml(path: str | Path, units_per_mm: float = 1e-3) -> CameraRig:
+    """Pose2Sim calibration TOML: one table per camera with ``name``, ``size`` [W, H], ``matrix``
+    (K), ``distortions`` (k1 k2 p1 p2), ``rotation`` (Rodrigues, world->camera), ``translation``
+    (OpenCV ``t``, metres by default) and ``fisheye`` (must be false). Tables without ``matrix``
+    (e.g. ``[metadata]``) are skipped."""
+    import tomllib
+
+    try:
+        doc = tomllib.loads(Path(path).read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML ({exc})") from exc
+    cameras = []
+    for key, c in doc.items():
+        if not isinstance(c, dict) or "matrix" not in c:
+            continue
+        where = f"camera [{key}]"
+        if c.get("fisheye", False):
+            raise ValueError(f"{path}: {where} field 'fisheye' is true; only the pinhole model is supported")
+        K = _array(c["matrix"], (3, 3), path, f"{where} field 'matrix'")
+        rvec = _array(_field(c, "rotation", path, where), (3,), path, f"{where} field 'rotation'")
+        t = _array(_field(c, "translation", path, where), (3,), path, f"{where} field 'translation'")
+        dist = np.asarray(c.get("distortions", [0, 0, 0, 0]), dtype=np.float64).ravel()
+        size = tuple(int(round(s)) for s in c["size"]) if "size" in c else None
+        cameras.append(_camera(path, where, lambda: Camera.from_opencv(
+            K, dist, rvec=rvec, tvec=t / units_per_mm, image_size=size, name=str(c.get("name", key)))))
+    if not cameras:
+        raise ValueError(f"{path}: no camera tables (a table with 'matrix', 'rotation', 'translation')")
+    return CameraRig(tuple(cameras))
+
+
+def save_pose2sim_toml(rig: CameraRig, path: str | Path, units_per_mm: float = 1e-3) -> None:
+    """Writes a Pose2Sim calibration TOML read back by :func:`load_pose2sim_toml`. Pose2Sim has
+    only k1 k2 p1 p2: a non-zero k3 is rejected rather than dropped."""
+    def fmt(values: Any) -> str:
+        a = np.asarray(values, dtype=np.float64)
+        if a.ndim == 1:
+            return "[ " + ", ".join(repr(float(v)) for v in a) + "]"
+        return "[ " + ", ".join(fmt(row) for row in a) + "]"
+
+    lines = []
+    for i, cam in enumerate(rig):
+        if cam.dist[4] != 0:
+            raise ValueError(f"rig camera {cam.name or i}: Pose2Sim TOML has no k3, got k3 = {cam.dist[4]}")
+        name = cam.name or f"cam_{i + 1:02d}"
+        lines += [f"[{name}]", f'name = "{name}"']
+        if cam.image_size is not None:
+            lines.append(f"size = {fmt(cam.image_size)}")
+        lines += [f"matrix = {fmt(cam.K)}",
+                  f"distortions = {fmt(cam.dist[:4])}", f"rotation = {fmt(cam.rvec)}",
+                  f"translation = {fmt(cam.tvec * units_per_mm)}", "fisheye = false", ""]
+    lines += ["[metadata]", "adjusted = false", "error = 0.0", ""]
+    Path(path).write_text("\n".join(lines))
