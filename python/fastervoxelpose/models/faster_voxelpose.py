@@ -1,0 +1,380 @@
+"""The end-to-end model: multi-view heatmaps and a camera rig in, 3D poses out.
+
+Pipeline of one frame (reference-method.md §0, docs/api.md):
+
+1. bird's-eye map (J, X, Y) of the view-averaged volume               [volume core]
+2. :class:`BirdsEyeNet`: root heatmap, box size, sub-voxel offset     [CNN]
+3. 3x3 NMS + top-K cells; the height column (J, Z) at each cell       [volume core]
+4. :class:`HeightNet`: 1D root heatmap -> height (sub-bin refined)    [CNN]
+5. per proposal, the box-masked cube's xy/xz/yz planes (3, J, N, N)   [volume core]
+6. :class:`PlaneNet` (shared by the planes) -> soft-argmax per joint,
+   :class:`WeightNet` confidences -> per-axis weighted fusion          [CNN]
+
+Deviations from the reference code (each on purpose):
+
+* The person cube is centred exactly on the proposal (the reference snaps it to a 31.7 mm grid).
+* The output score is the detector's (2D peak x 1D peak), which also decides validity; the
+  reference overwrites the output score with the joint network's mean softmax peak, returned
+  here separately as ``joint_confidence`` (reference-method.md §16).
+* Non-maxima are -inf in the top-K (not 0), and the flat-index split is right for non-square
+  grids; see :mod:`.proposals`.
+* Target and loss deviations are listed in :mod:`.training`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..cameras import CameraRig
+from ..config import ModelConfig
+from ..volume import VolumeBuilder
+from .networks import BirdsEyeNet, HeightNet, PlaneNet, WeightNet
+from .ops import PLANE_AXES, fuse_planes, soft_argmax_2d
+from .proposals import height_from_heatmap, top_k_peaks
+from .training import (PoseTargets, bev_target, box_targets, gather_cells, height_target, joint_losses,
+                       masked_l1, match_proposals, root_positions, substitute_boxes)
+
+__all__ = ["FasterVoxelPose", "PoseOutput"]
+
+logger = logging.getLogger(__name__)
+
+Layout = Literal["auto", "channel_first", "channel_last"]
+_MAX_CACHED_BUILDERS = 8
+
+
+@dataclass
+class PoseOutput:
+    """What :meth:`FasterVoxelPose.forward` returns (B frames, K = ``max_people`` slots).
+
+    Attributes:
+        poses: ``(B, K, J, 3)`` fused joints, world mm; zero where ``valid`` is False.
+        scores: ``(B, K)`` detector score, 2D peak x 1D peak (-inf for empty slots).
+        valid: ``(B, K)`` the slot holds a person: score > ``min_score`` at inference; in
+            training, the proposal matched a ground-truth person (the reference's flag).
+        roots: ``(B, K, 3)`` proposal centres, world mm.
+        boxes: ``(B, K, 2)`` box width (x) and depth (y), mm, as given to the joint network.
+        plane_poses: ``(B, K, 3, J, 2)`` world-mm predictions on the xy, xz and yz planes.
+        plane_weights: ``(B, K, 3, J)`` the fusion confidences.
+        joint_confidence: ``(B, K)`` mean over planes and joints of the softmax peaks.
+        bev_heatmap: ``(B, X, Y)`` raw root heatmap; height_heatmaps: ``(B, K, Z)``.
+        matched: ``(B, K)`` ground-truth index of each slot, -1 for none (only with targets).
+        losses: the weighted loss terms (only with targets); ``loss`` is their sum.
+    """
+
+    poses: torch.Tensor
+    scores: torch.Tensor
+    valid: torch.Tensor
+    roots: torch.Tensor
+    boxes: torch.Tensor
+    plane_poses: torch.Tensor
+    plane_weights: torch.Tensor
+    joint_confidence: torch.Tensor
+    bev_heatmap: torch.Tensor
+    height_heatmaps: torch.Tensor
+    matched: torch.Tensor | None = None
+    losses: dict[str, torch.Tensor] = field(default_factory=dict)
+
+    @property
+    def loss(self) -> torch.Tensor:
+        if not self.losses:
+            raise ValueError("loss: this output has no losses (call the model with targets)")
+        return sum(self.losses.values())  # type: ignore[return-value]
+
+
+@dataclass
+class _Joints:
+    """Joint-network results for P proposals."""
+
+    fused: torch.Tensor  # (P, J, 3)
+    planes: torch.Tensor  # (P, 3, J, 2)
+    weights: torch.Tensor  # (P, 3, J)
+    confidence: torch.Tensor  # (P,)
+
+
+class FasterVoxelPose(nn.Module):
+    """Faster VoxelPose (ECCV 2022) as a PyTorch module.
+
+    Args:
+        config: a :class:`fastervoxelpose.config.ModelConfig`.
+
+    Call it with heatmaps ``(B, V, J, H, W)`` (or channel-last ``(B, V, H, W, J)``; numpy or
+    torch) and the :class:`CameraRig` of the V views; see :meth:`forward`. The volume core's
+    sampling tables are cached per rig (static cameras cost nothing after the first frame).
+    The volume back-projection is not differentiable w.r.t. the heatmaps: heatmaps are inputs.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        if not isinstance(config, ModelConfig):
+            raise ValueError(f"config: expected a ModelConfig, got {type(config).__name__}")
+        self.config = config
+        joints = config.num_joints
+        self.birds_eye = BirdsEyeNet(joints, offset_head=config.offset_head)
+        self.height = HeightNet(joints)
+        self.plane_net = PlaneNet(joints)
+        self.weight_net = WeightNet()
+        self._builders: OrderedDict[tuple, VolumeBuilder] = OrderedDict()
+        self._bf16 = False
+
+    # --- public -----------------------------------------------------------------------------
+    def optimize_for_inference(self, bf16: bool = True) -> "FasterVoxelPose":
+        """Eval mode, channels-last weights and (with ``bf16``) bfloat16 autocast around the CNNs.
+
+        On CPUs with AMX a bf16 channels-last 3x3 conv runs about 10x faster than fp32. The
+        soft-argmax, fusion and all geometry stay in float32. Returns ``self``."""
+        self.eval()
+        self.to(memory_format=torch.channels_last)
+        self._bf16 = bool(bf16)
+        return self
+
+    def forward(self, heatmaps: Any, rig: CameraRig, targets: PoseTargets | None = None, *,
+                layout: Layout = "auto") -> PoseOutput:
+        """Estimates the 3D poses of a batch of frames seen by ``rig``.
+
+        Args:
+            heatmaps: ``(B, V, J, H, W)`` or ``(B, V, H, W, J)`` float heatmaps in [0, 1], numpy
+                or torch, on any device (moved to the model's device as needed).
+            rig: the V cameras, in the order of the view axis, shared by the batch.
+            targets: ground truth; given, the model runs its training path: proposals are
+                matched to ground truth, the joint network runs on the matched proposals (with
+                the ground-truth box substitution) and ``losses`` are filled.
+            layout: ``"auto"``, ``"channel_first"`` or ``"channel_last"``.
+
+        Returns:
+            a :class:`PoseOutput`.
+        """
+        cfg = self.config
+        device = self._device()
+        hm, layout = self._check_heatmaps(heatmaps, rig, layout)
+        builder = self._builder(rig, device)
+        batch, k = hm.shape[0], cfg.max_people
+        volume_input = hm.detach().to(self._volume_device(builder, device), torch.float32)
+        if targets is not None:
+            targets = targets.checked(batch, cfg.num_joints, device)
+
+        # HDN: bird's-eye detection, height, proposals.
+        bev = torch.stack([builder.bev(volume_input[b], layout=layout) for b in range(batch)]).to(device)
+        det = self._run(self.birds_eye, bev)
+        peaks = top_k_peaks(det.heatmap.detach().float(), k)
+        columns = torch.stack([builder.columns(volume_input[b], peaks.cells[b].cpu(), layout=layout)
+                               for b in range(batch)]).to(device)  # (B, K, J, Z)
+        height_maps = self._run(self.height, columns.flatten(0, 1)).float().reshape(batch, k, -1)
+        z_bin, z_peak = height_from_heatmap(height_maps.detach().flatten(0, 1), cfg.height_refinement)
+        xy_bin = peaks.cells.to(torch.float32)
+        if det.offset is not None:
+            xy_bin = xy_bin + gather_cells(det.offset.detach().float(), peaks.cells).clamp(-0.5, 0.5)
+        roots = self._index_to_world(torch.cat([xy_bin, z_bin.reshape(batch, k, 1)], dim=-1))
+        peak_value = torch.where(peaks.is_peak, peaks.values, torch.zeros_like(peaks.values))
+        scores = torch.where(peaks.is_peak, peak_value * z_peak.reshape(batch, k),
+                             torch.full_like(peaks.values, float("-inf")))
+        boxes = gather_cells(det.size.detach().float(), peaks.cells).clamp(min=0.0)  # / cube size
+        valid = peaks.is_peak & (scores > cfg.min_score)
+
+        matched = None
+        losses: dict[str, torch.Tensor] = {}
+        if targets is not None:
+            gt_roots = root_positions(targets.poses, cfg.root_joints)
+            gt_boxes = box_targets(targets.poses, gt_roots, targets.visibility, cfg.box_margin_mm,
+                                   cfg.cube_size_mm, cfg.visibility_threshold)
+            matched = match_proposals(roots, peaks.is_peak, gt_roots, targets.mask, cfg.match_radius_mm)
+            valid = matched >= 0
+            safe = matched.clamp(min=0)
+            truth_boxes = torch.gather(gt_boxes, 1, safe[..., None].expand(-1, -1, 2))
+            if valid.any():
+                boxes = torch.where(valid[..., None], substitute_boxes(boxes, truth_boxes, cfg.box_tolerance), boxes)
+            losses.update(self._detection_losses(det, height_maps, matched, gt_roots, gt_boxes, targets.mask,
+                                                 volume_input, builder, layout))
+
+        # JLN on the slots that carry a person.
+        boxes_mm = boxes * cfg.cube_size_mm
+        joints = self._joints(volume_input, builder, layout, roots, boxes_mm, valid)
+        j = cfg.num_joints
+        poses = roots.new_zeros((batch, k, j, 3))
+        plane_poses = roots.new_zeros((batch, k, 3, j, 2))
+        plane_weights = roots.new_zeros((batch, k, 3, j))
+        confidence = roots.new_zeros((batch, k))
+        if joints is not None:
+            poses = poses.masked_scatter(valid[..., None, None], joints.fused.detach())
+            plane_poses = plane_poses.masked_scatter(valid[..., None, None, None], joints.planes.detach())
+            plane_weights = plane_weights.masked_scatter(valid[..., None, None], joints.weights.detach())
+            confidence = confidence.masked_scatter(valid, joints.confidence.detach())
+
+        if targets is not None:
+            losses.update(self._joint_losses(joints, matched, valid, targets, volume_input, builder, layout))
+        return PoseOutput(poses=poses, scores=scores, valid=valid, roots=roots, boxes=boxes_mm,
+                          plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
+                          bev_heatmap=det.heatmap.float(), height_heatmaps=height_maps, matched=matched,
+                          losses=losses)
+
+    # --- stages -----------------------------------------------------------------------------
+    def _joints(self, volume_input: torch.Tensor, builder: VolumeBuilder, layout: str, centres: torch.Tensor,
+                boxes_mm: torch.Tensor, select: torch.Tensor) -> _Joints | None:
+        """The joint network on the selected proposals (``select`` (B, K)), in batch order."""
+        cfg = self.config
+        planes, origins = [], []
+        for b in range(select.shape[0]):
+            idx = torch.nonzero(select[b]).flatten()
+            if len(idx) == 0:
+                continue
+            result = builder.person_planes(volume_input[b], centres[b, idx].detach().cpu().double(),
+                                           boxes_mm[b, idx].detach().cpu().double(),
+                                           cube_size_mm=cfg.cube_size_mm, cube_voxels=cfg.cube_voxels,
+                                           clip_to_space=cfg.clip_cubes_to_space, layout=layout)
+            planes.append(result.planes)
+            origins.append(torch.as_tensor(result.origins, dtype=torch.float32))
+            spacing = float(result.spacing_mm)
+        if not planes:
+            return None
+        device = self._device()
+        planes_t = torch.cat(planes).to(device)  # (P, 3, J, N, N)
+        origins_t = torch.cat(origins).to(device)  # (P, 3)
+        p, _, j, n, _ = planes_t.shape
+        maps = self._run(self.plane_net, planes_t.flatten(0, 1)).float()  # (3P, J, N, N)
+        index, peak = soft_argmax_2d(maps, self.config.beta)  # (3P, J, 2), (3P, J)
+        weights = self._run(self.weight_net, maps).float().reshape(p, 3, j)
+        index = index.reshape(p, 3, j, 2)
+        plane_origin = torch.stack([origins_t[:, list(pair)] for pair in PLANE_AXES], dim=1)  # (P, 3, 2)
+        coords = plane_origin[:, :, None, :] + index * spacing
+        return _Joints(fuse_planes(coords, weights), coords, weights, peak.reshape(p, 3 * j).mean(-1))
+
+    def _detection_losses(self, det: Any, height_maps: torch.Tensor, matched: torch.Tensor, gt_roots: torch.Tensor,
+                          gt_boxes: torch.Tensor, mask: torch.Tensor, volume_input: torch.Tensor,
+                          builder: VolumeBuilder, layout: str) -> dict[str, torch.Tensor]:
+        cfg, w, space = self.config, self.config.loss_weights, self.config.space
+        losses = {"heatmap_2d": w.heatmap_2d * torch.mean(
+            (det.heatmap.float() - bev_target(gt_roots, mask, space, cfg.sigma_mm)) ** 2)}
+        # Box and offset at the ground truth's nearest cell (the reference: floor, see .training).
+        loc = self._world_to_index(gt_roots)
+        cells = loc[..., :2].round().long()
+        inside = mask & (cells >= 0).all(-1) & (cells[..., 0] < space.voxels[0]) & (cells[..., 1] < space.voxels[1])
+        cells = torch.stack([cells[..., 0].clamp(0, space.voxels[0] - 1), cells[..., 1].clamp(0, space.voxels[1] - 1)],
+                            dim=-1)
+        losses["box"] = w.box * masked_l1(gather_cells(det.size.float(), cells), gt_boxes, inside)
+        if det.offset is not None:
+            losses["offset"] = w.offset * masked_l1(gather_cells(det.offset.float(), cells),
+                                                    loc[..., :2] - cells.to(loc.dtype), inside)
+        # 1D: on the matched proposals (reference), or on the ground-truth cells.
+        if cfg.train_proposals == "matched":
+            sel = matched >= 0
+            pred = height_maps[sel]
+            z = torch.gather(gt_roots[..., 2], 1, matched.clamp(min=0))[sel]
+        else:
+            sel = inside
+            gt_columns = torch.cat([builder.columns(volume_input[b], cells[b][sel[b]].cpu(), layout=layout)
+                                    for b in range(len(cells))]).to(height_maps.device)
+            pred = self._run(self.height, gt_columns).float() if len(gt_columns) else height_maps[:0].flatten(0, 1)
+            z = gt_roots[..., 2][sel]
+        if len(pred):
+            losses["heatmap_1d"] = w.heatmap_1d * torch.mean((pred - height_target(z, space, cfg.sigma_mm)) ** 2)
+        else:
+            losses["heatmap_1d"] = height_maps.sum() * 0.0
+        return losses
+
+    def _joint_losses(self, joints: _Joints | None, matched: torch.Tensor, valid: torch.Tensor, targets: PoseTargets,
+                      volume_input: torch.Tensor, builder: VolumeBuilder, layout: str) -> dict[str, torch.Tensor]:
+        cfg, w = self.config, self.config.loss_weights
+        if cfg.train_proposals == "ground_truth":
+            mask = targets.mask
+            gt_roots = root_positions(targets.poses, cfg.root_joints)
+            gt_boxes = box_targets(targets.poses, gt_roots, targets.visibility, cfg.box_margin_mm,
+                                   cfg.cube_size_mm, cfg.visibility_threshold)
+            joints = self._joints(volume_input, builder, layout, gt_roots, gt_boxes * cfg.cube_size_mm, mask)
+            truth, vis = targets.poses[mask], targets.visibility[mask]
+        else:
+            b_idx, k_idx = torch.nonzero(valid, as_tuple=True)
+            m_idx = matched[b_idx, k_idx]
+            truth, vis = targets.poses[b_idx, m_idx], targets.visibility[b_idx, m_idx]
+        if joints is None:
+            zero = self.plane_net.output.weight.sum() * 0.0 + self.weight_net.score[0].weight.sum() * 0.0
+            return {"plane": zero, "fused": zero}
+        plane, fused = joint_losses(joints.planes, joints.fused, truth, vis)
+        return {"plane": w.plane * plane, "fused": w.fused * fused}
+
+    # --- helpers ----------------------------------------------------------------------------
+    def _run(self, net: nn.Module, x: torch.Tensor) -> Any:
+        """Runs a CNN, in bf16 autocast and channels-last when :meth:`optimize_for_inference` asked."""
+        if not self._bf16:
+            return net(x)
+        if x.dim() == 4:
+            x = x.contiguous(memory_format=torch.channels_last)
+        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
+            out = net(x)
+        if isinstance(out, tuple):
+            return type(out)(*(None if t is None else t.float() for t in out))
+        return out.float()
+
+    def _device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    def _index_to_world(self, index: torch.Tensor) -> torch.Tensor:
+        space = self.config.space
+        origin = torch.as_tensor(space.origin_mm, dtype=torch.float32, device=index.device)
+        spacing = torch.as_tensor(space.spacing_mm, dtype=torch.float32, device=index.device)
+        return origin + index * spacing
+
+    def _world_to_index(self, points: torch.Tensor) -> torch.Tensor:
+        space = self.config.space
+        origin = torch.as_tensor(space.origin_mm, dtype=torch.float32, device=points.device)
+        spacing = torch.as_tensor(space.spacing_mm, dtype=torch.float32, device=points.device)
+        return (points - origin) / spacing
+
+    def _volume_device(self, builder: VolumeBuilder, device: torch.device) -> torch.device:
+        return torch.device("cpu") if builder.backend == "rust" else device
+
+    def _builder(self, rig: CameraRig, device: torch.device) -> VolumeBuilder:
+        cfg = self.config
+        backend = cfg.volume_backend
+        if backend == "auto":
+            backend = "rust" if device.type == "cpu" else "torch"
+        key = (rig.packed().tobytes(), tuple(rig.image_sizes), backend)
+        builder = self._builders.get(key)
+        if builder is None:
+            logger.debug("building a %s volume builder for a rig of %d views", backend, len(rig))
+            builder = VolumeBuilder(rig, cfg.space, cfg.heatmap_geometry, aggregation=cfg.aggregation,
+                                    backend=backend)
+            self._builders[key] = builder
+            while len(self._builders) > _MAX_CACHED_BUILDERS:
+                self._builders.popitem(last=False)
+        else:
+            self._builders.move_to_end(key)
+        return builder
+
+    def _check_heatmaps(self, heatmaps: Any, rig: CameraRig, layout: Layout) -> tuple[torch.Tensor, str]:
+        if not isinstance(rig, CameraRig):
+            raise ValueError(f"rig: expected a CameraRig, got {type(rig).__name__}")
+        if isinstance(heatmaps, np.ndarray):
+            heatmaps = torch.from_numpy(heatmaps)
+        if not isinstance(heatmaps, torch.Tensor):
+            raise ValueError(f"heatmaps: expected a torch tensor or numpy array, got {type(heatmaps).__name__}")
+        if not heatmaps.is_floating_point():
+            raise ValueError(f"heatmaps: expected floating-point values, got {heatmaps.dtype}")
+        j = self.config.num_joints
+        w, h = self.config.heatmap_geometry.heatmap_size
+        v = len(rig)
+        shape = tuple(heatmaps.shape)
+        expected = f"(B, V={v}, J={j}, H={h}, W={w}) or (B, V={v}, H={h}, W={w}, J={j})"
+        if len(shape) != 5:
+            raise ValueError(f"heatmaps: expected 5 dimensions {expected}, got shape {shape}")
+        if shape[0] < 1:
+            raise ValueError(f"heatmaps: expected a batch of at least one frame, got shape {shape}")
+        if shape[1] != v:
+            raise ValueError(f"heatmaps: expected {v} views (one per rig camera) in {expected}, got shape {shape}")
+        first, last = shape[2:] == (j, h, w), shape[2:] == (h, w, j)
+        if layout == "auto":
+            if not (first or last):
+                raise ValueError(f"heatmaps: expected {expected}, got shape {shape}")
+            layout = "channel_first" if first else "channel_last"
+        elif layout not in ("channel_first", "channel_last"):
+            raise ValueError(f"layout: expected 'auto', 'channel_first' or 'channel_last', got {layout!r}")
+        elif not (first if layout == "channel_first" else last):
+            raise ValueError(f"heatmaps: expected {expected.split(' or ')[layout == 'channel_last']} for "
+                             f"layout={layout!r}, got shape {shape}")
+        return heatmaps, layout

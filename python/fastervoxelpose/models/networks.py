@@ -1,0 +1,106 @@
+"""The four networks of Faster VoxelPose (reference-method.md §4.2, §4.4, §5).
+
+* :class:`BirdsEyeNet` (HDN 2D, the reference's ``CenterNet``): bird's-eye map -> root heatmap,
+  box size and (optionally, as in the paper) sub-voxel offset.
+* :class:`HeightNet` (HDN 1D, ``C2CNet``): a height column -> a 1D root heatmap.
+* :class:`PlaneNet` (JLN 2D, ``P2PNet``): one max-projected plane -> per-joint 2D maps; one network
+  is shared by the xy, xz and yz planes.
+* :class:`WeightNet`: one per-joint 2D map -> a confidence in (0, 1) used to fuse the planes.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from .blocks import Basic, EncoderDecoder, Res, conv, head, init_weights
+
+__all__ = ["BirdsEyeOutput", "BirdsEyeNet", "HeightNet", "PlaneNet", "WeightNet"]
+
+
+class _Trunk(nn.Sequential):
+    """Basic(in -> 16, k7) -> Res(16 -> 32) -> EncoderDecoder(32): the body of every 1D/2D network."""
+
+    def __init__(self, dim: int, in_channels: int):
+        super().__init__(Basic(dim, in_channels, 16, 7), Res(dim, 16, 32), EncoderDecoder(dim, 32))
+
+
+class BirdsEyeOutput(NamedTuple):
+    """Raw outputs at every bird's-eye cell: ``heatmap`` (B, X, Y), ``size`` (B, 2, X, Y) (box
+    width in x and y, divided by the cube size), ``offset`` (B, 2, X, Y) in voxels, or None."""
+
+    heatmap: torch.Tensor
+    size: torch.Tensor
+    offset: torch.Tensor | None
+
+
+class BirdsEyeNet(nn.Module):
+    """HDN bird's-eye network: ``(B, J, X, Y)`` -> :class:`BirdsEyeOutput`; X and Y divisible by 4.
+
+    Args:
+        num_joints: input channels (one per joint).
+        offset_head: add the paper's sub-voxel offset branch (the released reference removed it).
+        head_channels: hidden width of each branch (32).
+    """
+
+    def __init__(self, num_joints: int, offset_head: bool = True, head_channels: int = 32):
+        super().__init__()
+        self.trunk = _Trunk(2, num_joints)
+        self.heatmap_head = head(2, 32, 1, head_channels)
+        self.size_head = head(2, 32, 2, head_channels)
+        self.offset_head = head(2, 32, 2, head_channels) if offset_head else None
+        init_weights(self)
+
+    def forward(self, bev: torch.Tensor) -> BirdsEyeOutput:
+        features = self.trunk(bev)
+        offset = self.offset_head(features) if self.offset_head is not None else None
+        return BirdsEyeOutput(self.heatmap_head(features)[:, 0], self.size_head(features), offset)
+
+
+class HeightNet(nn.Module):
+    """HDN height network: columns ``(P, J, Z)`` -> raw 1D heatmaps ``(P, Z)``; Z divisible by 4."""
+
+    def __init__(self, num_joints: int):
+        super().__init__()
+        self.trunk = _Trunk(1, num_joints)
+        self.output = conv(1, 32, 1, 1)
+        init_weights(self)
+
+    def forward(self, columns: torch.Tensor) -> torch.Tensor:
+        return self.output(self.trunk(columns))[:, 0]
+
+
+class PlaneNet(nn.Module):
+    """JLN plane network: planes ``(P, J, N, N)`` -> raw per-joint maps ``(P, J, N, N)``."""
+
+    def __init__(self, num_joints: int):
+        super().__init__()
+        self.trunk = _Trunk(2, num_joints)
+        self.output = conv(2, 32, num_joints, 1)
+        init_weights(self)
+
+    def forward(self, planes: torch.Tensor) -> torch.Tensor:
+        return self.output(self.trunk(planes))
+
+
+class WeightNet(nn.Module):
+    """Confidence network: maps ``(P, J, N, N)`` -> weights ``(P, J)`` in (0, 1), each joint's map
+    scored alone as a 1-channel image.
+
+    conv3(1 -> 32) -> BN -> max-pool 2 -> ReLU -> global average -> Linear(32 -> 64) -> ReLU ->
+    Linear(64 -> 1) -> sigmoid. PyTorch's default initialisation, as the reference (its init
+    function is never called, reference-method.md §5).
+    """
+
+    def __init__(self, channels: int = 32, hidden: int = 64):
+        super().__init__()
+        self.features = nn.Sequential(conv(2, 1, channels, 3), nn.BatchNorm2d(channels), nn.MaxPool2d(2),
+                                      nn.ReLU(inplace=True), nn.AdaptiveAvgPool2d(1), nn.Flatten())
+        self.score = nn.Sequential(nn.Linear(channels, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 1),
+                                   nn.Sigmoid())
+
+    def forward(self, maps: torch.Tensor) -> torch.Tensor:
+        p, j, h, w = maps.shape
+        return self.score(self.features(maps.reshape(p * j, 1, h, w))).reshape(p, j)
