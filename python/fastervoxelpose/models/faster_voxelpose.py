@@ -55,7 +55,9 @@ class PoseOutput:
     """What :meth:`FasterVoxelPose.forward` returns (B frames, K = ``max_people`` slots).
 
     Attributes:
-        poses: ``(B, K, J, 3)`` fused joints, world mm; zero where ``valid`` is False.
+        poses: ``(B, K, J, 3)`` fused joints, world mm; zero where ``valid`` is False, and
+            everywhere in ``train_proposals="ground_truth"`` training (the joint network then
+            runs on the ground-truth roots, for the losses only).
         scores: ``(B, K)`` detector score, 2D peak x 1D peak (-inf for empty slots).
         valid: ``(B, K)`` the slot holds a person: score > ``min_score`` at inference; in
             training, the proposal matched a ground-truth person (the reference's flag).
@@ -195,7 +197,10 @@ class FasterVoxelPose(nn.Module):
 
         # JLN on the slots that carry a person.
         boxes_mm = boxes * cfg.cube_size_mm
-        joints = self._joints(volume_input, builder, layout, roots, boxes_mm, valid)
+        # In 'ground_truth' training the joint network runs on the ground-truth roots instead
+        # (in _joint_losses), so the per-slot poses stay zero.
+        run_slots = targets is None or cfg.train_proposals == "matched"
+        joints = self._joints(volume_input, builder, layout, roots, boxes_mm, valid) if run_slots else None
         j = cfg.num_joints
         poses = roots.new_zeros((batch, k, j, 3))
         plane_poses = roots.new_zeros((batch, k, 3, j, 2))
