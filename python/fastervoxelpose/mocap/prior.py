@@ -277,7 +277,8 @@ class PosePrior:
         return int(self.landmarks.shape[0])
 
     def sample_landmarks(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        p = self.landmarks[rng.integers(0, len(self), n)]
+        picks = rng.integers(0, len(self), n)
+        p = self.landmarks[picks]
         if not self.augment:
             return p.copy()
         p = perturb_angles(p, rng, self.angle_scale)
@@ -292,7 +293,12 @@ class PosePrior:
         m = rng.random(n) < self.mirror_probability
         if m.any():
             p[m] = mirror(p[m])
-        return scale_body(p, rng)
+        p = scale_body(p, rng)
+        # nothing may pass through the floor (e.g. hands of a deep bend): fall back to the mocap pose
+        below = p[..., 2].min(axis=-1) < -1e-6
+        if below.any():
+            p[below] = canonicalise(self.landmarks[picks[below]])
+        return p
 
     def sample(self, rng: np.random.Generator, n: int, skeleton: str = "coco17") -> np.ndarray:
         """``(n, J, 3)`` poses in mm (z up, pelvis at the origin, feet on the floor)."""
