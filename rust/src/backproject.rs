@@ -1,11 +1,15 @@
 //! Back-projection kernels over a sampling table: the full volume (parity/debug path), the fused
 //! bird's-eye map (max over z; the volume is never stored) and height columns at given cells.
+//!
+//! Each kernel splits its output into disjoint chunks (an x row, a column) that rayon workers
+//! own, so no synchronisation is needed; every worker reports whether all values were finite.
 
 use rayon::prelude::*;
 
 use crate::error::{CoreError, Result};
 use crate::heatmaps::{clamp_unit, non_finite_error, Heatmaps};
 use crate::sampling::accumulate_tap;
+use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::SamplingTable;
 
 fn check_matches(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<()> {
@@ -23,16 +27,22 @@ fn check_matches(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<()> {
 }
 
 /// Aggregated, clamped value of every joint at one voxel, written to `out` (length J).
-#[inline]
-fn voxel_values(table: &SamplingTable, heatmaps: &Heatmaps, voxel: usize, out: &mut [f32], finite: &mut bool) {
+#[inline(always)]
+fn voxel_values<C: Channels>(
+    c: C,
+    table: &SamplingTable,
+    heatmaps: &Heatmaps,
+    voxel: usize,
+    out: &mut [f32],
+    finite: &mut bool,
+) {
+    let out = &mut out[..c.count()];
     out.fill(0.0);
     let stride = heatmaps.row_stride();
     for tap in table.taps_of(voxel) {
-        accumulate_tap(out, heatmaps.data, tap, heatmaps.joints, stride);
+        accumulate_tap(out, heatmaps.data, tap, c, stride);
     }
-    for v in out.iter_mut() {
-        *v = clamp_unit(*v, finite);
-    }
+    *finite &= clamp_unit(out);
 }
 
 /// `(positions, channels)` -> `(channels, positions)`.
@@ -47,21 +57,102 @@ pub fn channels_first(data: &[f32], channels: usize) -> Vec<f32> {
     out
 }
 
-/// The full volume `(J, X, Y, Z)`.
-pub fn volume(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
-    check_matches(table, heatmaps)?;
-    let joints = heatmaps.joints;
+/// Fills one z column of the channel-last volume; returns whether all values were finite.
+#[inline(always)]
+fn volume_column<C: Channels>(
+    c: C,
+    table: &SamplingTable,
+    heatmaps: &Heatmaps,
+    column: usize,
+    out: &mut [f32],
+) -> bool {
+    let nz = table.space.voxels[2];
+    let mut finite = true;
+    for (iz, values) in out.chunks_exact_mut(c.count()).enumerate() {
+        voxel_values(c, table, heatmaps, column * nz + iz, values, &mut finite);
+    }
+    finite
+}
+isa_variants!(volume_column => volume_column_avx512, volume_column_avx2;
+    (table: &SamplingTable, heatmaps: &Heatmaps, column: usize, out: &mut [f32]) -> bool);
+
+fn volume_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
+    let joints = c.count();
     let mut channel_last = vec![0.0f32; table.space.num_voxels() * joints];
     let finite = channel_last
         .par_chunks_mut(joints * table.space.voxels[2])
         .enumerate()
         .map(|(column, out)| {
-            let nz = table.space.voxels[2];
-            let mut finite = true;
-            for (iz, values) in out.chunks_exact_mut(joints).enumerate() {
-                voxel_values(table, heatmaps, column * nz + iz, values, &mut finite);
+            call_best!(
+                volume_column,
+                volume_column_avx512,
+                volume_column_avx2,
+                c,
+                (table, heatmaps, column, out)
+            )
+        })
+        .reduce(|| true, |a, b| a && b);
+    if !finite {
+        return Err(non_finite_error());
+    }
+    Ok(channels_first(&channel_last, joints))
+}
+
+/// The full volume `(J, X, Y, Z)`.
+pub fn volume(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
+    check_matches(table, heatmaps)?;
+    with_channels!(heatmaps.joints, volume_with(table, heatmaps))
+}
+
+/// One x row of the channel-last bird's-eye map: `row` is `(Y, J)`.
+#[inline(always)]
+fn bev_row<C: Channels>(
+    c: C,
+    table: &SamplingTable,
+    heatmaps: &Heatmaps,
+    ix: usize,
+    row: &mut [f32],
+) -> bool {
+    let [_, ny, nz] = table.space.voxels;
+    let joints = c.count();
+    let mut values = [0.0f32; 64];
+    let mut values_dynamic = Vec::new();
+    let values: &mut [f32] = if joints <= values.len() {
+        &mut values[..joints]
+    } else {
+        values_dynamic.resize(joints, 0.0);
+        &mut values_dynamic
+    };
+    let mut finite = true;
+    for (iy, column_max) in row.chunks_exact_mut(joints).enumerate() {
+        let first_voxel = (ix * ny + iy) * nz;
+        for voxel in first_voxel..first_voxel + nz {
+            voxel_values(c, table, heatmaps, voxel, values, &mut finite);
+            for (m, &v) in column_max.iter_mut().zip(values.iter()) {
+                *m = m.max(v);
             }
-            finite
+        }
+    }
+    finite
+}
+isa_variants!(bev_row => bev_row_avx512, bev_row_avx2;
+    (table: &SamplingTable, heatmaps: &Heatmaps, ix: usize, row: &mut [f32]) -> bool);
+
+fn bev_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
+    let joints = c.count();
+    let [nx, ny, _] = table.space.voxels;
+    let mut channel_last = vec![0.0f32; nx * ny * joints];
+    let finite = channel_last
+        .par_chunks_mut(ny * joints)
+        .enumerate()
+        .map(|(ix, row)| {
+            call_best!(
+                bev_row,
+                bev_row_avx512,
+                bev_row_avx2,
+                c,
+                (table, heatmaps, ix, row)
+            )
         })
         .reduce(|| true, |a, b| a && b);
     if !finite {
@@ -73,31 +164,7 @@ pub fn volume(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
 /// The bird's-eye map `(J, X, Y)`: the max over z of the volume, without storing the volume.
 pub fn bev(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
     check_matches(table, heatmaps)?;
-    let joints = heatmaps.joints;
-    let [nx, ny, nz] = table.space.voxels;
-    let mut channel_last = vec![0.0f32; nx * ny * joints];
-    let finite = channel_last
-        .par_chunks_mut(ny * joints)
-        .enumerate()
-        .map(|(ix, row)| {
-            let mut values = vec![0.0f32; joints];
-            let mut finite = true;
-            for (iy, column_max) in row.chunks_exact_mut(joints).enumerate() {
-                let first_voxel = (ix * ny + iy) * nz;
-                for voxel in first_voxel..first_voxel + nz {
-                    voxel_values(table, heatmaps, voxel, &mut values, &mut finite);
-                    for (m, &v) in column_max.iter_mut().zip(&values) {
-                        *m = m.max(v);
-                    }
-                }
-            }
-            finite
-        })
-        .reduce(|| true, |a, b| a && b);
-    if !finite {
-        return Err(non_finite_error());
-    }
-    Ok(channels_first(&channel_last, joints))
+    with_channels!(heatmaps.joints, bev_with(table, heatmaps))
 }
 
 /// Height columns `(K, J, Z)` at the given `(ix, iy)` cells, without the volume.
@@ -112,7 +179,9 @@ pub fn columns(table: &SamplingTable, heatmaps: &Heatmaps, cells: &[[i64; 2]]) -
             ));
         }
     }
+    // A column is small (Z voxels): no need for compile-time joint counts or SIMD variants.
     let joints = heatmaps.joints;
+    let c = crate::simd::Dynamic(joints);
     let mut out = vec![0.0f32; cells.len() * joints * nz];
     let finite = out
         .par_chunks_mut(joints * nz)
@@ -122,7 +191,14 @@ pub fn columns(table: &SamplingTable, heatmaps: &Heatmaps, cells: &[[i64; 2]]) -
             let mut finite = true;
             let first_voxel = (ix as usize * ny + iy as usize) * nz;
             for iz in 0..nz {
-                voxel_values(table, heatmaps, first_voxel + iz, &mut values, &mut finite);
+                voxel_values(
+                    c,
+                    table,
+                    heatmaps,
+                    first_voxel + iz,
+                    &mut values,
+                    &mut finite,
+                );
                 for (j, &v) in values.iter().enumerate() {
                     column[j * nz + iz] = v;
                 }

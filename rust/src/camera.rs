@@ -87,7 +87,10 @@ impl Camera {
         if p.len() != PACKED_CAMERA_LEN {
             return Err(CoreError::new(
                 "cameras",
-                format!("expected {PACKED_CAMERA_LEN} values per camera, got {}", p.len()),
+                format!(
+                    "expected {PACKED_CAMERA_LEN} values per camera, got {}",
+                    p.len()
+                ),
             ));
         }
         Self::new(

@@ -48,11 +48,16 @@ impl<'a> Heatmaps<'a> {
     }
 }
 
-/// Clamps an aggregated value to [0, 1] and records whether it was finite.
-#[inline]
-pub fn clamp_unit(value: f32, all_finite: &mut bool) -> f32 {
-    *all_finite &= value.is_finite();
-    value.clamp(0.0, 1.0)
+/// Clamps aggregated values to [0, 1] in place; returns false if any was NaN or Inf (written
+/// as a count so that the loop vectorises).
+#[inline(always)]
+pub fn clamp_unit(values: &mut [f32]) -> bool {
+    let mut non_finite = 0u32;
+    for v in values.iter_mut() {
+        non_finite += (!v.is_finite()) as u32;
+        *v = v.clamp(0.0, 1.0);
+    }
+    non_finite == 0
 }
 
 pub fn non_finite_error() -> CoreError {

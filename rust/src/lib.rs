@@ -11,6 +11,7 @@ pub mod error;
 pub mod heatmaps;
 pub mod person;
 pub mod sampling;
+pub mod simd;
 pub mod space;
 pub mod table;
 pub mod views;

@@ -7,11 +7,13 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use crate::backproject::channels_first;
+use crate::camera::MIN_DEPTH_MM;
 use crate::error::{ensure_finite, CoreError, Result};
-use crate::heatmaps::{clamp_unit, non_finite_error, Heatmaps};
-use crate::sampling::{accumulate_tap, Aggregation, Tap};
-use crate::table::{voxel_taps, MAX_VIEWS};
-use crate::views::Rig;
+use crate::heatmaps::{non_finite_error, Heatmaps};
+use crate::sampling::{accumulate_tap, flush_tiny, Aggregation, Tap};
+use crate::simd::{call_best, isa_variants, with_channels, Channels};
+use crate::table::MAX_VIEWS;
+use crate::views::{Rig, View};
 
 /// A person proposal: cube centre in world mm and the box width (x) and depth (y) in mm.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -54,9 +56,13 @@ pub struct PersonPlanes {
 /// Inclusive voxel-index range of the voxels at `origin + i * spacing` lying in `[lo, hi]`,
 /// intersected with `0..n`; `None` when empty.
 fn index_range(origin: f64, spacing: f64, n: usize, lo: f64, hi: f64) -> Option<(usize, usize)> {
-    let tolerance = 1e-6 * spacing;
+    // A voxel within 0.1% of a voxel of the boundary counts as inside (absorbs float32 rounding
+    // of the caller's centres).
+    let tolerance = 1e-3 * spacing;
     let first = ((lo - tolerance - origin) / spacing).ceil().max(0.0);
-    let last = ((hi + tolerance - origin) / spacing).floor().min((n - 1) as f64);
+    let last = ((hi + tolerance - origin) / spacing)
+        .floor()
+        .min((n - 1) as f64);
     (first <= last).then(|| (first as usize, last as usize))
 }
 
@@ -86,15 +92,15 @@ fn validate(proposals: &[Proposal], cube: &Cube) -> Result<()> {
     Ok(())
 }
 
-/// Channel-last planes of one proposal, accumulated over the x rows a worker handled.
-struct PlaneParts {
+/// Channel-last planes `(N, N, J)` of one proposal.
+struct ChannelLastPlanes {
     xy: Vec<f32>,
     xz: Vec<f32>,
     yz: Vec<f32>,
     finite: bool,
 }
 
-impl PlaneParts {
+impl ChannelLastPlanes {
     fn zeros(n: usize, joints: usize) -> Self {
         let len = n * n * joints;
         Self {
@@ -104,20 +110,16 @@ impl PlaneParts {
             finite: true,
         }
     }
+}
 
-    fn merge(mut self, other: Self) -> Self {
-        for (plane, other_plane) in [
-            (&mut self.xy, &other.xy),
-            (&mut self.xz, &other.xz),
-            (&mut self.yz, &other.yz),
-        ] {
-            for (a, &b) in plane.iter_mut().zip(other_plane) {
-                *a = a.max(b);
-            }
-        }
-        self.finite &= other.finite;
-        self
-    }
+/// What one worker fills: the xy and xz rows of its x range (disjoint from other workers'),
+/// and its own partial yz plane over the kept (y, z) block, max-reduced afterwards.
+struct RowChunk<'a> {
+    first_row: usize,
+    xy_rows: &'a mut [f32],
+    xz_rows: &'a mut [f32],
+    yz_block: Vec<f32>,
+    finite: bool,
 }
 
 /// Per view, camera coordinates of voxel (0, 0, 0) and the step per voxel index along x, y, z.
@@ -129,7 +131,11 @@ struct IncrementalProjection {
 impl IncrementalProjection {
     fn new(rig: &Rig, origin: [f64; 3], spacing: f64) -> Self {
         let origin = Vector3::new(origin[0], origin[1], origin[2]);
-        let base = rig.views.iter().map(|v| v.camera.to_camera(&origin)).collect();
+        let base = rig
+            .views
+            .iter()
+            .map(|v| v.camera.to_camera(&origin))
+            .collect();
         let steps = rig
             .views
             .iter()
@@ -137,12 +143,227 @@ impl IncrementalProjection {
             .collect();
         Self { base, steps }
     }
+}
 
-    #[inline]
-    fn camera_point(&self, view: usize, i: usize, j: usize, k: usize) -> Vector3<f64> {
-        let [sx, sy, sz] = &self.steps[view];
-        self.base[view] + sx * i as f64 + sy * j as f64 + sz * k as f64
+/// The taps of the voxels of one z run in one view (one entry per voxel), and whether each
+/// voxel counts towards the view aggregation.
+struct RunTaps {
+    taps: Vec<Tap>,
+    has_taps: Vec<bool>,
+    counted: Vec<bool>,
+}
+
+/// 1D bilinear taps, branch-free: first index and the two weights, as `axis_taps` in
+/// `sampling.rs` but written with selects so that it vectorises.
+#[inline(always)]
+fn axis_taps_branchless(coord: f64, size: usize) -> (f64, f64, f64) {
+    let floor = coord.floor();
+    let frac = coord - floor;
+    let below = floor < 0.0;
+    let above = floor >= (size - 1) as f64;
+    let first = if below {
+        0.0
+    } else if above {
+        (size - 2) as f64
+    } else {
+        floor
+    };
+    let w0 = if below {
+        frac
+    } else if above {
+        0.0
+    } else {
+        1.0 - frac
+    };
+    let w1 = if below {
+        0.0
+    } else if above {
+        1.0 - frac
+    } else {
+        frac
+    };
+    (first, w0, w1)
+}
+
+/// Taps of the run `start + t * step`, `t = 0 .. len`, of camera-coordinate points in view `v`.
+/// Branch-free so that it vectorises over the run (SIMD over z).
+#[inline(always)]
+fn run_taps(
+    view: &View,
+    v: usize,
+    heatmap_size: [usize; 2],
+    aggregation: Aggregation,
+    start: Vector3<f64>,
+    step: Vector3<f64>,
+    out: &mut RunTaps,
+) {
+    let cam = &view.camera;
+    let [k1, k2, p1, p2, k3] = cam.dist;
+    let a = view.image_to_heatmap;
+    let (width, height) = (view.image_size[0] as f64, view.image_size[1] as f64);
+    let [hw, hh] = heatmap_size;
+    let len = out.taps.len();
+    let (taps, has_taps, counted) = (
+        &mut out.taps[..len],
+        &mut out.has_taps[..len],
+        &mut out.counted[..len],
+    );
+    for t in 0..len {
+        let tf = t as f64;
+        let z = start.z + tf * step.z;
+        let inverse_depth = 1.0 / z;
+        let x = (start.x + tf * step.x) * inverse_depth;
+        let y = (start.y + tf * step.y) * inverse_depth;
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+        let yd = y * radial + 2.0 * p2 * x * y + p1 * (r2 + 2.0 * y * y);
+        let u = cam.fx * xd + cam.cx;
+        let v_pixel = cam.fy * yd + cam.cy;
+        let hx = a[0] * u + a[1] * v_pixel + a[2];
+        let hy = a[3] * u + a[4] * v_pixel + a[5];
+        let valid = (z > MIN_DEPTH_MM) & (r2 <= cam.max_r2);
+        let in_image = valid & (u >= 0.0) & (v_pixel >= 0.0) & (u < width) & (v_pixel < height);
+        let used = match aggregation {
+            Aggregation::Mean => valid,
+            Aggregation::Visible => in_image,
+        };
+        let inside = used & (hx > -1.0) & (hx < hw as f64) & (hy > -1.0) & (hy < hh as f64);
+        let (x0, wx0, wx1) = axis_taps_branchless(if inside { hx } else { 0.0 }, hw);
+        let (y0, wy0, wy1) = axis_taps_branchless(if inside { hy } else { 0.0 }, hh);
+        let pixel = ((v * hh) as f64 + y0) * hw as f64 + x0;
+        taps[t] = Tap {
+            pixel: pixel as u32,
+            w: [wy0 * wx0, wy0 * wx1, wy1 * wx0, wy1 * wx1].map(|w| flush_tiny(w as f32)),
+        };
+        has_taps[t] = inside;
+        counted[t] = used;
     }
+}
+
+/// Everything the workers of one proposal share.
+struct CubeJob<'a> {
+    rig: &'a Rig,
+    aggregation: Aggregation,
+    heatmaps: &'a Heatmaps<'a>,
+    projection: IncrementalProjection,
+    /// Inclusive kept index ranges along x, y, z.
+    ranges: [(usize, usize); 3],
+    voxels: usize,
+}
+
+/// Samples the kept voxels of the cube rows of `chunk` (all kept y and z) and max-reduces them.
+#[inline(always)]
+fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
+    let joints = c.count();
+    let [_, (j0, j1), (k0, k1)] = job.ranges;
+    let (n, run) = (job.voxels, k1 - k0 + 1);
+    let stride = job.heatmaps.row_stride();
+    let num_views = job.rig.num_views();
+    let mut runs: Vec<RunTaps> = (0..num_views)
+        .map(|_| RunTaps {
+            taps: vec![Tap::default(); run],
+            has_taps: vec![false; run],
+            counted: vec![false; run],
+        })
+        .collect();
+    let mut values = vec![0.0f32; joints];
+    let rows = chunk.xy_rows.len() / (n * joints);
+    for row in 0..rows {
+        let i = chunk.first_row + row;
+        for j in j0..=j1 {
+            for (v, view) in job.rig.views.iter().enumerate() {
+                let [sx, sy, sz] = &job.projection.steps[v];
+                let start = job.projection.base[v] + sx * i as f64 + sy * j as f64 + sz * k0 as f64;
+                run_taps(
+                    view,
+                    v,
+                    job.rig.heatmap_size,
+                    job.aggregation,
+                    start,
+                    *sz,
+                    &mut runs[v],
+                );
+            }
+            let xy = &mut chunk.xy_rows[(row * n + j) * joints..][..joints];
+            for t in 0..run {
+                values.fill(0.0);
+                let mut views_counted = 0usize;
+                for r in &runs {
+                    views_counted += r.counted[t] as usize;
+                    if r.has_taps[t] {
+                        accumulate_tap(&mut values, job.heatmaps.data, &r.taps[t], c, stride);
+                    }
+                }
+                let denominator = match job.aggregation {
+                    Aggregation::Mean => num_views,
+                    Aggregation::Visible => views_counted.max(1),
+                };
+                let scale = 1.0 / denominator as f32;
+                let k = k0 + t;
+                let xz = &mut chunk.xz_rows[(row * n + k) * joints..][..joints];
+                let yz = &mut chunk.yz_block[((j - j0) * run + t) * joints..][..joints];
+                let mut non_finite = 0u32;
+                for ch in 0..joints {
+                    let value = values[ch] * scale;
+                    non_finite += (!value.is_finite()) as u32;
+                    let value = value.clamp(0.0, 1.0);
+                    xy[ch] = xy[ch].max(value);
+                    xz[ch] = xz[ch].max(value);
+                    yz[ch] = yz[ch].max(value);
+                }
+                chunk.finite &= non_finite == 0;
+            }
+        }
+    }
+}
+isa_variants!(planes_rows => planes_rows_avx512, planes_rows_avx2;
+    (job: &CubeJob, chunk: &mut RowChunk) -> ());
+
+fn planes_with<C: Channels>(c: C, job: &CubeJob) -> ChannelLastPlanes {
+    let [(i0, i1), (j0, j1), (k0, k1)] = job.ranges;
+    let (n, joints) = (job.voxels, c.count());
+    let row_len = n * joints;
+    let rows = i1 - i0 + 1;
+    let rows_per_chunk = rows.div_ceil(rayon::current_num_threads().max(1));
+    let block_len = (j1 - j0 + 1) * (k1 - k0 + 1) * joints;
+    let mut planes = ChannelLastPlanes::zeros(n, joints);
+    let chunks: Vec<RowChunk> = planes.xy[i0 * row_len..(i1 + 1) * row_len]
+        .par_chunks_mut(rows_per_chunk * row_len)
+        .zip(planes.xz[i0 * row_len..(i1 + 1) * row_len].par_chunks_mut(rows_per_chunk * row_len))
+        .enumerate()
+        .map(|(index, (xy_rows, xz_rows))| {
+            let mut chunk = RowChunk {
+                first_row: i0 + index * rows_per_chunk,
+                xy_rows,
+                xz_rows,
+                yz_block: vec![0.0; block_len],
+                finite: true,
+            };
+            call_best!(
+                planes_rows,
+                planes_rows_avx512,
+                planes_rows_avx2,
+                c,
+                (job, &mut chunk)
+            );
+            chunk
+        })
+        .collect();
+    let run = k1 - k0 + 1;
+    let mut finite = true;
+    for chunk in &chunks {
+        finite &= chunk.finite;
+        for j in j0..=j1 {
+            let block_row = &chunk.yz_block[(j - j0) * run * joints..][..run * joints];
+            let plane_row = &mut planes.yz[(j * n + k0) * joints..][..run * joints];
+            for (a, &b) in plane_row.iter_mut().zip(block_row) {
+                *a = a.max(b);
+            }
+        }
+    }
+    planes.finite = finite;
+    planes
 }
 
 fn planes_of_one_proposal(
@@ -152,13 +373,13 @@ fn planes_of_one_proposal(
     proposal: &Proposal,
     cube: &Cube,
     bounds: Option<&Bounds>,
-) -> PlaneParts {
+) -> ChannelLastPlanes {
     let (n, joints) = (cube.voxels, heatmaps.joints);
     let spacing = cube.spacing();
     let origin = proposal.centre.map(|c| c - cube.size_mm / 2.0);
     // Voxels kept: inside the box in x and y (all of z), and inside the bounds if given.
     let mut ranges = [(0usize, n - 1); 3];
-    for axis in 0..3 {
+    for (axis, range) in ranges.iter_mut().enumerate() {
         let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
         if axis < 2 {
             let half = proposal.box_size[axis] / 2.0;
@@ -168,42 +389,19 @@ fn planes_of_one_proposal(
             (lo, hi) = (lo.max(b.min[axis]), hi.min(b.max[axis]));
         }
         match index_range(origin[axis], spacing, n, lo, hi) {
-            Some(r) => ranges[axis] = r,
-            None => return PlaneParts::zeros(n, joints),
+            Some(r) => *range = r,
+            None => return ChannelLastPlanes::zeros(n, joints),
         }
     }
-    let [(i0, i1), (j0, j1), (k0, k1)] = ranges;
-    let projection = IncrementalProjection::new(rig, origin, spacing);
-    let stride = heatmaps.row_stride();
-    (i0..=i1)
-        .into_par_iter()
-        .fold(
-            || PlaneParts::zeros(n, joints),
-            |mut parts, i| {
-                let mut taps = [Tap::default(); MAX_VIEWS];
-                let mut values = vec![0.0f32; joints];
-                for j in j0..=j1 {
-                    for k in k0..=k1 {
-                        let count = voxel_taps(rig, aggregation, |v| projection.camera_point(v, i, j, k), &mut taps);
-                        values.fill(0.0);
-                        for tap in &taps[..count] {
-                            accumulate_tap(&mut values, heatmaps.data, tap, joints, stride);
-                        }
-                        let xy = &mut parts.xy[(i * n + j) * joints..][..joints];
-                        let xz = &mut parts.xz[(i * n + k) * joints..][..joints];
-                        let yz = &mut parts.yz[(j * n + k) * joints..][..joints];
-                        for c in 0..joints {
-                            let v = clamp_unit(values[c], &mut parts.finite);
-                            xy[c] = xy[c].max(v);
-                            xz[c] = xz[c].max(v);
-                            yz[c] = yz[c].max(v);
-                        }
-                    }
-                }
-                parts
-            },
-        )
-        .reduce(|| PlaneParts::zeros(n, joints), PlaneParts::merge)
+    let job = CubeJob {
+        rig,
+        aggregation,
+        heatmaps,
+        projection: IncrementalProjection::new(rig, origin, spacing),
+        ranges,
+        voxels: n,
+    };
+    with_channels!(joints, planes_with(&job))
 }
 
 /// Bytes of the `(K, 3, J, N, N)` output.
@@ -223,7 +421,10 @@ pub fn person_planes(
 ) -> Result<PersonPlanes> {
     validate(proposals, &cube)?;
     if rig.num_views() > MAX_VIEWS {
-        return Err(CoreError::new("rig", format!("expected at most {MAX_VIEWS} views")));
+        return Err(CoreError::new(
+            "rig",
+            format!("expected at most {MAX_VIEWS} views"),
+        ));
     }
     let needed = required_bytes(proposals.len(), heatmaps.joints, &cube);
     if needed > memory_limit_bytes {
@@ -238,7 +439,7 @@ pub fn person_planes(
             ),
         ));
     }
-    let per_proposal: Vec<PlaneParts> = proposals
+    let per_proposal: Vec<ChannelLastPlanes> = proposals
         .par_iter()
         .map(|p| planes_of_one_proposal(rig, aggregation, heatmaps, p, &cube, bounds.as_ref()))
         .collect();
@@ -271,7 +472,10 @@ mod tests {
         // voxels at -1000 + i * 2000/63
         let d = 2000.0 / 63.0;
         assert_eq!(index_range(-1000.0, d, 64, -400.0, 400.0), Some((19, 44)));
-        assert_eq!(index_range(-1000.0, d, 64, f64::NEG_INFINITY, f64::INFINITY), Some((0, 63)));
+        assert_eq!(
+            index_range(-1000.0, d, 64, f64::NEG_INFINITY, f64::INFINITY),
+            Some((0, 63))
+        );
         assert_eq!(index_range(-1000.0, d, 64, -1000.0, 1000.0), Some((0, 63)));
         assert_eq!(index_range(-1000.0, d, 64, 5000.0, 6000.0), None);
         assert_eq!(index_range(-1000.0, d, 64, 1.0, 2.0), None);

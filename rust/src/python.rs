@@ -25,17 +25,27 @@ fn contiguous<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
     array: &'a numpy::PyReadonlyArray<'_, T, D>,
     name: &str,
 ) -> PyResult<&'a [T]> {
-    array
-        .as_slice()
-        .map_err(|_| PyValueError::new_err(format!("{name}: expected a C-contiguous array, got a strided one")))
+    array.as_slice().map_err(|_| {
+        PyValueError::new_err(format!(
+            "{name}: expected a C-contiguous array, got a strided one"
+        ))
+    })
 }
 
-fn to_numpy<'py, T: numpy::Element>(py: Python<'py>, data: Vec<T>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
-    let array = Array::from_shape_vec(IxDyn(shape), data).map_err(|e| PyValueError::new_err(e.to_string()))?;
+fn to_numpy<'py, T: numpy::Element>(
+    py: Python<'py>,
+    data: Vec<T>,
+    shape: &[usize],
+) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    let array = Array::from_shape_vec(IxDyn(shape), data)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
     Ok(array.into_pyarray(py))
 }
 
-fn heatmaps_view<'a>(array: &'a PyReadonlyArray4<'_, f32>, rig: &views::Rig) -> PyResult<Heatmaps<'a>> {
+fn heatmaps_view<'a>(
+    array: &'a PyReadonlyArray4<'_, f32>,
+    rig: &views::Rig,
+) -> PyResult<Heatmaps<'a>> {
     let s = array.shape();
     let data = contiguous(array, "heatmaps")?;
     Heatmaps::new(data, [s[0], s[1], s[2], s[3]], rig).map_err(value_error)
@@ -167,17 +177,29 @@ impl SamplingTable {
     }
 
     /// The full volume `(J, X, Y, Z)`.
-    fn volume<'py>(&self, py: Python<'py>, heatmaps: PyReadonlyArray4<'py, f32>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    fn volume<'py>(
+        &self,
+        py: Python<'py>,
+        heatmaps: PyReadonlyArray4<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         let hm = heatmaps_view(&heatmaps, &self.rig)?;
-        let out = py.detach(|| backproject::volume(&self.table, &hm)).map_err(value_error)?;
+        let out = py
+            .detach(|| backproject::volume(&self.table, &hm))
+            .map_err(value_error)?;
         let [x, y, z] = self.table.space.voxels;
         to_numpy(py, out, &[hm.joints, x, y, z])
     }
 
     /// The bird's-eye map `(J, X, Y)` = max over z, fused.
-    fn bev<'py>(&self, py: Python<'py>, heatmaps: PyReadonlyArray4<'py, f32>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    fn bev<'py>(
+        &self,
+        py: Python<'py>,
+        heatmaps: PyReadonlyArray4<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         let hm = heatmaps_view(&heatmaps, &self.rig)?;
-        let out = py.detach(|| backproject::bev(&self.table, &hm)).map_err(value_error)?;
+        let out = py
+            .detach(|| backproject::bev(&self.table, &hm))
+            .map_err(value_error)?;
         let [x, y, _] = self.table.space.voxels;
         to_numpy(py, out, &[hm.joints, x, y])
     }
@@ -196,13 +218,26 @@ impl SamplingTable {
                 cells.shape()
             )));
         }
-        let cells: Vec<[i64; 2]> = contiguous(&cells, "cells")?.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
-        let out = py.detach(|| backproject::columns(&self.table, &hm, &cells)).map_err(value_error)?;
-        to_numpy(py, out, &[cells.len(), hm.joints, self.table.space.voxels[2]])
+        let cells: Vec<[i64; 2]> = contiguous(&cells, "cells")?
+            .chunks_exact(2)
+            .map(|c| [c[0], c[1]])
+            .collect();
+        let out = py
+            .detach(|| backproject::columns(&self.table, &hm, &cells))
+            .map_err(value_error)?;
+        to_numpy(
+            py,
+            out,
+            &[cells.len(), hm.joints, self.table.space.voxels[2]],
+        )
     }
 }
 
-type PlanesResult<'py> = (Bound<'py, PyArrayDyn<f32>>, Bound<'py, PyArrayDyn<f64>>, f64);
+type PlanesResult<'py> = (
+    Bound<'py, PyArrayDyn<f32>>,
+    Bound<'py, PyArrayDyn<f64>>,
+    f64,
+);
 
 /// Person planes `(K, 3, J, N, N)`, cube origins `(K, 3)` and spacing (mm).
 #[pyfunction]
@@ -257,7 +292,17 @@ fn person_planes<'py>(
         voxels: cube_voxels,
     };
     let out = py
-        .detach(|| person::person_planes(&rig.inner, aggregation, &hm, &proposals, cube, bounds, memory_limit_bytes))
+        .detach(|| {
+            person::person_planes(
+                &rig.inner,
+                aggregation,
+                &hm,
+                &proposals,
+                cube,
+                bounds,
+                memory_limit_bytes,
+            )
+        })
         .map_err(value_error)?;
     let k = proposals.len();
     Ok((

@@ -2,6 +2,7 @@
 //! `align_corners=True, padding_mode="zeros"`), and how views are combined.
 
 use crate::error::{CoreError, Result};
+use crate::simd::Channels;
 
 /// How the per-view samples of one voxel are combined.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -57,33 +58,62 @@ fn axis_taps(coord: f64, size: usize) -> Option<(usize, f64, f64)> {
 /// The taps of heatmap coordinate (hx, hy) in view `view` of `height x width` heatmaps, with
 /// weights scaled by `scale`; `None` when every tap is padding.
 #[inline]
-pub fn bilinear_tap(view: usize, hx: f64, hy: f64, width: usize, height: usize, scale: f64) -> Option<Tap> {
+pub fn bilinear_tap(
+    view: usize,
+    hx: f64,
+    hy: f64,
+    width: usize,
+    height: usize,
+    scale: f64,
+) -> Option<Tap> {
     let (x0, wx0, wx1) = axis_taps(hx, width)?;
     let (y0, wy0, wy1) = axis_taps(hy, height)?;
     let pixel = (view * height + y0) * width + x0;
     Some(Tap {
         pixel: pixel as u32,
-        w: [
-            (scale * wy0 * wx0) as f32,
-            (scale * wy0 * wx1) as f32,
-            (scale * wy1 * wx0) as f32,
-            (scale * wy1 * wx1) as f32,
-        ],
+        w: [wy0 * wx0, wy0 * wx1, wy1 * wx0, wy1 * wx1].map(|w| flush_tiny((scale * w) as f32)),
     })
 }
 
-/// `acc[j] += sum of the four weighted taps of joint j`, for channel-last heatmaps with
-/// `joints` channels and `row_stride = width * joints`.
+/// Heatmap values and tap weights below 2^-60 in magnitude are treated as 0. Gaussian heatmap
+/// tails are full of subnormal floats, and arithmetic on subnormals is ~100x slower on x86
+/// (it made the bird's-eye map 5x slower on real heatmaps). The test is on the exponent bits, so
+/// it is itself fast, and with both factors >= 2^-60 every product stays a normal float. NaN and
+/// Inf pass through (and are reported by the kernels). The change to any output is < 1e-17.
+const SMALLEST_KEPT_EXPONENT_BITS: u32 = (127 - 60) << 23;
+
 #[inline(always)]
-pub fn accumulate_tap(acc: &mut [f32], heatmaps: &[f32], tap: &Tap, joints: usize, row_stride: usize) {
+pub fn flush_tiny(x: f32) -> f32 {
+    if (x.to_bits() & 0x7f80_0000) >= SMALLEST_KEPT_EXPONENT_BITS {
+        x
+    } else {
+        0.0
+    }
+}
+
+/// `acc[j] += sum of the four weighted taps of joint j`, for channel-last heatmaps with
+/// `channels.count()` joints and `row_stride = width * joints`; `acc` holds the joints.
+#[inline(always)]
+pub fn accumulate_tap<C: Channels>(
+    acc: &mut [f32],
+    heatmaps: &[f32],
+    tap: &Tap,
+    channels: C,
+    row_stride: usize,
+) {
+    let joints = channels.count();
     let base = tap.pixel as usize * joints;
     let top = &heatmaps[base..base + 2 * joints];
     let bottom = &heatmaps[base + row_stride..base + row_stride + 2 * joints];
     let (top_left, top_right) = top.split_at(joints);
     let (bottom_left, bottom_right) = bottom.split_at(joints);
+    let acc = &mut acc[..joints];
     let [w0, w1, w2, w3] = tap.w;
-    for j in 0..acc.len().min(joints) {
-        acc[j] += w0 * top_left[j] + w1 * top_right[j] + w2 * bottom_left[j] + w3 * bottom_right[j];
+    for j in 0..joints {
+        acc[j] += w0 * flush_tiny(top_left[j])
+            + w1 * flush_tiny(top_right[j])
+            + w2 * flush_tiny(bottom_left[j])
+            + w3 * flush_tiny(bottom_right[j]);
     }
 }
 
@@ -110,7 +140,9 @@ mod tests {
     fn taps_match_brute_force_bilinear_including_borders() {
         let (w, h) = (5, 4);
         let img: Vec<f32> = (0..w * h).map(|i| 1.0 + i as f32 * 0.37).collect();
-        let coords = [-1.5, -1.0, -0.999, -0.25, 0.0, 0.5, 2.3, 3.0, 3.999, 4.0, 4.2, 4.99, 5.0, 6.0];
+        let coords = [
+            -1.5, -1.0, -0.999, -0.25, 0.0, 0.5, 2.3, 3.0, 3.999, 4.0, 4.2, 4.99, 5.0, 6.0,
+        ];
         for &x in &coords {
             for &y in &coords {
                 let expected = sample(&img, w, h, x, y);
@@ -118,11 +150,14 @@ mod tests {
                     None => 0.0,
                     Some(t) => {
                         let mut acc = [0.0f32];
-                        accumulate_tap(&mut acc, &img, &t, 1, w);
+                        accumulate_tap(&mut acc, &img, &t, crate::simd::Dynamic(1), w);
                         acc[0] as f64
                     }
                 };
-                assert!((got - expected).abs() < 1e-5, "({x}, {y}): {got} vs {expected}");
+                assert!(
+                    (got - expected).abs() < 1e-5,
+                    "({x}, {y}): {got} vs {expected}"
+                );
             }
         }
     }
@@ -131,6 +166,9 @@ mod tests {
     fn aggregation_names() {
         assert_eq!(Aggregation::parse("mean").unwrap(), Aggregation::Mean);
         assert_eq!(Aggregation::parse("visible").unwrap(), Aggregation::Visible);
-        assert_eq!(Aggregation::parse("max").unwrap_err().argument, "aggregation");
+        assert_eq!(
+            Aggregation::parse("max").unwrap_err().argument,
+            "aggregation"
+        );
     }
 }

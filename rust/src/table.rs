@@ -5,7 +5,7 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use crate::error::{CoreError, Result};
-use crate::sampling::{bilinear_tap, Aggregation, Tap};
+use crate::sampling::{bilinear_tap, flush_tiny, Aggregation, Tap};
 use crate::space::Space;
 use crate::views::Rig;
 
@@ -47,7 +47,7 @@ pub fn voxel_taps(
     if count > 0 {
         let scale = 1.0 / denominator as f32;
         for tap in &mut out[..count] {
-            tap.w = tap.w.map(|w| w * scale);
+            tap.w = tap.w.map(|w| flush_tiny(w * scale));
         }
     }
     count
@@ -74,7 +74,12 @@ impl SamplingTable {
 
     /// Builds the table in parallel; fails before allocating when it would exceed
     /// `memory_limit_bytes`.
-    pub fn build(rig: &Rig, space: Space, aggregation: Aggregation, memory_limit_bytes: usize) -> Result<Self> {
+    pub fn build(
+        rig: &Rig,
+        space: Space,
+        aggregation: Aggregation,
+        memory_limit_bytes: usize,
+    ) -> Result<Self> {
         let num_views = rig.num_views();
         if num_views > MAX_VIEWS {
             return Err(CoreError::new(
@@ -108,7 +113,12 @@ impl SamplingTable {
                     let p = space.voxel_centre([ix, iy, iz]);
                     let world = Vector3::new(p[0], p[1], p[2]);
                     let out = &mut column_taps[iz * num_views..(iz + 1) * num_views];
-                    let n = voxel_taps(rig, aggregation, |v| rig.views[v].camera.to_camera(&world), out);
+                    let n = voxel_taps(
+                        rig,
+                        aggregation,
+                        |v| rig.views[v].camera.to_camera(&world),
+                        out,
+                    );
                     column_counts[iz] = n as u8;
                 }
             });

@@ -70,13 +70,19 @@ impl Rig {
         if image_sizes.len() != 2 * n {
             return Err(CoreError::new(
                 "image_sizes",
-                format!("expected ({n}, 2) values for {n} cameras, got {}", image_sizes.len()),
+                format!(
+                    "expected ({n}, 2) values for {n} cameras, got {}",
+                    image_sizes.len()
+                ),
             ));
         }
         if affines.len() != 6 * n {
             return Err(CoreError::new(
                 "affines",
-                format!("expected ({n}, 2, 3) values for {n} cameras, got {}", affines.len()),
+                format!(
+                    "expected ({n}, 2, 3) values for {n} cameras, got {}",
+                    affines.len()
+                ),
             ));
         }
         ensure_finite("affines", affines)?;
@@ -88,8 +94,10 @@ impl Rig {
         }
         let mut views = Vec::with_capacity(n);
         for i in 0..n {
-            let camera = Camera::from_packed(&cameras[i * PACKED_CAMERA_LEN..(i + 1) * PACKED_CAMERA_LEN])
-                .map_err(|e| CoreError::new(format!("cameras[{i}] ({})", e.argument), e.message))?;
+            let camera = Camera::from_packed(
+                &cameras[i * PACKED_CAMERA_LEN..(i + 1) * PACKED_CAMERA_LEN],
+            )
+            .map_err(|e| CoreError::new(format!("cameras[{i}] ({})", e.argument), e.message))?;
             let (w, h) = (image_sizes[2 * i], image_sizes[2 * i + 1]);
             if !(1..=1 << 20).contains(&w) || !(1..=1 << 20).contains(&h) {
                 return Err(CoreError::new(

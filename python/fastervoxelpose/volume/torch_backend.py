@@ -151,7 +151,7 @@ def kept_index_ranges(origin: np.ndarray, centre: np.ndarray, box: np.ndarray, s
             lo, hi = centre[axis] - box[axis] / 2, centre[axis] + box[axis] / 2
         if bounds is not None:
             lo, hi = max(lo, bounds[0, axis]), min(hi, bounds[1, axis])
-        tolerance = 1e-6 * spacing
+        tolerance = 1e-3 * spacing  # within 0.1% of a voxel of the boundary counts as inside
         first = max(np.ceil((lo - tolerance - origin[axis]) / spacing), 0.0)
         last = min(np.floor((hi + tolerance - origin[axis]) / spacing), n - 1.0)
         if first > last:

@@ -1,0 +1,55 @@
+"""Shared fixtures: real data from ../shared/data (skipped when absent) and random rigs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fastervoxelpose import Camera, CameraRig
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+PANOPTIC_HD5 = ["00_03", "00_06", "00_12", "00_13", "00_23"]
+
+
+def data_path(*parts: str) -> Path:
+    path = DATA.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"real data not available: {path}")
+    return path
+
+
+def look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """R (world->camera) of a camera at `centre` looking at `target`, world z up, image y down."""
+    forward = (target - centre) / np.linalg.norm(target - centre)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    return np.stack([right, down, forward])
+
+
+def random_rig(rng: np.random.Generator, num_cameras: int, target: np.ndarray, image_size=(640, 480),
+               distortion: bool = True, radius=(3500.0, 7000.0)) -> CameraRig:
+    """Cameras around `target` at random radii, heights and yaw, looking near it."""
+    cams = []
+    W, H = image_size
+    for i in range(num_cameras):
+        angle = rng.uniform(0, 2 * np.pi)
+        r = rng.uniform(*radius)
+        centre = target + np.array([r * np.cos(angle), r * np.sin(angle), rng.uniform(500, 2500)])
+        R = look_at(centre, target + rng.normal(0, 300, 3))
+        f = rng.uniform(0.7, 1.3) * W
+        dist = np.array([rng.uniform(-0.3, 0.1), rng.uniform(-0.05, 0.15), rng.normal(0, 1e-3), rng.normal(0, 1e-3),
+                         rng.uniform(-0.03, 0.01)]) if distortion else None
+        cams.append(Camera.from_rotation_centre(R, centre, np.array([[f, 0, W / 2 + rng.normal(0, 10)],
+                                                                     [0, f * rng.uniform(0.98, 1.02), H / 2],
+                                                                     [0, 0, 1]]), dist, image_size=image_size,
+                                                name=f"cam{i}"))
+    return CameraRig(tuple(cams))
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(1234)
