@@ -51,6 +51,12 @@ def test_panoptic_sequence_frames_poses_and_heatmaps() -> None:
     assert PanopticSequence(DATA / "panoptic" / "160906_band2", joints=19)[1].poses_mm.shape[1:] == (19, 3)
 
 
+def test_panoptic_images_are_optional_but_can_be_required() -> None:
+    root = need(DATA / "panoptic" / "160906_band1")
+    assert len(PanopticSequence(root, require_images=True)) == 0   # no hdImgs/ in the test data
+    assert len(PanopticSequence(root, interval=2)) == 1
+
+
 def test_panoptic_heatmap_peaks_match_projection() -> None:
     seq = PanopticSequence(need(DATA / "panoptic" / "160906_band2"))
     frame = seq[0]

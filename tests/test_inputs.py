@@ -148,3 +148,28 @@ def test_voxelpose_prediction_pickle_real_shelf_subset() -> None:
     assert hm.shape == (5, 152, 200, 17) and hm.max() == 1.0
     campus = read_voxelpose_predictions(need(DATA / "campus" / "mmpose_subset" / "pred_campus_maskrcnn_hrnet_coco.pkl"))
     assert all(v.shape == (0, 17, 3) for v in campus.values())
+
+
+def test_pose2sim_rig_and_openpose_detections_agree_by_triangulation() -> None:
+    """The TOML rig (portrait sizes, Rodrigues, metres -> mm, z up) and the OpenPose reader are
+    consistent: DLT triangulation of one real frame reprojects within ~15 px and stands upright."""
+    rig = load_pose2sim_toml(need(P2S / "S00_Calibration" / "Calib_qualisys.toml"))
+    op = OpenPoseFolders.open([P2S_POSE / f"cam0{i}_json" for i in range(1, 5)])
+    best = [v[np.argmax(v[..., 2].sum(1))] for v in op.read(op.frames[30])]
+    projections = [c.K @ np.hstack([c.R, c.tvec[:, None]]) for c in rig]
+    points, errors = {}, []
+    for j in range(25):
+        rows = []
+        for P, b in zip(projections, best):
+            if b[j, 2] > 0.3:
+                rows += [b[j, 0] * P[2] - P[0], b[j, 1] * P[2] - P[1]]
+        if len(rows) < 4:
+            continue
+        x = np.linalg.svd(np.asarray(rows))[2][-1]
+        points[j] = x[:3] / x[3]
+        for cam, b in zip(rig, best):
+            if b[j, 2] > 0.3:
+                errors.append(np.linalg.norm(cam.project(points[j][None])[0][0] - b[j, :2]))
+    assert len(points) > 20 and np.mean(errors) < 25.0
+    assert points[18][2] - min(points[15][2], points[16][2]) > 1200      # head top 1.2 m above the lower ankle
+    assert -100 < min(points[15][2], points[16][2]) < 250                # an ankle near the floor

@@ -129,3 +129,10 @@ def test_prior_is_seeded_diverse_and_holds_out_a_trial(trials: dict[str, np.ndar
     assert np.percentile(a[:, 2, 2], 5) < np.percentile(raw[:, 2, 2], 5) - 80  # crouching poses appear
     held = load_cmu_poses(MOCAP / "bvh11_resources", stride=16)
     assert "bvh11_resources/131_03.bvh" in held and not any(HOLDOUT in k for k in trials)
+
+
+def test_augmented_pool_is_seeded(trials: dict[str, np.ndarray]) -> None:
+    prior = PosePrior(np.concatenate(list(trials.values())))
+    a = prior.augmented_pool(500, seed=2, skeleton="coco17", chunk=128)
+    np.testing.assert_array_equal(a, prior.augmented_pool(500, seed=2, skeleton="coco17", chunk=128))
+    assert a.shape == (500, 17, 3) and a[..., 2].min() > -1e-6

@@ -51,8 +51,8 @@ def render_view(points: np.ndarray, heatmap_size: tuple[int, int], sigma: float 
     w, h = int(heatmap_size[0]), int(heatmap_size[1])
     if out is None:
         out = np.zeros((h, w, J), dtype=np.float32)
-    elif out.shape != (h, w, J) or out.dtype != np.float32:
-        raise ValueError(f"out: expected float32 {(h, w, J)}, got {out.dtype} {out.shape}")
+    elif out.shape != (h, w, J) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(f"out: expected a C-contiguous float32 {(h, w, J)}, got {out.dtype} {out.shape}")
     if P == 0:
         return out
     finite = np.all(np.isfinite(points), axis=-1)
@@ -62,32 +62,30 @@ def render_view(points: np.ndarray, heatmap_size: tuple[int, int], sigma: float 
         raise ValueError(f"amplitude: expected {(P, J)}, got {amp.shape}")
     draw &= amp > 0
     sigmas = person_sigmas(points, sigma)
+    flat = out.reshape(-1)  # a view of out (C-contiguous): index ((y * w) + x) * J + j
     for p in range(P):
         joints = np.flatnonzero(draw[p])
         if joints.size == 0:
             continue
         s = sigmas[p]
         r = int(3 * s)
-        offsets = np.arange(-r, r + 1, dtype=np.float64)
-        centres = np.floor(points[p, joints])
+        offsets = np.arange(-r, r + 1)
+        centres = np.floor(points[p, joints]).astype(np.int64)          # (n, 2)
+        xs = centres[:, :1] + offsets                                     # (n, K)
+        ys = centres[:, 1:] + offsets
         if subpixel:
-            frac = points[p, joints] - centres                     # (n, 2)
-            gx = np.exp(-((offsets[None] - frac[:, :1]) ** 2) / (2 * s * s))   # (n, K)
+            frac = points[p, joints] - centres
+            gx = np.exp(-((offsets[None] - frac[:, :1]) ** 2) / (2 * s * s))
             gy = np.exp(-((offsets[None] - frac[:, 1:]) ** 2) / (2 * s * s))
         else:
-            g1 = np.exp(-(offsets ** 2) / (2 * s * s))
-        for n, j in enumerate(joints):
-            cx, cy = int(centres[n, 0]), int(centres[n, 1])
-            x0, x1 = max(cx - r, 0), min(cx + r + 1, w)
-            y0, y1 = max(cy - r, 0), min(cy + r + 1, h)
-            if x0 >= x1 or y0 >= y1:
-                continue
-            if subpixel:
-                patch = np.outer(gy[n, y0 - cy + r:y1 - cy + r], gx[n, x0 - cx + r:x1 - cx + r])
-            else:
-                patch = np.outer(g1[y0 - cy + r:y1 - cy + r], g1[x0 - cx + r:x1 - cx + r])
-            region = out[y0:y1, x0:x1, j]
-            np.maximum(region, (amp[p, j] * patch).astype(np.float32), out=region)
+            g1 = np.exp(-(offsets.astype(np.float64) ** 2) / (2 * s * s))
+            gx = gy = np.broadcast_to(g1, xs.shape)
+        vals = (amp[p, joints, None, None] * gy[:, :, None] * gx[:, None, :]).astype(np.float32)  # (n, K, K)
+        inside = ((ys >= 0) & (ys < h))[:, :, None] & ((xs >= 0) & (xs < w))[:, None, :]
+        index = (ys[:, :, None] * w + xs[:, None, :]) * J + joints[:, None, None]
+        # One person's joints live in distinct channels, so the indices never collide.
+        index, vals = index[inside], vals[inside]
+        flat[index] = np.maximum(flat[index], vals)
     np.clip(out, 0.0, 1.0, out=out)
     return out
 

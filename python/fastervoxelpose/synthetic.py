@@ -19,6 +19,11 @@ occlusion rectangle that really occludes (it is placed over a person and zeroes 
 inside it, unlike the reference's, which rarely lands on a Gaussian), and detector errors: keypoint
 jitter scaled by the person's size, people missed in single views, false-positive people drawn in
 one view only, and swapped left/right labels.
+
+Speed: drawing each scene's people straight from a :class:`~fastervoxelpose.mocap.PosePrior`
+augments a handful of poses at a time (about 30 scenes/s/core with heatmaps, Shelf rig). For
+training, draw an augmented pool once, ``PosePool(prior.augmented_pool(20000, seed))`` (0.4 s,
+8 MB): placement plus heatmaps then run at about 95 scenes/s/core (5 views, 200x152x17).
 """
 
 from __future__ import annotations

@@ -303,3 +303,10 @@ class PosePrior:
     def sample(self, rng: np.random.Generator, n: int, skeleton: str = "coco17") -> np.ndarray:
         """``(n, J, 3)`` poses in mm (z up, pelvis at the origin, feet on the floor)."""
         return landmarks_to_skeleton(self.sample_landmarks(rng, n), skeleton)
+
+    def augmented_pool(self, n: int, seed: int = 0, skeleton: str = "coco17", chunk: int = 4096) -> np.ndarray:
+        """``(n, J, 3)`` augmented poses drawn once in large batches (fast: the augmentation is
+        vectorised). Wrap in :class:`fastervoxelpose.synthetic.PosePool` for a scene generator
+        that stays reproducible and draws poses by index (20,000 COCO poses take 8 MB)."""
+        rng = np.random.default_rng(seed)
+        return np.concatenate([self.sample(rng, min(chunk, n - i), skeleton) for i in range(0, n, chunk)])
