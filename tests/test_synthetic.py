@@ -12,7 +12,7 @@ from fastervoxelpose import Camera, CameraRig, HeatmapGeometry, Space
 from fastervoxelpose.datasets import heatmaps_from_poses
 from fastervoxelpose.mocap import PosePrior, load_cmu_poses
 from fastervoxelpose.synthetic import (DetectorErrors, HeatmapAugmentation, HeatmapSynthesizer, PlacementRules,
-                                       PosePool, SceneGenerator, box_iou, root_of)
+                                       PosePool, SceneGenerator, SyntheticStream, box_iou, root_of)
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SPACE = Space((8000.0, 8000.0, 2000.0), (450.0, -320.0, 800.0), (80, 80, 20))
@@ -153,3 +153,19 @@ def test_augmentation_and_detector_errors(prior: PosePrior) -> None:
     # reproducible per scene
     full = HeatmapSynthesizer(rig, geo, false_positive_poses=prior)
     np.testing.assert_array_equal(full.render(s), full.render(s))
+
+
+def test_training_stream_shards_and_pads() -> None:
+    rig = ring_rig()
+    geo = [HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))] * len(rig)
+    gen = SceneGenerator(standing_pool(), rig, SPACE, rules=PlacementRules(max_people=4), seed=9)
+    stream = SyntheticStream(gen, HeatmapSynthesizer(rig, geo), count=6)
+    items = list(stream)
+    assert [it["index"] for it in items] == list(range(6))
+    shards = [it["index"] for w in range(2) for it in stream.iterate(w, 2)]
+    assert sorted(shards) == list(range(6))
+    it = items[0]
+    assert it["heatmaps"].shape == (5, 152, 200, 17) and it["poses_mm"].shape == (4, 17, 3)
+    n = it["num_people"]
+    assert np.isfinite(it["poses_mm"][:n]).all() and np.isnan(it["poses_mm"][n:]).all()
+    np.testing.assert_array_equal(it["heatmaps"], next(iter(stream))["heatmaps"])   # reproducible

@@ -179,12 +179,13 @@ class SceneGenerator:
         poses = np.stack(placed) if placed else np.zeros((0, J, 3))
         return Scene(poses, self.seed, index, total_trials)
 
-    def stream(self, start: int = 0, count: int | None = None) -> Iterator[Scene]:
-        """Scenes ``start, start + 1, ...`` (forever when ``count`` is None), one at a time."""
-        i = start
-        while count is None or i < start + count:
-            yield self.scene(i)
-            i += 1
+    def stream(self, start: int = 0, count: int | None = None, step: int = 1) -> Iterator[Scene]:
+        """Scenes ``start, start + step, ...`` (``count`` of them, forever when None), one at a
+        time. ``step`` shards the stream, e.g. ``stream(worker_id, None, num_workers)``."""
+        k = 0
+        while count is None or k < count:
+            yield self.scene(start + k * step)
+            k += 1
 
 
 @dataclass(frozen=True)
@@ -330,3 +331,26 @@ class HeatmapSynthesizer:
             x0, y0 = np.floor(centre - half).astype(int)
             x1, y1 = np.ceil(centre + half).astype(int) + 1
             hm[max(y0, 0):min(y1, h), max(x0, 0):min(x1, w), :] = 0.0
+
+
+@dataclass
+class SyntheticStream:
+    """Training samples on the fly: ``{"heatmaps": (V, H, W, J) float32, "poses_mm": (max_people,
+    J, 3) float32 NaN-padded, "num_people": int, "index": int}``; shard with ``worker`` /
+    ``num_workers`` (e.g. from ``torch.utils.data.get_worker_info()``)."""
+
+    scenes: SceneGenerator
+    heatmaps: HeatmapSynthesizer
+    count: int | None = None
+
+    def iterate(self, worker: int = 0, num_workers: int = 1) -> Iterator[dict]:
+        M = self.scenes.rules.max_people
+        count = None if self.count is None else len(range(worker, self.count, num_workers))
+        for scene in self.scenes.stream(worker, count, num_workers):
+            poses = np.full((M,) + scene.poses_mm.shape[1:], np.nan, dtype=np.float32)
+            poses[: scene.num_people] = scene.poses_mm
+            yield {"heatmaps": self.heatmaps.render(scene), "poses_mm": poses,
+                   "num_people": scene.num_people, "index": scene.index}
+
+    def __iter__(self) -> Iterator[dict]:
+        return self.iterate()

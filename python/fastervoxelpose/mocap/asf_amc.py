@@ -65,7 +65,8 @@ def read_asf(path: str | Path) -> AsfSkeleton:
     lines = [ln for ln in lines if ln]
     bones: dict[str, AsfBone] = {}
     children: dict[str, list[str]] = {}
-    root_axis, root_order, unit = np.eye(3), ["tx", "ty", "tz", "rx", "ry", "rz"], 1.0
+    root_order, unit = ["tx", "ty", "tz", "rx", "ry", "rz"], 1.0
+    root_axis_order, root_orientation = "xyz", [0.0, 0.0, 0.0]
     section, cur = "", None
     for ln in lines:
         if ln.startswith(":"):
@@ -79,7 +80,9 @@ def read_asf(path: str | Path) -> AsfSkeleton:
             if parts[0] == "order":
                 root_order = [p.lower() for p in parts[1:]]
             elif parts[0] == "axis":
-                root_axis = euler_matrix(parts[1].lower()[::-1], np.zeros(3))  # orientation is 0 in CMU
+                root_axis_order = parts[1].lower()
+            elif parts[0] == "orientation":
+                root_orientation = [float(v) for v in parts[1:4]]
         elif section == "bonedata":
             if parts[0] == "begin":
                 cur = {"limits": []}
@@ -115,6 +118,7 @@ def read_asf(path: str | Path) -> AsfSkeleton:
             children[parts[0]] = parts[1:]
     if not bones:
         raise ValueError(f"{path}: lacks the ':bonedata' section")
+    root_axis = _axis_matrix([str(v) for v in root_orientation] + [root_axis_order], path, "root")
     for parent, kids in children.items():
         for k in kids:
             if k not in bones:

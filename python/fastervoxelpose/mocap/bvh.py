@@ -18,9 +18,6 @@ def read_bvh(path: str | Path, unit_mm: float = CMU_UNIT_MM) -> Motion:
     offsets: list[list[float]] = []
     channels: list[list[str]] = []
     stack: list[int] = []
-    i = 0
-    pending_parent = -1
-
     def fail(msg: str) -> ValueError:
         return ValueError(f"{path}: {msg}")
 
@@ -60,7 +57,6 @@ def read_bvh(path: str | Path, unit_mm: float = CMU_UNIT_MM) -> Motion:
             i += 2 + n
         else:
             raise fail(f"unexpected token {t!r} in the hierarchy")
-    del pending_parent
     if i >= len(tokens):
         raise fail("lacks the 'MOTION' section")
     try:
