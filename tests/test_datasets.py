@@ -99,7 +99,7 @@ def test_shelf_frames_heatmaps_from_gt_and_detections() -> None:
     assert hd.shape == (5, 152, 200, 17) and hd.max() == 1.0
     geo = ds.geometries()[0]
     np.testing.assert_allclose(geo.image_to_heatmap, [[0.775194 / 4, 0, 0], [0, 0.775194 / 4, 3.2248 / 4]], atol=1e-4)
-    assert SPECS["campus"]["test_frames"][:1] == (350,) and len(SPECS["campus"]["test_frames"]) == 222
+    assert SPECS["campus"].test_frames[:1] == (350,) and len(SPECS["campus"].test_frames) == 222
 
 
 def test_bad_inputs_name_the_file(tmp_path: Path) -> None:

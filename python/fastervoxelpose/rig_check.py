@@ -44,7 +44,7 @@ class RigReport:
             dx, dy, dz = c.viewing_direction
             lines.append(f"{c.name:>10} {x:8.0f} {y:8.0f} {z:8.0f} {dx:6.2f} {dy:6.2f} {dz:6.2f} "
                          f"{c.distance_to_space_mm / 1000:7.2f} {c.angle_to_space_deg:7.1f}°")
-        if self.seen_by_2 is not None:
+        if self.seen_by_2 is not None and self.seen_by_1 is not None:
             lines.append(f"capture space seen by >= 2 cameras: {100 * self.seen_by_2:.1f} % "
                          f"(>= 1: {100 * self.seen_by_1:.1f} %)")
         lines += [f"WARNING: {w}" for w in self.warnings] or ["no warnings"]

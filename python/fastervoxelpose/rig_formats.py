@@ -107,9 +107,9 @@ def load_panoptic(path: str | Path, names: Sequence[str]) -> CameraRig:
         K = _array(_field(c, "K", path, where), (3, 3), path, f"{where} field 'K'")
         dist = np.asarray(_field(c, "distCoef", path, where), dtype=np.float64).ravel()
         centre = 10.0 * PANOPTIC_TO_Z_UP.T @ (-R_pan.T @ t_pan)
-        size = tuple(c["resolution"]) if "resolution" in c else None
+        size = (int(c["resolution"][0]), int(c["resolution"][1])) if "resolution" in c else None
         cameras.append(_camera(path, where, lambda: Camera.from_rotation_centre(
-            R_pan @ PANOPTIC_TO_Z_UP, centre, K, dist, image_size=size, name=name)))
+            R_pan @ PANOPTIC_TO_Z_UP, centre, K, dist.tolist(), image_size=size, name=name)))
     return CameraRig(tuple(cameras))
 
 
@@ -227,12 +227,12 @@ def load_opencv_yaml(intri_path: str | Path, extri_path: str | Path, units_per_m
         if not rot.empty():
             R = np.asarray(rot.mat(), dtype=np.float64)
         else:
-            R = cv2.Rodrigues(_read_mat(fe, f"R_{name}", extri_path).reshape(3, 1))[0]
+            R = np.asarray(cv2.Rodrigues(_read_mat(fe, f"R_{name}", extri_path).reshape(3, 1))[0], dtype=np.float64)
         T = _read_mat(fe, f"T_{name}", extri_path).ravel() / units_per_mm
         w, h = fi.getNode(f"W_{name}"), fi.getNode(f"H_{name}")
         size = (int(w.real()), int(h.real())) if not w.empty() and not h.empty() else None
         cameras.append(_camera(extri_path, f"camera {name!r}", lambda: Camera.from_opencv(
-            K, dist, R=R, tvec=T, image_size=size, name=name)))
+            K, dist.tolist(), R=R, tvec=T, image_size=size, name=name)))
     fi.release()
     fe.release()
     return CameraRig(tuple(cameras))
@@ -285,9 +285,9 @@ def load_pose2sim_toml(path: str | Path, units_per_mm: float = 1e-3) -> CameraRi
         rvec = _array(_field(c, "rotation", path, where), (3,), path, f"{where} field 'rotation'")
         t = _array(_field(c, "translation", path, where), (3,), path, f"{where} field 'translation'")
         dist = np.asarray(c.get("distortions", [0, 0, 0, 0]), dtype=np.float64).ravel()
-        size = tuple(int(round(s)) for s in c["size"]) if "size" in c else None
+        size = (int(round(c["size"][0])), int(round(c["size"][1]))) if "size" in c else None
         cameras.append(_camera(path, where, lambda: Camera.from_opencv(
-            K, dist, rvec=rvec, tvec=t / units_per_mm, image_size=size, name=str(c.get("name", key)))))
+            K, dist.tolist(), rvec=rvec, tvec=t / units_per_mm, image_size=size, name=str(c.get("name", key)))))
     if not cameras:
         raise ValueError(f"{path}: no camera tables (a table with 'matrix', 'rotation', 'translation')")
     return CameraRig(tuple(cameras))

@@ -33,7 +33,7 @@ from typing import Iterator, Protocol, Sequence
 
 import numpy as np
 
-from .cameras import CameraRig
+from .cameras import Camera, CameraRig
 from .geometry import HeatmapGeometry
 from .heatmap_render import image_visibility, render_view
 from .skeletons import get_skeleton
@@ -117,6 +117,7 @@ class SceneGenerator:
         count = np.zeros(len(points), dtype=int)
         for cam in self.rig:
             px, ok = cam.project(points)
+            assert cam.image_size is not None  # checked in __init__
             w, h = cam.image_size
             with np.errstate(invalid="ignore"):
                 inside = ok & (px[:, 0] >= m) & (px[:, 0] <= w - 1 - m) & (px[:, 1] >= m) & (px[:, 1] <= h - 1 - m)
@@ -274,8 +275,8 @@ class HeatmapSynthesizer:
                 vis[swap] = vis[swap][:, self._flip]
             if e is not None and self.false_positive_poses is not None:
                 fp = self._false_positives(cam, rng)
-                if len(fp):
-                    px = np.concatenate([px, fp[0]]); vis = np.concatenate([vis, fp[1]])
+                if fp is not None:
+                    px, vis = np.concatenate([px, fp[0]]), np.concatenate([vis, fp[1]])
             amp = self._amplitude(rng, len(px))
             vis = vis & image_visibility(px, geo)
             hm_pts = geo.image_to_heatmap_points(px.reshape(-1, 2)).reshape(px.shape)
@@ -286,6 +287,8 @@ class HeatmapSynthesizer:
 
     def _jitter(self, px: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         e = self.errors
+        if e is None:
+            return px
         finite = np.all(np.isfinite(px), axis=-1, keepdims=True)
         hi = np.where(finite, px, -np.inf).max(axis=1)
         lo = np.where(finite, px, np.inf).min(axis=1)
@@ -296,11 +299,13 @@ class HeatmapSynthesizer:
             size, px.shape[:2] + (1,))[outlier]
         return px + noise
 
-    def _false_positives(self, cam, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | tuple[()]:
+    def _false_positives(self, cam: Camera, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
         """People seen in this view only: random poses 2-8 m in front of the camera on the floor."""
+        if self.errors is None or self.false_positive_poses is None:
+            return None
         k = int(rng.poisson(self.errors.false_positive_rate))
         if k == 0:
-            return ()
+            return None
         poses = self.false_positive_poses.sample(rng, k, self.skeleton)
         fwd = cam.viewing_direction.copy(); fwd[2] = 0
         fwd /= max(np.linalg.norm(fwd), 1e-9)
@@ -320,6 +325,8 @@ class HeatmapSynthesizer:
 
     def _occlude(self, hm: np.ndarray, pts: np.ndarray, vis: np.ndarray, rng: np.random.Generator) -> None:
         a = self.augment
+        if a is None:
+            return
         h, w, _ = hm.shape
         for p in range(len(pts)):
             if not vis[p].any() or rng.random() >= a.occlusion_probability:
@@ -327,7 +334,7 @@ class HeatmapSynthesizer:
             q = pts[p][vis[p]]
             box = q.max(0) - q.min(0) + 1.0
             centre = q[rng.integers(0, len(q))]
-            half = rng.uniform(*a.occlusion_size, size=2) * box / 2
+            half = rng.uniform(a.occlusion_size[0], a.occlusion_size[1], size=2) * box / 2
             x0, y0 = np.floor(centre - half).astype(int)
             x1, y1 = np.ceil(centre + half).astype(int) + 1
             hm[max(y0, 0):min(y1, h), max(x0, 0):min(x1, w), :] = 0.0

@@ -3,6 +3,7 @@ prediction pickle. Ground truth is ``shelf14`` in world mm (z up); detections ar
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -13,12 +14,19 @@ from ..keypoints import heatmaps_from_keypoints, read_voxelpose_predictions
 from ..rig_formats import load_voxelpose_json
 from .frame import Frame, heatmaps_from_poses
 
-#: Original image size (W, H), the reference's network input size and the test frames.
+@dataclass(frozen=True)
+class DatasetSpec:
+    """Original image size (W, H), the reference's network input size, cameras, test frames."""
+
+    image_size: tuple[int, int]
+    input_size: tuple[int, int]
+    cameras: int
+    test_frames: tuple[int, ...]
+
+
 SPECS = {
-    "shelf": {"image_size": (1032, 776), "input_size": (800, 608), "cameras": 5,
-              "test_frames": tuple(range(300, 601))},
-    "campus": {"image_size": (360, 288), "input_size": (800, 640), "cameras": 3,
-               "test_frames": tuple(range(350, 471)) + tuple(range(650, 751))},
+    "shelf": DatasetSpec((1032, 776), (800, 608), 5, tuple(range(300, 601))),
+    "campus": DatasetSpec((360, 288), (800, 640), 3, tuple(range(350, 471)) + tuple(range(650, 751))),
 }
 
 
@@ -60,7 +68,7 @@ def read_actors_gt(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray
 class ShelfCampus:
     """Shelf or Campus frames (``dataset`` = "shelf" | "campus"). Index ``i`` is the frame index of
     ``actorsGT.mat`` (equal to the image index in the full files; ``frames`` restricts it, e.g.
-    to ``SPECS[dataset]["test_frames"]``). Detections come from the prediction pickle, keyed by the
+    to ``SPECS[dataset].test_frames``). Detections come from the prediction pickle, keyed by the
     same frame index."""
 
     def __init__(self, actors_gt: str | Path, calibration: str | Path, dataset: str = "shelf",
@@ -70,7 +78,7 @@ class ShelfCampus:
             raise ValueError(f"dataset: expected 'shelf' or 'campus', got {dataset!r}")
         self.dataset = dataset
         self.spec = SPECS[dataset]
-        self.rig = load_voxelpose_json(calibration, image_size=self.spec["image_size"])
+        self.rig = load_voxelpose_json(calibration, image_size=self.spec.image_size)
         self.poses_mm, self.present, self.pixels_gt = read_actors_gt(actors_gt)
         if num_actors is not None:
             self.poses_mm, self.present = self.poses_mm[:num_actors], self.present[:num_actors]
@@ -87,9 +95,9 @@ class ShelfCampus:
 
     def geometries(self, heatmap_size: tuple[int, int] | None = None) -> list[HeatmapGeometry]:
         """The reference's letterbox to the network input and stride-4 heatmaps."""
-        wi, hi = self.spec["input_size"]
+        wi, hi = self.spec.input_size
         size = heatmap_size or (wi // 4, hi // 4)
-        return [HeatmapGeometry.letterbox(self.spec["image_size"], (wi, hi), size) for _ in self.rig]
+        return [HeatmapGeometry.letterbox(self.spec.image_size, (wi, hi), size) for _ in self.rig]
 
     def __len__(self) -> int:
         return len(self.frames)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -67,7 +68,8 @@ def read_asf(path: str | Path) -> AsfSkeleton:
     children: dict[str, list[str]] = {}
     root_order, unit = ["tx", "ty", "tz", "rx", "ry", "rz"], 1.0
     root_axis_order, root_orientation = "xyz", [0.0, 0.0, 0.0]
-    section, cur = "", None
+    section = ""
+    cur: dict[str, Any] | None = None
     for ln in lines:
         if ln.startswith(":"):
             parts = ln.split()

@@ -195,12 +195,13 @@ def reach(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     side = rng.random(B) < 0.5
     out = p.copy()
     for s, mask in (("l", side), ("r", ~side)):
-        if not mask.any():
+        if not np.any(mask):
             continue
         q = p[mask]
         lm, um, fm = left[mask], up[mask], fwd[mask]
-        az = rng.uniform(-0.6, 0.6, mask.sum()) * np.pi / 2 + (0.35 if s == "l" else -0.35)
-        el = np.radians(rng.uniform(-20.0, 80.0, mask.sum()))
+        count = int(np.count_nonzero(mask))
+        az = rng.uniform(-0.6, 0.6, count) * np.pi / 2 + (0.35 if s == "l" else -0.35)
+        el = np.radians(rng.uniform(-20.0, 80.0, count))
         target = (np.cos(el)[:, None] * (np.cos(az)[:, None] * fm + np.sin(az)[:, None] * lm)
                   + np.sin(el)[:, None] * um)
         sho, elb = L[f"{s}_shoulder"], L[f"{s}_elbow"]
@@ -212,7 +213,7 @@ def reach(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         wri = L[f"{s}_wrist"]
         upper, fore = q[:, elb] - q[:, sho], q[:, wri] - q[:, elb]
         flex = _angle(upper, fore)
-        goal = rng.uniform(0.0, 40.0, mask.sum())
+        goal = rng.uniform(0.0, 40.0, count)
         axis = np.cross(upper, fore)
         axis = np.where(np.linalg.norm(axis, axis=-1, keepdims=True) < 1e-6, lm, axis)
         R = _axis_angle(axis, np.radians(goal - flex))
