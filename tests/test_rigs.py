@@ -225,3 +225,23 @@ def test_bad_files_name_the_file_and_field(tmp_path: Path) -> None:
         load_pose2sim_toml(toml)
     with pytest.raises(ValueError, match=r"intri\.yml.*cannot be opened"):
         load_opencv_yaml(tmp_path / "intri.yml", tmp_path / "extri.yml")
+
+
+def test_load_rig_tells_formats_apart(tmp_path: Path) -> None:
+    from fastervoxelpose.rig_formats import load_rig
+    rig = random_rig(7, k3=False)
+    save_canonical(rig, tmp_path / "rig.json")
+    save_pose2sim_toml(rig, tmp_path / "calib.toml")
+    save_voxelpose_json(rig, tmp_path / "vp.json")
+    save_panoptic(rig, tmp_path / "pan.json")
+    (tmp_path / "easymocap").mkdir()
+    save_opencv_yaml(rig, tmp_path / "easymocap" / "intri.yml", tmp_path / "easymocap" / "extri.yml")
+    assert_same_rig(load_rig(tmp_path / "rig.json"), rig, tol=0.0)
+    assert_same_rig(load_rig(tmp_path / "calib.toml"), rig, tol=1e-12)
+    assert_same_rig(load_rig(tmp_path / "vp.json", image_size=(1920, 1080)), rig, tol=0.0, names=False)
+    assert_same_rig(load_rig(tmp_path / "pan.json", names=rig.names), rig, tol=1e-9)
+    assert_same_rig(load_rig(tmp_path / "easymocap"), rig, tol=1e-9)
+    with pytest.raises(ValueError, match="pass names="):
+        load_rig(tmp_path / "pan.json")
+    with pytest.raises(ValueError, match="unknown rig format"):
+        load_rig(tmp_path / "rig.txt")

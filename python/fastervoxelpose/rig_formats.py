@@ -315,3 +315,33 @@ def save_pose2sim_toml(rig: CameraRig, path: str | Path, units_per_mm: float = 1
                   f"translation = {fmt(cam.tvec * units_per_mm)}", "fisheye = false", ""]
     lines += ["[metadata]", "adjusted = false", "error = 0.0", ""]
     Path(path).write_text("\n".join(lines))
+
+
+# --- any format ---------------------------------------------------------------------------------
+def load_rig(path: str | Path, names: Sequence[str] | None = None,
+             image_size: tuple[int, int] | None = None, units_per_mm: float = 1e-3) -> CameraRig:
+    """Reads a rig in any supported format, told apart by content: a folder with ``intri.yml``
+    and ``extri.yml`` (EasyMocap), ``.toml`` (Pose2Sim), or JSON: canonical (``"format"``),
+    Panoptic (``"cameras"``; needs ``names``) or VoxelPose (anything else; ``image_size``
+    optional). ``units_per_mm`` applies to the metre-based formats."""
+    p = Path(path)
+    if p.is_dir():
+        intri, extri = p / "intri.yml", p / "extri.yml"
+        if not (intri.exists() and extri.exists()):
+            raise ValueError(f"{p}: a rig folder must hold intri.yml and extri.yml")
+        return load_opencv_yaml(intri, extri, units_per_mm)
+    if p.suffix.lower() == ".toml":
+        return load_pose2sim_toml(p, units_per_mm)
+    if p.suffix.lower() != ".json":
+        raise ValueError(f"{p}: unknown rig format (expected .json, .toml or a folder with intri.yml/extri.yml)")
+    try:
+        doc = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p}: not valid JSON ({exc})") from exc
+    if isinstance(doc, dict) and "format" in doc:
+        return load_canonical(p)
+    if isinstance(doc, dict) and "cameras" in doc:
+        if names is None:
+            raise ValueError(f"{p}: a Panoptic calibration holds many cameras; pass names= (e.g. ['00_03'])")
+        return load_panoptic(p, names)
+    return load_voxelpose_json(p, image_size=image_size)
