@@ -49,7 +49,7 @@ def test_reference_initialisation():
     convs = [m for m in net.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d))]
     weights = torch.cat([m.weight.detach().flatten() for m in convs])
     assert abs(float(weights.std()) - 0.001) < 1e-4
-    assert all(float(m.bias.abs().max()) == 0 for m in convs)
+    assert all(float(m.bias.detach().abs().max()) == 0 for m in convs)
     bns = [m for m in net.modules() if isinstance(m, nn.BatchNorm2d)]
     assert all(bool((m.weight == 1).all()) and bool((m.bias == 0).all()) for m in bns)
 
@@ -90,3 +90,21 @@ def test_fusion_follows_the_weights():
     assert torch.allclose(fused, torch.tensor([(3 * 10 + 30) / 4, (3 * 20 + 50) / 4, (40 + 60) / 2]))
     with pytest.raises(ValueError, match="plane_coords"):
         fuse_planes(torch.zeros(1, 2, 1, 2), torch.zeros(1, 2, 1))
+
+
+def test_weight_net_eval_fast_path_equals_the_layer_by_layer_path():
+    torch.manual_seed(0)
+    net = WeightNet()
+    net.train()
+    net(torch.randn(4, 6, 16, 16) * 3)  # running statistics away from the defaults
+    with torch.no_grad():
+        bn = net.features[1]
+        bn.weight.uniform_(-1, 1)  # negative scales too: the fold happens before the max
+        bn.bias.uniform_(-1, 1)
+    net.eval()
+    maps = torch.randn(3, 5, 16, 16)
+    with torch.no_grad():
+        reference = net.score(net.features(maps.reshape(15, 1, 16, 16))).reshape(3, 5)
+        assert torch.allclose(net(maps), reference, atol=1e-6)
+        odd = torch.randn(2, 2, 15, 15)  # odd sizes take the layer-by-layer path
+        assert torch.allclose(net(odd), net.score(net.features(odd.reshape(4, 1, 15, 15))).reshape(2, 2))

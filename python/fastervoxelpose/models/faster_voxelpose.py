@@ -306,10 +306,9 @@ class FasterVoxelPose(nn.Module):
     # --- helpers ----------------------------------------------------------------------------
     def _run(self, net: nn.Module, x: torch.Tensor) -> Any:
         """Runs a CNN, in bf16 autocast and channels-last when :meth:`optimize_for_inference` asked."""
-        if not self._bf16:
+        if not self._bf16 or x.dim() != 4:  # the 1D height network is faster in fp32
             return net(x)
-        if x.dim() == 4:
-            x = x.contiguous(memory_format=torch.channels_last)
+        x = x.contiguous(memory_format=torch.channels_last)
         with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
             out = net(x)
         if isinstance(out, tuple):

@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .blocks import Basic, EncoderDecoder, Res, conv, head, init_weights
@@ -103,4 +104,25 @@ class WeightNet(nn.Module):
 
     def forward(self, maps: torch.Tensor) -> torch.Tensor:
         p, j, h, w = maps.shape
-        return self.score(self.features(maps.reshape(p * j, 1, h, w))).reshape(p, j)
+        x = maps.reshape(p * j, 1, h, w)
+        if self.training or h % 2 or w % 2:
+            features = self.features(x)
+        else:
+            features = self._pooled_features_eval(x)
+        return self.score(features).reshape(p, j)
+
+    def _pooled_features_eval(self, x: torch.Tensor) -> torch.Tensor:
+        """The same features in eval mode without the full-resolution intermediate: BN folded into
+        the conv (exact: BN is per-channel affine with fixed statistics), and the 2x2 max-pool
+        taken over four stride-2 convolutions, one per pooling phase."""
+        conv, bn = self.features[0], self.features[1]
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        weight = conv.weight * scale[:, None, None, None]
+        bias = (conv.bias - bn.running_mean) * scale + bn.bias
+        padded = F.pad(x, (1, 1, 1, 1))
+        pooled = None
+        for a in (0, 1):
+            for b in (0, 1):
+                y = F.conv2d(padded[..., a:, b:], weight, bias, stride=2)
+                pooled = y if pooled is None else torch.maximum(pooled, y)
+        return torch.relu(pooled).mean(dim=(-2, -1))
