@@ -211,3 +211,98 @@ pub fn columns(table: &SamplingTable, heatmaps: &Heatmaps, cells: &[[i64; 2]]) -
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::Aggregation;
+    use crate::space::Space;
+    use crate::testing::{brute_force_sample, heatmap_values, ring_rig};
+
+    const LIMIT: usize = 1 << 30;
+
+    fn check_kernels(views: usize, joints: usize, aggregation: Aggregation) {
+        let rig = ring_rig(views, [37, 29]);
+        let space =
+            Space::new([3000.0, 2600.0, 1800.0], [100.0, -50.0, 900.0], [11, 9, 6]).unwrap();
+        let table = SamplingTable::build(&rig, space, aggregation, LIMIT).unwrap();
+        let data = heatmap_values(&rig, joints);
+        let heatmaps = Heatmaps::new(&data, [views, 29, 37, joints], &rig).unwrap();
+        let volume = volume(&table, &heatmaps).unwrap();
+        let bev = bev(&table, &heatmaps).unwrap();
+        let cells = [[0, 0], [10, 8], [5, 3]];
+        let columns = columns(&table, &heatmaps, &cells).unwrap();
+        let [nx, ny, nz] = space.voxels;
+        let mut checked_nonzero = 0;
+        for ix in 0..nx {
+            for iy in 0..ny {
+                let mut column_max = vec![0.0f64; joints];
+                for iz in 0..nz {
+                    let expected = brute_force_sample(
+                        &rig,
+                        aggregation,
+                        &data,
+                        joints,
+                        space.voxel_centre([ix, iy, iz]),
+                    );
+                    for j in 0..joints {
+                        let got = volume[((j * nx + ix) * ny + iy) * nz + iz] as f64;
+                        assert!(
+                            (got - expected[j]).abs() < 1e-5,
+                            "volume ({ix},{iy},{iz}) j{j}: {got} vs {}",
+                            expected[j]
+                        );
+                        column_max[j] = column_max[j].max(expected[j]);
+                        checked_nonzero += (expected[j] > 0.0) as usize;
+                        if let Some(k) = cells.iter().position(|&c| c == [ix as i64, iy as i64]) {
+                            let got = columns[(k * joints + j) * nz + iz] as f64;
+                            assert!((got - expected[j]).abs() < 1e-5);
+                        }
+                    }
+                }
+                for j in 0..joints {
+                    assert!((bev[(j * nx + ix) * ny + iy] as f64 - column_max[j]).abs() < 1e-5);
+                }
+            }
+        }
+        assert!(checked_nonzero > nx * ny * nz * joints / 2);
+    }
+
+    #[test]
+    fn kernels_match_brute_force_for_fixed_and_dynamic_joint_counts() {
+        for joints in [1, 15, 17, 20] {
+            for aggregation in [Aggregation::Mean, Aggregation::Visible] {
+                check_kernels(4, joints, aggregation);
+            }
+        }
+    }
+
+    #[test]
+    fn mismatched_heatmaps_and_cells_are_errors() {
+        let rig = ring_rig(3, [37, 29]);
+        let space = Space::new([3000.0; 3], [0.0; 3], [4, 4, 4]).unwrap();
+        let table = SamplingTable::build(&rig, space, Aggregation::Mean, LIMIT).unwrap();
+        let other = ring_rig(3, [36, 29]);
+        let data = heatmap_values(&other, 2);
+        let heatmaps = Heatmaps::new(&data, [3, 29, 36, 2], &other).unwrap();
+        assert_eq!(bev(&table, &heatmaps).unwrap_err().argument, "heatmaps");
+        let data = heatmap_values(&rig, 2);
+        let heatmaps = Heatmaps::new(&data, [3, 29, 37, 2], &rig).unwrap();
+        assert_eq!(
+            columns(&table, &heatmaps, &[[4, 0]]).unwrap_err().argument,
+            "cells[0]"
+        );
+        let mut poisoned = data.clone();
+        poisoned.iter_mut().for_each(|v| *v = f32::NAN);
+        let heatmaps = Heatmaps::new(&poisoned, [3, 29, 37, 2], &rig).unwrap();
+        assert_eq!(bev(&table, &heatmaps).unwrap_err().argument, "heatmaps");
+    }
+
+    #[test]
+    fn table_over_the_memory_limit_fails_before_allocating() {
+        let rig = ring_rig(3, [37, 29]);
+        let space = Space::new([3000.0; 3], [0.0; 3], [100, 100, 100]).unwrap();
+        let err = SamplingTable::build(&rig, space, Aggregation::Mean, 1 << 20).unwrap_err();
+        assert!(err.message.contains("MiB"), "{err}");
+    }
+}

@@ -16,5 +16,8 @@ pub mod space;
 pub mod table;
 pub mod views;
 
+#[cfg(test)]
+mod testing;
+
 #[cfg(feature = "python")]
 mod python;

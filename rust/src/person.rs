@@ -481,3 +481,94 @@ mod tests {
         assert_eq!(index_range(-1000.0, d, 64, 1.0, 2.0), None);
     }
 }
+
+#[cfg(test)]
+mod kernel_tests {
+    use super::*;
+    use crate::testing::{brute_force_sample, heatmap_values, ring_rig};
+
+    #[test]
+    fn planes_match_max_projections_of_a_brute_force_masked_cube() {
+        let rig = ring_rig(5, [41, 31]);
+        let joints = 15;
+        let data = heatmap_values(&rig, joints);
+        let heatmaps = Heatmaps::new(&data, [5, 31, 41, 15], &rig).unwrap();
+        let cube = Cube {
+            size_mm: 1800.0,
+            voxels: 12,
+        };
+        let proposals = [
+            Proposal {
+                centre: [0.0, 100.0, 900.0],
+                box_size: [700.0, 1100.0],
+            },
+            Proposal {
+                centre: [-300.0, 0.0, 600.0],
+                box_size: [5000.0, 5000.0],
+            },
+            Proposal {
+                centre: [0.0, 0.0, 900.0],
+                box_size: [0.0, 0.0],
+            },
+        ];
+        let bounds = Bounds {
+            min: [-2000.0, -2000.0, 0.0],
+            max: [2000.0, 2000.0, 2000.0],
+        };
+        for aggregation in [Aggregation::Mean, Aggregation::Visible] {
+            for clip in [None, Some(bounds)] {
+                let out = person_planes(
+                    &rig,
+                    aggregation,
+                    &heatmaps,
+                    &proposals,
+                    cube,
+                    clip,
+                    1 << 30,
+                )
+                .unwrap();
+                let n = cube.voxels;
+                for (p, proposal) in proposals.iter().enumerate() {
+                    let origin = proposal.centre.map(|c| c - cube.size_mm / 2.0);
+                    let mut expected = vec![0.0f64; 3 * joints * n * n];
+                    for i in 0..n {
+                        for j in 0..n {
+                            for k in 0..n {
+                                let point = [i, j, k].map(|v| v as f64 * cube.spacing());
+                                let point = [0, 1, 2].map(|a| origin[a] + point[a]);
+                                let in_box = (0..2).all(|a| {
+                                    (point[a] - proposal.centre[a]).abs()
+                                        <= proposal.box_size[a] / 2.0 + 1e-6
+                                });
+                                let in_bounds = clip.is_none_or(|b| {
+                                    (0..3).all(|a| point[a] >= b.min[a] && point[a] <= b.max[a])
+                                });
+                                if !(in_box && in_bounds) {
+                                    continue;
+                                }
+                                let values =
+                                    brute_force_sample(&rig, aggregation, &data, joints, point);
+                                for (c, &value) in values.iter().enumerate() {
+                                    for (plane, (a, b)) in
+                                        [(i, j), (i, k), (j, k)].into_iter().enumerate()
+                                    {
+                                        let e =
+                                            &mut expected[((plane * joints + c) * n + a) * n + b];
+                                        *e = e.max(value);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    let got = &out.planes[p * expected.len()..(p + 1) * expected.len()];
+                    for (g, e) in got.iter().zip(&expected) {
+                        assert!((*g as f64 - e).abs() < 1e-5, "{g} vs {e}");
+                    }
+                    if proposal.box_size == [0.0, 0.0] {
+                        assert!(got.iter().all(|&v| v == 0.0));
+                    }
+                }
+            }
+        }
+    }
+}

@@ -119,7 +119,7 @@ class VolumeBuilder:
         bad = (cells_array[:, 0] < 0) | (cells_array[:, 0] >= nx) | (cells_array[:, 1] < 0) | (cells_array[:, 1] >= ny)
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"cells[{k}]: expected 0 <= ix < {nx} and 0 <= iy < {ny}, got {tuple(cells_array[k])}")
+            raise ValueError(f"cells[{k}]: expected 0 <= ix < {nx} and 0 <= iy < {ny}, got {tuple(int(v) for v in cells_array[k])}")
         cells_array = np.ascontiguousarray(cells_array, dtype=np.int64)
         if self.backend == "rust":
             return _like(hm, self._table.columns(as_channel_last_float32(hm), cells_array))

@@ -1,0 +1,65 @@
+"""Type stubs of the compiled Rust core (``fastervoxelpose._core``). Use the typed Python API
+(:class:`fastervoxelpose.VolumeBuilder`) rather than this module directly."""
+
+from typing import final
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["PACKED_CAMERA_LEN", "Rig", "SamplingTable", "person_planes", "project_points", "required_table_bytes"]
+
+PACKED_CAMERA_LEN: int
+
+@final
+class Rig:
+    """Cameras ``(V, 21)`` packed as R (row-major), centre, fx fy cx cy, k1 k2 p1 p2 k3; image sizes
+    ``(V, 2)`` (width, height); image->heatmap affines ``(V, 2, 3)``; heatmap (width, height)."""
+
+    def __new__(
+        cls,
+        cameras: npt.NDArray[np.float64],
+        image_sizes: npt.NDArray[np.int64],
+        affines: npt.NDArray[np.float64],
+        heatmap_size: tuple[int, int],
+    ) -> Rig: ...
+    @property
+    def num_views(self) -> int: ...
+    @property
+    def heatmap_size(self) -> tuple[int, int]: ...
+
+@final
+class SamplingTable:
+    """Per-(rig, space, aggregation) bilinear taps of every voxel in every view."""
+
+    def __new__(
+        cls,
+        rig: Rig,
+        space_size: tuple[float, float, float],
+        space_center: tuple[float, float, float],
+        voxels: tuple[int, int, int],
+        aggregation: str,
+        memory_limit_bytes: int,
+    ) -> SamplingTable: ...
+    @property
+    def nbytes(self) -> int: ...
+    @property
+    def occupancy(self) -> float: ...
+    def volume(self, heatmaps: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
+    def bev(self, heatmaps: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
+    def columns(self, heatmaps: npt.NDArray[np.float32], cells: npt.NDArray[np.int64]) -> npt.NDArray[np.float32]: ...
+
+def project_points(
+    camera: npt.NDArray[np.float64], points: npt.NDArray[np.float64]
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]: ...
+def person_planes(
+    rig: Rig,
+    heatmaps: npt.NDArray[np.float32],
+    centres: npt.NDArray[np.float64],
+    box_sizes: npt.NDArray[np.float64],
+    cube_size_mm: float,
+    cube_voxels: int,
+    aggregation: str,
+    bounds: npt.NDArray[np.float64] | None,
+    memory_limit_bytes: int,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float64], float]: ...
+def required_table_bytes(voxels: tuple[int, int, int], num_views: int) -> int: ...
