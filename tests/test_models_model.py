@@ -186,3 +186,19 @@ def test_presets_carry_the_reference_numbers():
     s = ModelConfig.shelf()
     assert s.num_joints == 17 and s.root_joints == (11, 12) and s.min_score == 0.1
     assert ModelConfig.from_dict(p.to_dict()) == p
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_torch_core_gives_the_cpu_rust_answer(rig):
+    cfg = small_config(min_score=float("-inf"))
+    hm, _, _ = batch(rig, cfg, [2, 3])
+    cpu = spread_init(FasterVoxelPose(cfg)).eval()
+    gpu = FasterVoxelPose(cfg)
+    gpu.load_state_dict(cpu.state_dict())
+    gpu = gpu.cuda().eval()
+    with torch.no_grad():
+        a, b = cpu(hm, rig), gpu(hm.cuda(), rig)
+    assert b.poses.device.type == "cuda"
+    assert torch.equal(a.valid, b.valid.cpu())
+    assert float((a.roots - b.roots.cpu()).abs().max()) <= 1e-2
+    assert float((a.poses - b.poses.cpu()).abs().max()) <= 1e-2

@@ -97,3 +97,22 @@ def test_model_proposals_sit_at_hand_built_peaks_with_offsets():
     assert np.allclose(out.roots[0, :, :2].numpy(), want, atol=1e-3)
     assert np.allclose(out.boxes[0, 1].numpy(), [800.0, 600.0])
     assert torch.allclose(out.scores[0] / torch.tensor(list(peaks.values())), out.height_heatmaps[0].amax(-1))
+
+
+def test_sub_bin_height_refinement_gain_on_target_shaped_maps():
+    """What refinement gains over the reference's integer bin on the reference grid (20 bins of
+    105.26 mm, sigma 200 mm targets), with a little noise: the integer bin's error is about a
+    quarter bin (26 mm), the refined one well under half of that."""
+    from fastervoxelpose import Space
+    from fastervoxelpose.models.training import height_target
+    torch.manual_seed(0)
+    space = Space((8000.0, 8000.0, 2000.0), (0.0, -500.0, 800.0), (80, 80, 20))
+    z0, dz = space.origin_mm[2], space.spacing_mm[2]
+    z = torch.empty(20000).uniform_(z0 + 300, z0 + 1700)
+    maps = height_target(z, space, 200.0) + 0.02 * torch.randn(20000, 20)
+    errors = {}
+    for refine in (False, True):
+        bins, _ = height_from_heatmap(maps, refine)
+        errors[refine] = float((z0 + bins * dz - z).abs().mean())
+    assert 24 < errors[False] < 30
+    assert errors[True] < 0.4 * errors[False]

@@ -130,8 +130,10 @@ class FasterVoxelPose(nn.Module):
     def optimize_for_inference(self, bf16: bool = True) -> "FasterVoxelPose":
         """Eval mode, channels-last weights and (with ``bf16``) bfloat16 autocast around the CNNs.
 
-        On CPUs with AMX a bf16 channels-last 3x3 conv runs about 10x faster than fp32. The
-        soft-argmax, fusion and all geometry stay in float32. Returns ``self``."""
+        Only the 2D networks run in bf16; the height network, the soft-argmax, the fusion and all
+        geometry stay in float32. On this project's AMX CPU the Panoptic-size model (80x80x20
+        space, 64^3 cubes, 15 joints) ran 2.0x (1 person) to 2.4x (5 people) faster on one
+        thread. Returns ``self``."""
         self.eval()
         self.to(memory_format=torch.channels_last)
         self._bf16 = bool(bf16)
