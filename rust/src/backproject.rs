@@ -8,7 +8,7 @@ use rayon::prelude::*;
 
 use crate::error::{CoreError, Result};
 use crate::heatmaps::{clamp_unit, non_finite_error, Heatmaps};
-use crate::sampling::accumulate_tap;
+use crate::sampling::{accumulate_tap, fast_max};
 use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::SamplingTable;
 
@@ -129,7 +129,7 @@ fn bev_row<C: Channels>(
         for voxel in first_voxel..first_voxel + nz {
             voxel_values(c, table, heatmaps, voxel, values, &mut finite);
             for (m, &v) in column_max.iter_mut().zip(values.iter()) {
-                *m = m.max(v);
+                *m = fast_max(*m, v);
             }
         }
     }

@@ -55,7 +55,9 @@ pub fn clamp_unit(values: &mut [f32]) -> bool {
     let mut non_finite = 0u32;
     for v in values.iter_mut() {
         non_finite += (!v.is_finite()) as u32;
-        *v = v.clamp(0.0, 1.0);
+        // Written with comparisons (not f32::clamp) so that it vectorises; NaN is counted above.
+        let clamped = if *v < 0.0 { 0.0 } else { *v };
+        *v = if clamped > 1.0 { 1.0 } else { clamped };
     }
     non_finite == 0
 }

@@ -9,8 +9,8 @@ use rayon::prelude::*;
 use crate::backproject::channels_first;
 use crate::camera::MIN_DEPTH_MM;
 use crate::error::{ensure_finite, CoreError, Result};
-use crate::heatmaps::{non_finite_error, Heatmaps};
-use crate::sampling::{accumulate_tap, flush_tiny, Aggregation, Tap};
+use crate::heatmaps::{clamp_unit, non_finite_error, Heatmaps};
+use crate::sampling::{accumulate_tap, fast_max, flush_tiny, Aggregation, Tap};
 use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::MAX_VIEWS;
 use crate::views::{Rig, View};
@@ -267,14 +267,20 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
             counted: vec![false; run],
         })
         .collect();
-    let mut values = vec![0.0f32; joints];
+    // One accumulator per voxel of the z run: views are gathered one after the other along the
+    // run, so consecutive gathers read neighbouring heatmap pixels of the same view.
+    let mut values = vec![0.0f32; run * joints];
+    let mut views_counted = vec![0u32; run];
     let rows = chunk.xy_rows.len() / (n * joints);
     for row in 0..rows {
         let i = chunk.first_row + row;
         for j in j0..=j1 {
+            values.fill(0.0);
+            views_counted.fill(0);
             for (v, view) in job.rig.views.iter().enumerate() {
                 let [sx, sy, sz] = &job.projection.steps[v];
                 let start = job.projection.base[v] + sx * i as f64 + sy * j as f64 + sz * k0 as f64;
+                let r = &mut runs[v];
                 run_taps(
                     view,
                     v,
@@ -282,37 +288,40 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
                     job.aggregation,
                     start,
                     *sz,
-                    &mut runs[v],
+                    r,
                 );
+                for t in 0..run {
+                    views_counted[t] += r.counted[t] as u32;
+                    if r.has_taps[t] {
+                        accumulate_tap(
+                            &mut values[t * joints..],
+                            job.heatmaps.data,
+                            &r.taps[t],
+                            c,
+                            stride,
+                        );
+                    }
+                }
             }
             let xy = &mut chunk.xy_rows[(row * n + j) * joints..][..joints];
             for t in 0..run {
-                values.fill(0.0);
-                let mut views_counted = 0usize;
-                for r in &runs {
-                    views_counted += r.counted[t] as usize;
-                    if r.has_taps[t] {
-                        accumulate_tap(&mut values, job.heatmaps.data, &r.taps[t], c, stride);
-                    }
-                }
                 let denominator = match job.aggregation {
-                    Aggregation::Mean => num_views,
-                    Aggregation::Visible => views_counted.max(1),
+                    Aggregation::Mean => num_views as u32,
+                    Aggregation::Visible => views_counted[t].max(1),
                 };
                 let scale = 1.0 / denominator as f32;
+                let voxel = &mut values[t * joints..(t + 1) * joints];
+                voxel.iter_mut().for_each(|v| *v *= scale);
+                chunk.finite &= clamp_unit(voxel);
                 let k = k0 + t;
                 let xz = &mut chunk.xz_rows[(row * n + k) * joints..][..joints];
                 let yz = &mut chunk.yz_block[((j - j0) * run + t) * joints..][..joints];
-                let mut non_finite = 0u32;
                 for ch in 0..joints {
-                    let value = values[ch] * scale;
-                    non_finite += (!value.is_finite()) as u32;
-                    let value = value.clamp(0.0, 1.0);
-                    xy[ch] = xy[ch].max(value);
-                    xz[ch] = xz[ch].max(value);
-                    yz[ch] = yz[ch].max(value);
+                    let value = voxel[ch];
+                    xy[ch] = fast_max(xy[ch], value);
+                    xz[ch] = fast_max(xz[ch], value);
+                    yz[ch] = fast_max(yz[ch], value);
                 }
-                chunk.finite &= non_finite == 0;
             }
         }
     }
@@ -358,7 +367,7 @@ fn planes_with<C: Channels>(c: C, job: &CubeJob) -> ChannelLastPlanes {
             let block_row = &chunk.yz_block[(j - j0) * run * joints..][..run * joints];
             let plane_row = &mut planes.yz[(j * n + k0) * joints..][..run * joints];
             for (a, &b) in plane_row.iter_mut().zip(block_row) {
-                *a = a.max(b);
+                *a = fast_max(*a, b);
             }
         }
     }

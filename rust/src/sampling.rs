@@ -91,6 +91,16 @@ pub fn flush_tiny(x: f32) -> f32 {
     }
 }
 
+/// `max` for values known not to be NaN; unlike `f32::max` it compiles to one vector instruction.
+#[inline(always)]
+pub fn fast_max(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
 /// `acc[j] += sum of the four weighted taps of joint j`, for channel-last heatmaps with
 /// `channels.count()` joints and `row_stride = width * joints`; `acc` holds the joints.
 #[inline(always)]
