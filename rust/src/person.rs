@@ -63,7 +63,7 @@ fn index_range(origin: f64, spacing: f64, n: usize, lo: f64, hi: f64) -> Option<
     let last = ((hi + tolerance - origin) / spacing)
         .floor()
         .min((n - 1) as f64);
-    (first <= last).then(|| (first as usize, last as usize))
+    (first <= last).then_some((first as usize, last as usize))
 }
 
 fn validate(proposals: &[Proposal], cube: &Cube) -> Result<()> {

@@ -99,6 +99,8 @@ impl Rig {
     }
 }
 
+type ProjectionResult<'py> = (Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<bool>>);
+
 /// Projects `(N, 3)` world points through one packed camera: pixels `(N, 2)` (NaN where
 /// invalid) and validity `(N,)` (in front of the camera and inside the monotonic distortion).
 #[pyfunction]
@@ -106,7 +108,7 @@ fn project_points<'py>(
     py: Python<'py>,
     camera: PyReadonlyArray1<'_, f64>,
     points: PyReadonlyArray2<'_, f64>,
-) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<bool>>)> {
+) -> PyResult<ProjectionResult<'py>> {
     let camera = Camera::from_packed(contiguous(&camera, "camera")?).map_err(value_error)?;
     if points.shape()[1] != 3 {
         return Err(PyValueError::new_err(format!(

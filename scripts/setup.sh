@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# Sets everything up on a fresh machine: a virtual environment in .venv with torch, numpy, OpenCV
+# and the test tools, and the Rust core compiled (release) and installed in editable mode.
+# Needs Python >= 3.11 and a Rust toolchain (cargo). Safe to run again: it only updates.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PYTHON=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+    echo "setup: creating .venv with $($PYTHON --version)"
+    "$PYTHON" -m venv .venv
+fi
+.venv/bin/python -m pip install --quiet --upgrade pip
+echo "setup: installing dependencies and building the Rust core (first run: several minutes, torch is large)"
+.venv/bin/python -m pip install --quiet --editable ".[test]"
+.venv/bin/python -c "import fastervoxelpose, fastervoxelpose._core; print('setup: fastervoxelpose', fastervoxelpose.__version__, 'ready')"
