@@ -183,7 +183,6 @@ def load_official_state_dict(model: FasterVoxelPose, source: str | Path | Mappin
     """Loads official weights (a ``.pth.tar`` path or an already loaded dict) into ``model``,
     which must be built with the matching config (``offset_head=False`` for the released code).
     See :func:`official_to_model_state_dict` for the assumed layout. Returns ``model``."""
-    if isinstance(source, (str, Path)):
-        source = torch.load(str(source), map_location="cpu", weights_only=True)
-    model.load_state_dict(official_to_model_state_dict(model, source), strict=True)
+    state = torch.load(str(source), map_location="cpu", weights_only=True) if isinstance(source, (str, Path)) else source
+    model.load_state_dict(official_to_model_state_dict(model, state), strict=True)
     return model

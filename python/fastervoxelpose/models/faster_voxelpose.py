@@ -36,7 +36,7 @@ from torch import nn
 from ..cameras import CameraRig
 from ..config import ModelConfig
 from ..volume import VolumeBuilder
-from .networks import BirdsEyeNet, HeightNet, PlaneNet, WeightNet
+from .networks import BirdsEyeNet, BirdsEyeOutput, HeightNet, PlaneNet, WeightNet
 from .ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from .proposals import height_from_heatmap, top_k_peaks
 from .training import (PoseTargets, bev_target, box_targets, gather_cells, height_target, joint_losses,
@@ -47,6 +47,7 @@ __all__ = ["FasterVoxelPose", "PoseOutput"]
 logger = logging.getLogger(__name__)
 
 Layout = Literal["auto", "channel_first", "channel_last"]
+ResolvedLayout = Literal["channel_first", "channel_last"]
 _MAX_CACHED_BUILDERS = 8
 
 
@@ -157,7 +158,7 @@ class FasterVoxelPose(nn.Module):
         """
         cfg = self.config
         device = self._device()
-        hm, layout = self._check_heatmaps(heatmaps, rig, layout)
+        hm, resolved = self._check_heatmaps(heatmaps, rig, layout)
         builder = self._builder(rig, device)
         batch, k = hm.shape[0], cfg.max_people
         volume_input = hm.detach().to(self._volume_device(builder, device), torch.float32)
@@ -165,10 +166,10 @@ class FasterVoxelPose(nn.Module):
             targets = targets.checked(batch, cfg.num_joints, device)
 
         # HDN: bird's-eye detection, height, proposals.
-        bev = torch.stack([builder.bev(volume_input[b], layout=layout) for b in range(batch)]).to(device)
+        bev = torch.stack([builder.bev(volume_input[b], layout=resolved) for b in range(batch)]).to(device)
         det = self._run(self.birds_eye, bev)
         peaks = top_k_peaks(det.heatmap.detach().float(), k)
-        columns = torch.stack([builder.columns(volume_input[b], peaks.cells[b].cpu(), layout=layout)
+        columns = torch.stack([builder.columns(volume_input[b], peaks.cells[b].cpu(), layout=resolved)
                                for b in range(batch)]).to(device)  # (B, K, J, Z)
         height_maps = self._run(self.height, columns.flatten(0, 1)).float().reshape(batch, k, -1)
         z_bin, z_peak = height_from_heatmap(height_maps.detach().flatten(0, 1), cfg.height_refinement)
@@ -186,7 +187,7 @@ class FasterVoxelPose(nn.Module):
         losses: dict[str, torch.Tensor] = {}
         if targets is not None:
             gt_roots = root_positions(targets.poses, cfg.root_joints)
-            gt_boxes = box_targets(targets.poses, gt_roots, targets.visibility, cfg.box_margin_mm,
+            gt_boxes = box_targets(targets.poses, gt_roots, targets.weights, cfg.box_margin_mm,
                                    cfg.cube_size_mm, cfg.visibility_threshold)
             matched = match_proposals(roots, peaks.is_peak, gt_roots, targets.mask, cfg.match_radius_mm)
             valid = matched >= 0
@@ -195,14 +196,14 @@ class FasterVoxelPose(nn.Module):
             if valid.any():
                 boxes = torch.where(valid[..., None], substitute_boxes(boxes, truth_boxes, cfg.box_tolerance), boxes)
             losses.update(self._detection_losses(det, height_maps, matched, gt_roots, gt_boxes, targets.mask,
-                                                 volume_input, builder, layout))
+                                                 volume_input, builder, resolved))
 
         # JLN on the slots that carry a person.
         boxes_mm = boxes * cfg.cube_size_mm
         # In 'ground_truth' training the joint network runs on the ground-truth roots instead
         # (in _joint_losses), so the per-slot poses stay zero.
         run_slots = targets is None or cfg.train_proposals == "matched"
-        joints = self._joints(volume_input, builder, layout, roots, boxes_mm, valid) if run_slots else None
+        joints = self._joints(volume_input, builder, resolved, roots, boxes_mm, valid) if run_slots else None
         j = cfg.num_joints
         poses = roots.new_zeros((batch, k, j, 3))
         plane_poses = roots.new_zeros((batch, k, 3, j, 2))
@@ -214,15 +215,15 @@ class FasterVoxelPose(nn.Module):
             plane_weights = plane_weights.masked_scatter(valid[..., None, None], joints.weights.detach())
             confidence = confidence.masked_scatter(valid, joints.confidence.detach())
 
-        if targets is not None:
-            losses.update(self._joint_losses(joints, matched, valid, targets, volume_input, builder, layout))
+        if targets is not None and matched is not None:  # matched is set whenever targets are
+            losses.update(self._joint_losses(joints, matched, valid, targets, volume_input, builder, resolved))
         return PoseOutput(poses=poses, scores=scores, valid=valid, roots=roots, boxes=boxes_mm,
                           plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
                           bev_heatmap=det.heatmap.float(), height_heatmaps=height_maps, matched=matched,
                           losses=losses)
 
     # --- stages -----------------------------------------------------------------------------
-    def _joints(self, volume_input: torch.Tensor, builder: VolumeBuilder, layout: str, centres: torch.Tensor,
+    def _joints(self, volume_input: torch.Tensor, builder: VolumeBuilder, layout: ResolvedLayout, centres: torch.Tensor,
                 boxes_mm: torch.Tensor, select: torch.Tensor) -> _Joints | None:
         """The joint network on the selected proposals (``select`` (B, K)), in batch order."""
         cfg = self.config
@@ -254,7 +255,7 @@ class FasterVoxelPose(nn.Module):
 
     def _detection_losses(self, det: Any, height_maps: torch.Tensor, matched: torch.Tensor, gt_roots: torch.Tensor,
                           gt_boxes: torch.Tensor, mask: torch.Tensor, volume_input: torch.Tensor,
-                          builder: VolumeBuilder, layout: str) -> dict[str, torch.Tensor]:
+                          builder: VolumeBuilder, layout: ResolvedLayout) -> dict[str, torch.Tensor]:
         cfg, w, space = self.config, self.config.loss_weights, self.config.space
         losses = {"heatmap_2d": w.heatmap_2d * torch.mean(
             (det.heatmap.float() - bev_target(gt_roots, mask, space, cfg.sigma_mm)) ** 2)}
@@ -286,21 +287,22 @@ class FasterVoxelPose(nn.Module):
         return losses
 
     def _joint_losses(self, joints: _Joints | None, matched: torch.Tensor, valid: torch.Tensor, targets: PoseTargets,
-                      volume_input: torch.Tensor, builder: VolumeBuilder, layout: str) -> dict[str, torch.Tensor]:
+                      volume_input: torch.Tensor, builder: VolumeBuilder, layout: ResolvedLayout) -> dict[str, torch.Tensor]:
         cfg, w = self.config, self.config.loss_weights
         if cfg.train_proposals == "ground_truth":
             mask = targets.mask
             gt_roots = root_positions(targets.poses, cfg.root_joints)
-            gt_boxes = box_targets(targets.poses, gt_roots, targets.visibility, cfg.box_margin_mm,
+            gt_boxes = box_targets(targets.poses, gt_roots, targets.weights, cfg.box_margin_mm,
                                    cfg.cube_size_mm, cfg.visibility_threshold)
             joints = self._joints(volume_input, builder, layout, gt_roots, gt_boxes * cfg.cube_size_mm, mask)
-            truth, vis = targets.poses[mask], targets.visibility[mask]
+            truth, vis = targets.poses[mask], targets.weights[mask]
         else:
             b_idx, k_idx = torch.nonzero(valid, as_tuple=True)
             m_idx = matched[b_idx, k_idx]
-            truth, vis = targets.poses[b_idx, m_idx], targets.visibility[b_idx, m_idx]
+            truth, vis = targets.poses[b_idx, m_idx], targets.weights[b_idx, m_idx]
         if joints is None:
-            zero = self.plane_net.output.weight.sum() * 0.0 + self.weight_net.score[0].weight.sum() * 0.0
+            # graph-connected zeros, so that backward() works on batches without a match
+            zero = torch.stack([p.sum() for p in [*self.plane_net.parameters(), *self.weight_net.parameters()]]).sum() * 0.0
             return {"plane": zero, "fused": zero}
         plane, fused = joint_losses(joints.planes, joints.fused, truth, vis)
         return {"plane": w.plane * plane, "fused": w.fused * fused}
@@ -313,8 +315,8 @@ class FasterVoxelPose(nn.Module):
         x = x.contiguous(memory_format=torch.channels_last)
         with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
             out = net(x)
-        if isinstance(out, tuple):
-            return type(out)(*(None if t is None else t.float() for t in out))
+        if isinstance(out, BirdsEyeOutput):
+            return BirdsEyeOutput(out.heatmap.float(), out.size.float(), None if out.offset is None else out.offset.float())
         return out.float()
 
     def _device(self) -> torch.device:
@@ -353,7 +355,7 @@ class FasterVoxelPose(nn.Module):
             self._builders.move_to_end(key)
         return builder
 
-    def _check_heatmaps(self, heatmaps: Any, rig: CameraRig, layout: Layout) -> tuple[torch.Tensor, str]:
+    def _check_heatmaps(self, heatmaps: Any, rig: CameraRig, layout: Layout) -> tuple[torch.Tensor, ResolvedLayout]:
         if not isinstance(rig, CameraRig):
             raise ValueError(f"rig: expected a CameraRig, got {type(rig).__name__}")
         if isinstance(heatmaps, np.ndarray):
@@ -377,10 +379,12 @@ class FasterVoxelPose(nn.Module):
         if layout == "auto":
             if not (first or last):
                 raise ValueError(f"heatmaps: expected {expected}, got shape {shape}")
-            layout = "channel_first" if first else "channel_last"
-        elif layout not in ("channel_first", "channel_last"):
+            return heatmaps, "channel_first" if first else "channel_last"
+        if layout == "channel_first" and first:
+            return heatmaps, "channel_first"
+        if layout == "channel_last" and last:
+            return heatmaps, "channel_last"
+        if layout not in ("channel_first", "channel_last"):
             raise ValueError(f"layout: expected 'auto', 'channel_first' or 'channel_last', got {layout!r}")
-        elif not (first if layout == "channel_first" else last):
-            raise ValueError(f"heatmaps: expected {expected.split(' or ')[layout == 'channel_last']} for "
-                             f"layout={layout!r}, got shape {shape}")
-        return heatmaps, layout
+        raise ValueError(f"heatmaps: expected {expected.split(' or ')[layout == 'channel_last']} for "
+                         f"layout={layout!r}, got shape {shape}")

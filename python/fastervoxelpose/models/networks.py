@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import torch
 import torch.nn.functional as F
@@ -115,14 +115,13 @@ class WeightNet(nn.Module):
         """The same features in eval mode without the full-resolution intermediate: BN folded into
         the conv (exact: BN is per-channel affine with fixed statistics), and the 2x2 max-pool
         taken over four stride-2 convolutions, one per pooling phase."""
-        conv, bn = self.features[0], self.features[1]
+        conv, bn = cast(nn.Conv2d, self.features[0]), cast(nn.BatchNorm2d, self.features[1])
+        assert bn.running_var is not None and bn.running_mean is not None and conv.bias is not None  # for mypy
         scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
         weight = conv.weight * scale[:, None, None, None]
         bias = (conv.bias - bn.running_mean) * scale + bn.bias
         padded = F.pad(x, (1, 1, 1, 1))
-        pooled = None
-        for a in (0, 1):
-            for b in (0, 1):
-                y = F.conv2d(padded[..., a:, b:], weight, bias, stride=2)
-                pooled = y if pooled is None else torch.maximum(pooled, y)
+        pooled = F.conv2d(padded, weight, bias, stride=2)
+        for a, b in ((0, 1), (1, 0), (1, 1)):
+            pooled = torch.maximum(pooled, F.conv2d(padded[..., a:, b:], weight, bias, stride=2))
         return torch.relu(pooled).mean(dim=(-2, -1))

@@ -46,11 +46,7 @@ def fuse_planes(plane_coords: torch.Tensor, weights: torch.Tensor) -> torch.Tens
                          f"{tuple(plane_coords.shape)} and {tuple(weights.shape)}")
     axes = []
     for axis in range(3):
-        num, den = 0.0, 0.0
-        for plane, pair in enumerate(PLANE_AXES):
-            if axis in pair:
-                w = weights[..., plane, :]
-                num = num + w * plane_coords[..., plane, :, pair.index(axis)]
-                den = den + w
-        axes.append(num / den)
+        (p, i), (q, k) = [(plane, pair.index(axis)) for plane, pair in enumerate(PLANE_AXES) if axis in pair]
+        wp, wq = weights[..., p, :], weights[..., q, :]
+        axes.append((wp * plane_coords[..., p, :, i] + wq * plane_coords[..., q, :, k]) / (wp + wq))
     return torch.stack(axes, dim=-1)

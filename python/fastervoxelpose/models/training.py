@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 
 from ..space import Space
+from .ops import PLANE_AXES
 
 __all__ = ["PoseTargets", "root_positions", "box_targets", "bev_target", "height_target", "match_proposals",
            "substitute_boxes", "gather_cells", "masked_l1", "joint_losses"]
@@ -54,6 +55,13 @@ class PoseTargets:
             if vis.shape != poses.shape[:3]:
                 raise ValueError(f"targets.visibility: expected {tuple(poses.shape[:3])}, got {tuple(vis.shape)}")
         return PoseTargets(poses, num, vis)
+
+    @property
+    def weights(self) -> torch.Tensor:
+        """``(B, M, J)`` the visibility, ones when none was given."""
+        if self.visibility is None:
+            return self.poses.new_ones(self.poses.shape[:3])
+        return self.visibility
 
     @property
     def mask(self) -> torch.Tensor:
@@ -149,8 +157,6 @@ def joint_losses(plane_coords: torch.Tensor, fused: torch.Tensor, truth: torch.T
         plane_coords: ``(P, 3, J, 2)`` world mm on the xy, xz, yz planes; fused: ``(P, J, 3)``;
         truth: ``(P, J, 3)``; visibility: ``(P, J)``.
     """
-    from .ops import PLANE_AXES
-
     vis = visibility[..., None]
     plane = fused.new_zeros(())
     for p, pair in enumerate(PLANE_AXES):
