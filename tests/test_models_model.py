@@ -75,6 +75,12 @@ def test_every_trainable_parameter_gets_a_gradient(rig, mode):
     hm, poses, n = batch(rig, cfg, [2, 1])
     out = model(hm, rig, PoseTargets(poses, n))
     assert mode == "ground_truth" or bool(out.valid.any())
+    if mode == "matched":  # ground-truth box substitution: never narrower than truth - 0.1 x cube
+        gt_roots = poses[:, :, list(cfg.root_joints)].mean(-2)
+        truth = (2 * (poses[..., :2] - gt_roots[:, :, None, :2]).abs().amax(-2) + cfg.box_margin_mm)
+        matched_truth = torch.gather(truth, 1, out.matched.clamp(min=0)[..., None].expand(-1, -1, 2))
+        slack = cfg.box_tolerance * cfg.cube_size_mm
+        assert bool((out.boxes[out.valid] >= matched_truth[out.valid] - slack - 1e-3).all())
     out.loss.backward()
     missing = [name for name, p in model.named_parameters()
                if p.requires_grad and (p.grad is None or float(p.grad.abs().sum()) == 0)]
