@@ -134,7 +134,7 @@ class FasterVoxelPose(nn.Module):
         Only the 2D networks run in bf16; the height network, the soft-argmax, the fusion and all
         geometry stay in float32. On this project's AMX CPU the Panoptic-size model (80x80x20
         space, 64^3 cubes, 15 joints) ran 2.0x (1 person) to 2.4x (5 people) faster on one
-        thread. Returns ``self``."""
+        thread. Training mode (``model.train()``) always runs in fp32. Returns ``self``."""
         self.eval()
         self.to(memory_format=torch.channels_last)
         self._bf16 = bool(bf16)
@@ -310,7 +310,8 @@ class FasterVoxelPose(nn.Module):
     # --- helpers ----------------------------------------------------------------------------
     def _run(self, net: nn.Module, x: torch.Tensor) -> Any:
         """Runs a CNN, in bf16 autocast and channels-last when :meth:`optimize_for_inference` asked."""
-        if not self._bf16 or x.dim() != 4:  # the 1D height network is faster in fp32
+        # bf16 only at inference; the 1D height network is faster in fp32
+        if not self._bf16 or self.training or x.dim() != 4:
             return net(x)
         x = x.contiguous(memory_format=torch.channels_last)
         with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
