@@ -14,6 +14,8 @@ from typing import Sequence
 #: command name -> (module providing add_arguments/run, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("fastervoxelpose.bench", "benchmarks with ratios against a baseline measured in the same run"),
+    "train": ("fastervoxelpose.training.cli", "train a model from a YAML config (synthetic scenes or Panoptic)"),
+    "eval": ("fastervoxelpose.evaluation", "evaluate models on held-out synthetic, Panoptic or Shelf/Campus data"),
 }
 
 

@@ -1,0 +1,237 @@
+"""Evaluation of a model on held-out synthetic scenes, Panoptic, Shelf/Campus and detection inputs.
+
+:func:`evaluate_samples` runs a model over samples ``{"heatmaps", "poses", "visibility",
+"num_people"}`` (the training datasets' layout) and returns the metrics of
+:mod:`fastervoxelpose.metrics`: Panoptic AP / recall / MPJPE@500 for any skeleton, PCP3D for
+COCO-17 models (the ground truth goes through the same COCO-17 -> Shelf-14 conversion as the
+prediction, every person counted as one actor), and the detection (HDN) metrics.
+:func:`evaluate_shelf_campus` follows §12.2 on the real Shelf/Campus ground truth with
+heatmaps from the 2D detection pickle. ``fastervoxelpose eval`` (:func:`run`) prints a table and
+writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+import torch
+
+from .cameras import CameraRig
+from .metrics import PCP3D, PanopticAP, detection_metrics
+from .models import FasterVoxelPose
+from .models.training import box_targets, root_positions
+from .skeletons import coco17_to_shelf14
+
+__all__ = ["evaluate_samples", "evaluate_shelf_campus", "batches", "format_table", "add_arguments", "run"]
+
+log = logging.getLogger(__name__)
+
+
+def batches(dataset: Any, batch_size: int) -> Iterator[list[dict[str, Any]]]:
+    """Consecutive samples of a map-style dataset (or any iterable) in lists of ``batch_size``."""
+    chunk: list[dict[str, Any]] = []
+    items: Iterable = (dataset[i] for i in range(len(dataset))) if hasattr(dataset, "__getitem__") else dataset
+    for item in items:
+        chunk.append(item)
+        if len(chunk) == batch_size:
+            yield chunk
+            chunk = []
+    if chunk:
+        yield chunk
+
+
+@torch.no_grad()
+def evaluate_samples(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[list[dict[str, Any]]],
+                     pcp_head: str | None = "shelf", rank_by: str = "scores") -> dict[str, float]:
+    """Metrics of ``model`` over batches of samples (see the module docstring).
+
+    Args:
+        pcp_head: the head rule of the PCP3D conversion for COCO-17 models, None to skip PCP.
+        rank_by: the AP ranking score, ``"scores"`` (the detector's, this model's output score)
+            or ``"joint_confidence"`` (the reference's JLN mean softmax peak).
+    """
+    was_training = model.training
+    model.eval()
+    cfg = model.config
+    ap = PanopticAP()
+    pcp = PCP3D(num_actors=1, head=pcp_head, average_actors=(0,)) if (cfg.skeleton == "coco17" and pcp_head) else None
+    pred_roots, gt_roots, pred_boxes, gt_boxes = [], [], [], []
+    frames, seconds = 0, 0.0
+    try:
+        for chunk in samples:
+            hm = torch.from_numpy(np.stack([s["heatmaps"] for s in chunk]))
+            t0 = time.perf_counter()
+            out = model(hm, rig)
+            seconds += time.perf_counter() - t0
+            for b, s in enumerate(chunk):
+                n = int(s["num_people"])
+                gt = np.asarray(s["poses"], np.float64)[:n]
+                vis = np.asarray(s["visibility"], np.float64)[:n]
+                valid = out.valid[b].cpu().numpy()
+                poses = out.poses[b].cpu().numpy()[valid]
+                score = getattr(out, rank_by)[b].cpu().numpy()[valid]
+                ap.add_frame(poses, score, gt, vis)
+                if pcp is not None:
+                    gt14, _ = coco17_to_shelf14(gt, head=pcp_head)
+                    pcp.add_frame(poses, gt14, [0] * n)
+                gt_t = torch.as_tensor(gt, dtype=torch.float32)
+                roots = root_positions(gt_t, cfg.root_joints)
+                boxes = box_targets(gt_t, roots, torch.as_tensor(vis, dtype=torch.float32), cfg.box_margin_mm,
+                                    cfg.cube_size_mm, cfg.visibility_threshold) * cfg.cube_size_mm
+                pred_roots.append(out.roots[b].cpu().numpy()[valid])
+                pred_boxes.append(out.boxes[b].cpu().numpy()[valid])
+                gt_roots.append(roots.numpy())
+                gt_boxes.append(boxes.numpy())
+                frames += 1
+    finally:
+        model.train(was_training)
+    result = ap.compute()
+    if pcp is not None:
+        result["pcp3d"] = float(pcp.compute()["average"])  # type: ignore[arg-type]
+    det = detection_metrics(pred_roots, gt_roots, pred_boxes, gt_boxes)
+    result.update({f"hdn_{k}": v for k, v in det.items()})
+    result["model_ms_per_frame"] = 1000.0 * seconds / max(frames, 1)
+    return result
+
+
+@torch.no_grad()
+def evaluate_shelf_campus(model: FasterVoxelPose, dataset: Any, source: str = "detections",
+                          batch_size: int = 4) -> dict[str, Any]:
+    """PCP3D on a :class:`fastervoxelpose.datasets.ShelfCampus` (§12.2): heatmaps from the 2D
+    detections (``source="detections"``) or the projected ground truth (``"ground_truth"``, a
+    COCO-17 model then needs COCO-17 ground truth, which Shelf/Campus lack: not supported)."""
+    if source != "detections":
+        raise ValueError(f"source: Shelf/Campus ground truth is Shelf-14; expected 'detections', got {source!r}")
+    if model.config.skeleton != "coco17":
+        raise ValueError(f"model: Shelf/Campus evaluation needs a COCO-17 model, got {model.config.skeleton!r}")
+    model.eval()
+    head = "shelf" if dataset.dataset == "shelf" else "campus"
+    pcp = PCP3D(num_actors=dataset.poses_mm.shape[0], head=head,
+                average_actors=tuple(range(min(3, dataset.poses_mm.shape[0]))))
+    frames = list(dataset)
+    for i in range(0, len(frames), batch_size):
+        chunk = frames[i:i + batch_size]
+        hm = np.stack([dataset.heatmaps_from_detections(f) for f in chunk])
+        out = model(torch.from_numpy(hm), dataset.rig)
+        for b, f in enumerate(chunk):
+            valid = out.valid[b].cpu().numpy()
+            pcp.add_frame(out.poses[b].cpu().numpy()[valid], f.poses_mm, f.person_ids)
+    return pcp.compute()
+
+
+def format_table(rows: dict[str, dict[str, Any]], keys: list[str]) -> str:
+    """A plain-text table: one row per entry of ``rows``, one column per key."""
+    head = ["model"] + keys
+    body = []
+    for name, metrics in rows.items():
+        cells = [name]
+        for k in keys:
+            v = metrics.get(k, "")
+            if isinstance(v, float):
+                pct = k.startswith(("ap@", "recall", "pcp", "mean_ap", "hdn_precision", "hdn_recall", "hdn_box_iou"))
+                cells.append("inf" if math.isinf(v) else f"{100 * v:.2f}" if pct else f"{v:.2f}")
+            else:
+                cells.append(str(v))
+        body.append(cells)
+    widths = [max(len(r[i]) for r in [head] + body) for i in range(len(head))]
+    line = lambda r: "  ".join(c.rjust(w) for c, w in zip(r, widths))  # noqa: E731
+    return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in body])
+
+
+TABLE_KEYS = ["pcp3d", "ap@25", "ap@50", "ap@100", "ap@150", "mpjpe@500", "recall@500", "hdn_root_error",
+              "hdn_precision", "hdn_recall", "hdn_box_iou", "frames"]
+
+
+# --- command line ---------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--model", required=True, action="append",
+                        help="a shipped model name (shelf, campus, panoptic) or a .safetensors checkpoint; repeatable")
+    parser.add_argument("--data", default="synthetic", choices=["synthetic", "panoptic", "shelf", "campus"],
+                        help="synthetic: held-out scenes; panoptic: a sequence folder; shelf/campus: actorsGT + detections")
+    parser.add_argument("--config", help="training config whose data section defines the synthetic scenes "
+                                         "(default: the model's shipped config)")
+    parser.add_argument("--scenes", type=int, default=200, help="held-out synthetic scenes")
+    parser.add_argument("--seed", type=int, default=1_000_003, help="seed of the held-out scenes")
+    parser.add_argument("--clean", action="store_true", help="synthetic heatmaps without detector noise")
+    parser.add_argument("--root", help="Panoptic sequence folder, or the Shelf/Campus folder")
+    parser.add_argument("--actors-gt", help="Shelf/Campus actorsGT.mat")
+    parser.add_argument("--calibration", help="Shelf/Campus calibration JSON")
+    parser.add_argument("--predictions", help="Shelf/Campus 2D detection pickle")
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    parser.add_argument("--json", dest="json_out", help="write the metrics to this JSON file")
+
+
+def _load(name: str) -> tuple[FasterVoxelPose, dict[str, Any]]:
+    from .checkpoints import load_checkpoint, read_checkpoint_metadata
+    from .zoo import available_models, load_model
+
+    if name in available_models():
+        model = load_model(name)
+        return model, read_checkpoint_metadata(model.zoo_path)  # type: ignore[attr-defined]
+    path = Path(name)
+    if not path.exists():
+        raise FileNotFoundError(f"--model: {name} is neither a shipped model ({available_models()}) nor a file")
+    return load_checkpoint(path), read_checkpoint_metadata(path)
+
+
+def run(args: argparse.Namespace) -> int:
+    from .training.config import config_from_dict, load_config
+    from .training.data import SceneDataset, load_pose_sources, resolve_rig
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    results: dict[str, dict[str, Any]] = {}
+    for name in args.model:
+        model, meta = _load(name)
+        t0 = time.perf_counter()
+        if args.data == "synthetic":
+            if args.config:
+                tcfg = load_config(args.config)
+            elif "training_config" in meta.get("extra", {}):
+                tcfg = config_from_dict(meta["extra"]["training_config"], f"{name} (embedded config)")
+            else:
+                raise ValueError(f"--config: {name} carries no training config; pass --config")
+            rig = resolve_rig(tcfg.data.rig, tcfg.data.rig_names)
+            sources = load_pose_sources(tcfg.data, model.config.skeleton)
+            ds = SceneDataset(sources.holdout or sources.train, rig, model.config, tcfg.data, args.seed, args.scenes,
+                              noise=not args.clean)
+            head = "campus" if tcfg.model.preset == "campus" else "shelf"
+            metrics = evaluate_samples(model, rig, batches(ds, args.batch_size), pcp_head=head)
+        elif args.data == "panoptic":
+            from .datasets import PanopticSequence
+            if not args.root:
+                raise ValueError("--root: the Panoptic sequence folder is needed for --data panoptic")
+            seq = PanopticSequence(args.root, joints=model.config.num_joints)
+            geo = [model.config.heatmap_geometry] * len(seq.rig)
+            samples = ({"heatmaps": seq.heatmaps(f, geo), "poses": f.poses_mm, "visibility": f.visibility,
+                        "num_people": len(f.poses_mm)} for f in seq)
+            metrics = evaluate_samples(model, seq.rig, batches(samples, args.batch_size), pcp_head=None)
+        else:
+            from .datasets import ShelfCampus
+            from .datasets.shelf_campus import SPECS
+            if not (args.actors_gt and args.calibration and args.predictions):
+                raise ValueError("--actors-gt, --calibration and --predictions are needed for --data shelf/campus")
+            ds = ShelfCampus(args.actors_gt, args.calibration, args.data, args.predictions)
+            if ds.geometries()[0].heatmap_size != model.config.heatmap_geometry.heatmap_size:
+                raise ValueError(f"--model: {name} expects heatmaps {model.config.heatmap_geometry.heatmap_size}, "
+                                 f"{args.data} gives {ds.geometries()[0].heatmap_size}")
+            del SPECS
+            pcp = evaluate_shelf_campus(model, ds, batch_size=args.batch_size)
+            metrics = {"pcp3d": pcp["average"], **{f"pcp_{k}": v for k, v in pcp["groups"].items()},  # type: ignore[union-attr]
+                       "recall@500": pcp["recall@500"], "pcp_per_actor": pcp["pcp_per_actor"],
+                       "frames": float(len(ds))}
+        metrics["eval_seconds"] = time.perf_counter() - t0
+        results[name] = metrics
+    print(format_table(results, [k for k in TABLE_KEYS if any(k in m for m in results.values())]))
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps({"data": args.data, "scenes": args.scenes, "seed": args.seed,
+                                                   "clean": bool(args.clean), "results": results}, indent=1))
+    return 0

@@ -1,0 +1,302 @@
+"""Training configuration: typed dataclasses read from YAML.
+
+A file has four sections, each a dataclass below; unknown keys raise a ``ValueError`` naming
+the file and the key, and relative paths are resolved against the config file's folder::
+
+    name: shelf
+    seed: 0
+    model:   {preset: shelf, overrides: {cube_voxels: 32}}
+    data:    {source: synthetic, rig: builtin:shelf, poses: mocap, mocap: ../../shared/data/mocap_cmu}
+    optim:   {lr: 1.0e-3, schedule: cosine, warmup_steps: 20, ground_truth_proposal_steps: 200}
+    run:     {steps: 600, batch_size: 2, checkpoint_every: 50, output_dir: runs/shelf}
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+import yaml
+
+from ..config import ModelConfig
+from ..geometry import HeatmapGeometry
+from ..space import Space
+
+__all__ = ["ModelSection", "DataSection", "OptimSection", "RunSection", "TrainingConfig", "load_config",
+           "build_model_config", "PRESETS"]
+
+PRESETS = ("panoptic", "shelf", "campus", "none")
+
+
+@dataclass
+class ModelSection:
+    """``preset``: ``panoptic`` / ``shelf`` / ``campus`` (reference §7.1) or ``none`` (then
+    ``overrides`` must hold a whole :meth:`ModelConfig.to_dict`); ``overrides``: keys of
+    :meth:`ModelConfig.to_dict`, merged into the preset (nested dicts key by key)."""
+
+    preset: str = "shelf"
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class DataSection:
+    """Where training samples come from.
+
+    Args:
+        source: ``synthetic`` (scenes generated for ``rig``, §11) or ``panoptic`` (the sequence
+            folders in ``panoptic_sequences``, heatmaps of the projected ground truth).
+        rig: a rig file in any supported format, or ``builtin:shelf`` / ``builtin:campus`` /
+            ``builtin:panoptic`` (the packaged calibrations).
+        rig_names: camera names, for a Panoptic calibration file.
+        poses: ``mocap`` (the CMU pose prior from the folder ``mocap``, augmented), ``pickle``
+            (``pose_file``: the reference's ``panoptic_training_pose.pkl`` layout) or
+            ``standing`` (one built-in upright COCO-17 pose, for tests).
+        holdout_trials: mocap trials (file stems) kept out of training, used by validation.
+        pool_size, pool_seed: the augmented pose pool drawn once.
+        max_people: people per scene, 1..max_people (reference: Shelf 10, Campus 5).
+        heatmap_sigma: the 2D Gaussian sigma in heatmap px (reference: 3, Campus 4).
+        detector_noise: the synthetic detector errors and §9.4 augmentation (off: clean 'gt').
+        false_positives: add one-view false-positive people (with ``detector_noise``).
+        panoptic_sequences, panoptic_interval: Panoptic folders and frame stride.
+        workers: data-loader worker processes (0: in the training process).
+    """
+
+    source: str = "synthetic"
+    rig: str = "builtin:shelf"
+    rig_names: Optional[list[str]] = None
+    poses: str = "mocap"
+    mocap: Optional[str] = None
+    pose_file: Optional[str] = None
+    holdout_trials: list[str] = field(default_factory=lambda: ["131_03"])
+    pool_size: int = 20000
+    pool_seed: int = 0
+    max_people: int = 10
+    heatmap_sigma: float = 3.0
+    detector_noise: bool = True
+    false_positives: bool = True
+    panoptic_sequences: list[str] = field(default_factory=list)
+    panoptic_interval: int = 3
+    workers: int = 0
+
+
+@dataclass
+class OptimSection:
+    """Adam over the detection (HDN) and joint (JLN) networks, trained jointly.
+
+    Args:
+        lr: peak learning rate (reference: 1e-4, constant).
+        schedule: ``constant`` (reference) or ``cosine`` (linear warm-up, then cosine to
+            ``min_lr_ratio`` x lr).
+        warmup_steps: linear warm-up length.
+        ground_truth_proposal_steps: the first N steps train the joint network on the
+            ground-truth roots and boxes (``train_proposals="ground_truth"``); afterwards on the
+            detector's matched proposals (reference). With a random detector almost nothing
+            matches at first, so this gives the joint network useful steps from step 0.
+        hdn_accumulation: 1 (every step), or the reference's 4 with its "drop the 4th batch" quirk
+            reproduced (§6.3).
+        grad_clip: max gradient norm per network (0: off).
+    """
+
+    lr: float = 1e-4
+    schedule: str = "constant"
+    warmup_steps: int = 0
+    min_lr_ratio: float = 0.05
+    ground_truth_proposal_steps: int = 0
+    hdn_accumulation: int = 1
+    grad_clip: float = 0.0
+
+
+@dataclass
+class RunSection:
+    """Length, hardware and bookkeeping.
+
+    Args:
+        steps, batch_size: optimizer steps and scenes per step.
+        device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
+        precision: ``auto`` (bf16 autocast + channels-last for the 2D networks on CPUs with
+            AMX/AVX-512 bf16 and on CUDA), ``bf16`` or ``fp32``.
+        threads: torch CPU threads (0: leave torch's default).
+        checkpoint_every: steps between checkpoints (a killed run loses at most this many).
+        keep_checkpoints: how many recent checkpoints to keep.
+        log_every: steps between CSV rows; val_every: steps between validations (0: off).
+        val_scenes, val_seed: the held-out validation scenes (seed distinct from training).
+        output_dir: the run folder (checkpoints/, train.csv, val.csv, final.safetensors).
+        tensorboard: also write TensorBoard scalars (needs the tensorboard package).
+        progress: show a progress bar (``auto``: on a terminal only).
+    """
+
+    steps: int = 1000
+    batch_size: int = 2
+    device: str = "auto"
+    precision: str = "auto"
+    threads: int = 0
+    checkpoint_every: int = 100
+    keep_checkpoints: int = 2
+    log_every: int = 10
+    val_every: int = 0
+    val_scenes: int = 16
+    val_seed: int = 1_000_003
+    output_dir: str = "runs/default"
+    tensorboard: bool = False
+    progress: str = "auto"
+
+
+@dataclass
+class TrainingConfig:
+    name: str = "model"
+    seed: int = 0
+    model: ModelSection = field(default_factory=ModelSection)
+    data: DataSection = field(default_factory=DataSection)
+    optim: OptimSection = field(default_factory=OptimSection)
+    run: RunSection = field(default_factory=RunSection)
+    source_path: Optional[str] = None
+
+    def __post_init__(self) -> None:
+        d, o, r = self.data, self.optim, self.run
+        checks = [
+            (self.model.preset in PRESETS, "model.preset", f"one of {PRESETS}", self.model.preset),
+            (d.source in ("synthetic", "panoptic"), "data.source", "'synthetic' or 'panoptic'", d.source),
+            (d.poses in ("mocap", "pickle", "standing"), "data.poses", "'mocap', 'pickle' or 'standing'", d.poses),
+            (d.max_people >= 1, "data.max_people", ">= 1", d.max_people),
+            (d.pool_size >= 1, "data.pool_size", ">= 1", d.pool_size),
+            (d.heatmap_sigma > 0, "data.heatmap_sigma", "> 0", d.heatmap_sigma),
+            (d.workers >= 0, "data.workers", ">= 0", d.workers),
+            (o.lr > 0, "optim.lr", "> 0", o.lr),
+            (o.schedule in ("constant", "cosine"), "optim.schedule", "'constant' or 'cosine'", o.schedule),
+            (o.warmup_steps >= 0, "optim.warmup_steps", ">= 0", o.warmup_steps),
+            (o.hdn_accumulation in (1, 4), "optim.hdn_accumulation", "1 or 4", o.hdn_accumulation),
+            (r.steps >= 1, "run.steps", ">= 1", r.steps),
+            (r.batch_size >= 1, "run.batch_size", ">= 1", r.batch_size),
+            (r.device in ("auto", "cpu", "cuda"), "run.device", "'auto', 'cpu' or 'cuda'", r.device),
+            (r.precision in ("auto", "bf16", "fp32"), "run.precision", "'auto', 'bf16' or 'fp32'", r.precision),
+            (r.checkpoint_every >= 1, "run.checkpoint_every", ">= 1", r.checkpoint_every),
+            (r.keep_checkpoints >= 1, "run.keep_checkpoints", ">= 1", r.keep_checkpoints),
+            (r.log_every >= 1, "run.log_every", ">= 1", r.log_every),
+            (r.progress in ("auto", "on", "off"), "run.progress", "'auto', 'on' or 'off'", r.progress),
+        ]
+        where = f"{self.source_path}: " if self.source_path else ""
+        for ok, name, expected, got in checks:
+            if not ok:
+                raise ValueError(f"{where}{name}: expected {expected}, got {got!r}")
+        if o.hdn_accumulation > 1 and r.checkpoint_every % o.hdn_accumulation:
+            raise ValueError(f"{where}run.checkpoint_every: must be a multiple of optim.hdn_accumulation "
+                             f"({o.hdn_accumulation}) for an exact resume, got {r.checkpoint_every}")
+        if d.source == "panoptic" and not d.panoptic_sequences:
+            raise ValueError(f"{where}data.panoptic_sequences: needed for data.source 'panoptic'")
+        if d.source == "synthetic" and d.poses == "mocap" and not d.mocap:
+            raise ValueError(f"{where}data.mocap: a mocap folder is needed for data.poses 'mocap'")
+        if d.source == "synthetic" and d.poses == "pickle" and not d.pose_file:
+            raise ValueError(f"{where}data.pose_file: needed for data.poses 'pickle'")
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out.pop("source_path")
+        return out
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    @property
+    def output_dir(self) -> Path:
+        return Path(self.run.output_dir)
+
+
+_SECTIONS = {"model": ModelSection, "data": DataSection, "optim": OptimSection, "run": RunSection}
+_PATH_KEYS = {"data": ("rig", "mocap", "pose_file"), "run": ("output_dir",)}
+
+
+def _section(cls: type, value: Any, name: str, where: str) -> Any:
+    if value is None:
+        return cls()
+    if not isinstance(value, dict):
+        raise ValueError(f"{where}: {name}: expected a mapping, got {type(value).__name__}")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(value) - known)
+    if unknown:
+        raise ValueError(f"{where}: {name}: unknown keys {unknown} (known: {sorted(known)})")
+    return cls(**value)
+
+
+def config_from_dict(doc: dict[str, Any], where: str = "config", base: Path | None = None) -> TrainingConfig:
+    """Builds a :class:`TrainingConfig`; relative paths resolve against ``base`` (a folder)."""
+    if not isinstance(doc, dict):
+        raise ValueError(f"{where}: expected a mapping at the top level, got {type(doc).__name__}")
+    doc = copy.deepcopy(doc)
+    top = {"name", "seed", *_SECTIONS}
+    unknown = sorted(set(doc) - top)
+    if unknown:
+        raise ValueError(f"{where}: unknown top-level keys {unknown} (known: {sorted(top)})")
+    if base is not None:
+        for sec, keys in _PATH_KEYS.items():
+            part = doc.get(sec) or {}
+            for key in keys:
+                value = part.get(key)
+                if isinstance(value, str) and not value.startswith("builtin:") and not Path(value).is_absolute():
+                    part[key] = str((base / value).resolve())
+            if sec == "data" and part.get("panoptic_sequences"):
+                part["panoptic_sequences"] = [p if Path(p).is_absolute() else str((base / p).resolve())
+                                              for p in part["panoptic_sequences"]]
+            if part:
+                doc[sec] = part
+    kwargs = {k: _section(cls, doc.get(k), k, where) for k, cls in _SECTIONS.items()}
+    try:
+        return TrainingConfig(name=str(doc.get("name", "model")), seed=int(doc.get("seed", 0)),
+                              source_path=where, **kwargs)
+    except TypeError as exc:
+        raise ValueError(f"{where}: {exc}") from exc
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainingConfig:
+    """Reads a YAML training config. ``overrides`` maps dotted keys (``"run.steps"``) to values."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"config: {p} does not exist")
+    try:
+        doc = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{p}: not valid YAML ({exc})") from exc
+    for key, value in (overrides or {}).items():
+        parts = key.split(".")
+        node = doc
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return config_from_dict(doc, str(p), p.parent)
+
+
+def _campus() -> ModelConfig:
+    """Campus (§7.1): 12 x 12 x 2 m at (3000, 4500, 1000), 17 COCO joints, 360x288 images
+    letterboxed to 800x640, 200x160 heatmaps, top-5, min score 0.1."""
+    return ModelConfig(space=Space((12000.0, 12000.0, 2000.0), (3000.0, 4500.0, 1000.0), (80, 80, 20)),
+                       heatmap_geometry=HeatmapGeometry.letterbox((360, 288), (800, 640), (200, 160)),
+                       num_joints=17, skeleton="coco17", root_joints=(11, 12), max_people=5, min_score=0.1)
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def build_model_config(section: ModelSection) -> ModelConfig:
+    """The :class:`ModelConfig` of a model section (preset + overrides)."""
+    presets = {"panoptic": ModelConfig.panoptic, "shelf": ModelConfig.shelf, "campus": _campus}
+    if section.preset == "none":
+        return ModelConfig.from_dict(section.overrides)
+    base = presets[section.preset]().to_dict()
+    over = dict(section.overrides)
+    if "heatmap_geometry" in over and "letterbox" in over["heatmap_geometry"]:
+        lb = over.pop("heatmap_geometry")["letterbox"]
+        geo = HeatmapGeometry.letterbox(tuple(lb[0]), tuple(lb[1]), tuple(lb[2]))
+        over["heatmap_geometry"] = {"image_size": list(geo.image_size), "heatmap_size": list(geo.heatmap_size),
+                                    "image_to_heatmap": geo.image_to_heatmap.tolist()}
+    try:
+        return ModelConfig.from_dict(_merge(base, over))
+    except (TypeError, KeyError) as exc:
+        raise ValueError(f"model.overrides: {exc}") from exc

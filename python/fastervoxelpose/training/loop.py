@@ -1,0 +1,299 @@
+"""The training loop: HDN and JLN trained jointly (reference-method.md §6.3).
+
+Two Adam optimizers, one over the detection networks (bird's-eye + height: HDN) and one over
+the joint networks (plane + weight: JLN); the joint network always sees detached proposals, so
+the two losses train disjoint parameters. Differences from the reference schedule, each a
+config option (``optim``): an optional linear warm-up + cosine learning-rate schedule, a first
+phase where the joint network trains on ground-truth proposals (so that it learns while the
+detector is still random), and the HDN loss stepped every iteration (``hdn_accumulation: 1``)
+instead of the reference's accumulation over 4 batches that drops every 4th (``4`` reproduces it).
+
+Determinism: the weights are drawn after ``torch.manual_seed(seed)``; sample ``i`` is a pure
+function of the seed and ``i``; the learning rate is a function of the step; so a run resumed
+from its checkpoint at step ``s`` computes bit-identical weights to an uninterrupted run (same
+device, threads and precision).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import torch
+
+from ..checkpoints import save_checkpoint
+from ..config import ModelConfig
+from ..evaluation import batches, evaluate_samples
+from ..models import FasterVoxelPose, PoseTargets
+from .checkpointing import latest_checkpoint, load_training_checkpoint, save_training_checkpoint
+from .config import TrainingConfig, build_model_config
+from .data import build_datasets, collate
+
+__all__ = ["Trainer", "TrainResult", "cpu_has_bf16", "learning_rate", "HDN_LOSSES", "JLN_LOSSES"]
+
+log = logging.getLogger(__name__)
+
+HDN_LOSSES = ("heatmap_2d", "box", "offset", "heatmap_1d")
+JLN_LOSSES = ("plane", "fused")
+TRAIN_COLUMNS = ["step", "elapsed_s", "lr", "proposals", *HDN_LOSSES, *JLN_LOSSES, "total", "samples_per_s"]
+VAL_COLUMNS = ["step", "elapsed_s", "val_joint_l1_mm", "mpjpe@500", "ap@25", "ap@50", "ap@100", "recall@500",
+               "pcp3d", "hdn_root_error", "hdn_precision", "hdn_recall", "hdn_box_iou"]
+
+
+def cpu_has_bf16() -> bool:
+    """True when the CPU has native bf16 matrix instructions (AMX or AVX-512 BF16)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def learning_rate(step: int, cfg: TrainingConfig) -> float:
+    """The learning rate of ``step`` (0-based)."""
+    o, total = cfg.optim, cfg.run.steps
+    if o.warmup_steps and step < o.warmup_steps:
+        return o.lr * (step + 1) / o.warmup_steps
+    if o.schedule == "constant":
+        return o.lr
+    span = max(total - o.warmup_steps, 1)
+    t = min(max(step - o.warmup_steps, 0) / span, 1.0)
+    return o.lr * (o.min_lr_ratio + (1 - o.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+class _Indices(torch.utils.data.Sampler):
+    def __init__(self, start: int, stop: int) -> None:
+        self.start, self.stop = start, stop
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(range(self.start, self.stop))
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+
+def _worker_init(_: int) -> None:
+    torch.set_num_threads(1)
+
+
+@dataclass
+class TrainResult:
+    steps: int
+    elapsed_s: float
+    final_path: Path
+    last_losses: dict[str, float]
+    validation: list[dict[str, float]]
+
+
+class Trainer:
+    """Builds the model, data and optimizers of a :class:`TrainingConfig`; :meth:`train` runs it."""
+
+    def __init__(self, cfg: TrainingConfig) -> None:
+        self.cfg = cfg
+        r = cfg.run
+        if r.threads:
+            torch.set_num_threads(r.threads)
+        self.device = torch.device("cuda" if (r.device == "cuda" or (r.device == "auto" and torch.cuda.is_available()))
+                                   else "cpu")
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError("run.device: 'cuda' requested but no CUDA device is available")
+        self.bf16 = r.precision == "bf16" or (r.precision == "auto" and (self.device.type == "cuda" or cpu_has_bf16()))
+        self.model_config: ModelConfig = build_model_config(cfg.model)
+        if self.model_config.skeleton and cfg.data.source == "synthetic" and cfg.data.poses == "standing" \
+                and self.model_config.num_joints != 17:
+            raise ValueError("data.poses: 'standing' gives COCO-17 people; the model needs 17 joints")
+        val_len = r.val_scenes if r.val_every else 0
+        self.train_set, self.val_set, self.rig = build_datasets(cfg.data, self.model_config, cfg.seed,
+                                                                r.steps * r.batch_size, r.val_seed, val_len)
+        torch.manual_seed(cfg.seed)
+        self.model = FasterVoxelPose(self.model_config).to(self.device)
+        if self.bf16:
+            self.model.optimize_for_inference(bf16=True)  # channels-last + bf16 autocast of the 2D CNNs
+        self.model.train()
+        m = self.model
+        hdn = [p for mod in (m.birds_eye, m.height) for p in mod.parameters()]
+        jln = [p for mod in (m.plane_net, m.weight_net) for p in mod.parameters()]
+        self.optimizers = {"hdn": torch.optim.Adam(hdn, lr=cfg.optim.lr), "jln": torch.optim.Adam(jln, lr=cfg.optim.lr)}
+        self._configs = {mode: dataclasses.replace(self.model_config, train_proposals=mode)
+                         for mode in ("matched", "ground_truth")}
+        self.out = cfg.output_dir
+
+    # ------------------------------------------------------------------------------------------
+    def _mode(self, step: int) -> str:
+        if self.model_config.train_proposals == "ground_truth":
+            return "ground_truth"
+        return "ground_truth" if step < self.cfg.optim.ground_truth_proposal_steps else "matched"
+
+    def _targets(self, batch: dict[str, torch.Tensor]) -> PoseTargets:
+        return PoseTargets(batch["poses"].to(self.device), batch["num_people"].to(self.device),
+                           batch["visibility"].to(self.device))
+
+    def _step(self, step: int, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        cfg = self.cfg
+        lr = learning_rate(step, cfg)
+        for opt in self.optimizers.values():
+            for g in opt.param_groups:
+                g["lr"] = lr
+        self.model.config = self._configs[self._mode(step)]
+        out = self.model(batch["heatmaps"].to(self.device), self.rig, self._targets(batch))
+        zero = torch.zeros((), device=self.device)
+        hdn = sum((out.losses.get(k, zero) for k in HDN_LOSSES), zero)
+        jln = sum((out.losses.get(k, zero) for k in JLN_LOSSES), zero)
+        acc = cfg.optim.hdn_accumulation
+        step_hdn = acc == 1 or (step + 1) % acc == 0
+        if acc == 1:
+            total = hdn + jln
+        else:  # the reference: (L_hdn / 4) accumulated; the 4th iteration's own HDN loss is dropped
+            total = jln + (hdn / acc if (step + 1) % acc else zero)
+        if acc == 1:
+            self.optimizers["hdn"].zero_grad(set_to_none=True)
+        self.optimizers["jln"].zero_grad(set_to_none=True)
+        total.backward()
+        if cfg.optim.grad_clip > 0:
+            for opt in self.optimizers.values():
+                torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], cfg.optim.grad_clip)
+        self.optimizers["jln"].step()
+        if step_hdn:
+            self.optimizers["hdn"].step()
+            if acc > 1:
+                self.optimizers["hdn"].zero_grad(set_to_none=True)
+        row = {k: float(v.detach()) for k, v in out.losses.items()}
+        row["total"] = float((hdn + jln).detach())
+        row["lr"] = lr
+        return row
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        """Held-out scenes: the joint error on ground-truth proposals (mean |error| per
+        coordinate, mm) and the full-inference metrics of :func:`evaluate_samples`."""
+        assert self.val_set is not None
+        model = self.model
+        model.eval()
+        l1, n = 0.0, 0
+        model.config = self._configs["ground_truth"]
+        for chunk in batches(self.val_set, self.cfg.run.batch_size):
+            batch = collate(chunk)
+            out = model(batch["heatmaps"].to(self.device), self.rig, self._targets(batch))
+            l1 += float(out.losses["fused"]) / self.model_config.loss_weights.fused * len(chunk)
+            n += len(chunk)
+        model.config = self.model_config
+        head = "campus" if self.cfg.model.preset == "campus" else "shelf"
+        metrics = evaluate_samples(model, self.rig, batches(self.val_set, self.cfg.run.batch_size), pcp_head=head)
+        model.train()
+        return {"val_joint_l1_mm": l1 / max(n, 1), **metrics}
+
+    # ------------------------------------------------------------------------------------------
+    def _csv(self, name: str, columns: list[str], upto: int) -> tuple[Any, csv.DictWriter]:
+        """Opens a CSV log for appending, dropping rows after step ``upto`` (left by a killed run)."""
+        path = self.out / name
+        rows: list[dict[str, str]] = []
+        if path.exists() and upto > 0:
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= upto]
+        f = open(path, "w", newline="")
+        writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+        f.flush()
+        return f, writer
+
+    def _meta(self, elapsed: float, last: dict[str, float]) -> dict[str, Any]:
+        return {"elapsed_s": elapsed, "training_config": self.cfg.to_dict(), "last_losses": last,
+                "device": str(self.device), "bf16": self.bf16, "threads": torch.get_num_threads()}
+
+    def train(self, resume: bool = False) -> TrainResult:
+        cfg, r = self.cfg, self.cfg.run
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.yaml").write_text(cfg.to_yaml())
+        start, elapsed = 0, 0.0
+        if resume:
+            folder = latest_checkpoint(self.out)
+            if folder is None:
+                log.warning("--resume: no checkpoint in %s; starting from step 0", self.out)
+            else:
+                meta = load_training_checkpoint(folder, self.model, self.optimizers)
+                start, elapsed = int(meta["step"]), float(meta.get("elapsed_s", 0.0))
+                log.info("resumed from %s (step %d, %.0f s trained)", folder, start, elapsed)
+        train_f, train_log = self._csv("train.csv", TRAIN_COLUMNS, start)
+        val_f, val_log = self._csv("val.csv", VAL_COLUMNS, start)
+        tb = None
+        if r.tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+                tb = SummaryWriter(str(self.out / "tensorboard"))
+            except ImportError:
+                log.warning("run.tensorboard: the tensorboard package is not installed; CSV only")
+        validation: list[dict[str, float]] = []
+        if r.val_every and start == 0 and self.val_set is not None:
+            v = self.validate()
+            validation.append({"step": 0, **v})
+            val_log.writerow({"step": 0, "elapsed_s": 0.0, **v}); val_f.flush()
+        loader = torch.utils.data.DataLoader(self.train_set, batch_size=r.batch_size,
+                                             sampler=_Indices(start * r.batch_size, r.steps * r.batch_size),
+                                             collate_fn=collate, num_workers=cfg.data.workers,
+                                             worker_init_fn=_worker_init if cfg.data.workers else None,
+                                             prefetch_factor=4 if cfg.data.workers else None)
+        from tqdm import tqdm
+        bar = tqdm(total=r.steps, initial=start, desc=cfg.name, unit="step", dynamic_ncols=True,
+                   disable={"auto": None, "on": False, "off": True}[r.progress])
+        sums: dict[str, float] = {}
+        count, window_start, last = 0, time.perf_counter(), {}
+        t_last = time.perf_counter()
+        step = start
+        try:
+            for step, batch in enumerate(loader, start=start):
+                row = self._step(step, batch)
+                now = time.perf_counter()
+                elapsed += now - t_last
+                t_last = now
+                for k, v in row.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                count += 1
+                last = row
+                bar.set_postfix({k: f"{row[k]:.3g}" for k in ("heatmap_2d", "heatmap_1d", "fused", "total") if k in row})
+                bar.update(1)
+                done = step + 1
+                if done % r.log_every == 0 or done == r.steps:
+                    mean = {k: v / count for k, v in sums.items()}
+                    train_log.writerow({"step": done, "elapsed_s": f"{elapsed:.2f}", "proposals": self._mode(step),
+                                        "samples_per_s": f"{count * r.batch_size / (now - window_start):.3f}",
+                                        **{k: f"{v:.6g}" for k, v in mean.items()}})
+                    train_f.flush()
+                    if tb is not None:
+                        for k, v in mean.items():
+                            tb.add_scalar(f"train/{k}", v, done)
+                    sums, count, window_start = {}, 0, now
+                if r.val_every and self.val_set is not None and (done % r.val_every == 0 or done == r.steps):
+                    v = self.validate()
+                    validation.append({"step": done, **v})
+                    val_log.writerow({"step": done, "elapsed_s": f"{elapsed:.2f}", **v}); val_f.flush()
+                    log.info("step %d: val joint L1 %.1f mm, MPJPE@500 %.1f mm, AP@25 %.3f", done,
+                             v["val_joint_l1_mm"], v["mpjpe@500"], v["ap@25"])
+                    if tb is not None:
+                        for k in VAL_COLUMNS[2:]:
+                            if k in v and math.isfinite(v[k]):
+                                tb.add_scalar(f"val/{k}", v[k], done)
+                    t_last = time.perf_counter()  # validation time is not training time
+                if done % r.checkpoint_every == 0 or done == r.steps:
+                    self.model.config = self.model_config
+                    save_training_checkpoint(self.out, done, self.model, self.optimizers, self._meta(elapsed, last),
+                                             keep=r.keep_checkpoints)
+        finally:
+            bar.close()
+            train_f.close()
+            val_f.close()
+            if tb is not None:
+                tb.close()
+        self.model.config = self.model_config
+        final = self.out / "final.safetensors"
+        tmp = self.out / "final.safetensors.tmp"
+        save_checkpoint(self.model, tmp, extra={"step": r.steps, **self._meta(elapsed, last)})
+        tmp.replace(final)
+        log.info("trained %d steps in %.0f s; weights in %s", r.steps, elapsed, final)
+        return TrainResult(r.steps, elapsed, final, last, validation)

@@ -1,0 +1,89 @@
+"""Shipped models, loadable by name (``docs/MODEL_ZOO.md``).
+
+Each model is ``weights/<name>.safetensors`` (fp16 weights, converted back to float32 on load)
+with its :class:`~fastervoxelpose.config.ModelConfig`, the training config and the training
+record in the safetensors metadata, and ``weights/<name>.json`` (the same record, readable).
+The rig a model was trained for is packaged too: :func:`model_rig`.
+
+>>> from fastervoxelpose.zoo import load_model, model_rig
+>>> model = load_model("shelf")            # doctest: +SKIP
+>>> out = model(heatmaps, model_rig("shelf"))  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import save_file
+
+from .cameras import CameraRig
+from .checkpoints import _METADATA_KEY, FORMAT, load_checkpoint, read_checkpoint_metadata
+from .models import FasterVoxelPose
+
+__all__ = ["WEIGHTS_DIR", "MODELS", "available_models", "load_model", "model_info", "model_rig", "export_model"]
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+#: Shipped model names -> the packaged rig they were trained for.
+MODELS = {"shelf": "builtin:shelf", "campus": "builtin:campus", "panoptic": "builtin:panoptic"}
+
+
+def available_models() -> list[str]:
+    """Names whose weights are installed."""
+    return sorted(n for n in MODELS if (WEIGHTS_DIR / f"{n}.safetensors").exists())
+
+
+def _path(name: str) -> Path:
+    if name not in MODELS:
+        raise ValueError(f"name: unknown model {name!r} (shipped: {sorted(MODELS)})")
+    path = WEIGHTS_DIR / f"{name}.safetensors"
+    if not path.exists():
+        raise FileNotFoundError(f"name: the weights of {name!r} are not installed ({path})")
+    return path
+
+
+def load_model(name: str, device: str | torch.device = "cpu") -> FasterVoxelPose:
+    """The shipped model ``name`` (``"shelf"``, ``"campus"``, ``"panoptic"``) in eval mode."""
+    path = _path(name)
+    model = load_checkpoint(path, map_location=device)
+    model.zoo_path = path  # type: ignore[attr-defined]
+    return model
+
+
+def model_info(name: str) -> dict[str, Any]:
+    """The metadata of a shipped model: ``{"format", "config", "extra"}`` where ``extra`` holds
+    the training config, steps, training time and the measured metrics."""
+    return read_checkpoint_metadata(_path(name))
+
+
+def model_rig(name: str) -> CameraRig:
+    """The packaged camera rig the model ``name`` was trained for."""
+    from .training.data import resolve_rig
+
+    if name not in MODELS:
+        raise ValueError(f"name: unknown model {name!r} (shipped: {sorted(MODELS)})")
+    return resolve_rig(MODELS[name])
+
+
+def export_model(checkpoint: str | Path, name: str, extra: dict[str, Any] | None = None,
+                 out_dir: str | Path = WEIGHTS_DIR, half: bool = True) -> Path:
+    """Writes a training checkpoint as a shipped model: ``<out_dir>/<name>.safetensors`` (fp16
+    floating-point tensors with ``half``) and ``<name>.json``, merging ``extra`` into the
+    metadata."""
+    model = load_checkpoint(checkpoint)
+    doc = read_checkpoint_metadata(checkpoint)
+    doc["extra"] = {**doc.get("extra", {}), **(extra or {}), "name": name, "stored_dtype": "float16" if half else "float32"}
+    state = {}
+    for k, v in model.state_dict().items():
+        v = v.detach().cpu().contiguous()
+        state[k] = v.half() if (half and v.is_floating_point()) else v
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{name}.safetensors"
+    tmp = path.with_suffix(".tmp")
+    save_file(state, str(tmp), metadata={_METADATA_KEY: json.dumps({**doc, "format": FORMAT})})
+    tmp.replace(path)
+    (out / f"{name}.json").write_text(json.dumps(doc, indent=1, default=str))
+    return path
