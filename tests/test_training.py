@@ -154,3 +154,25 @@ def test_cpu_bf16_channels_last_path_and_cli(tmp_path, capsys):
     assert (tmp_path / "bf16" / "final.safetensors").exists()
     assert (tmp_path / "bf16" / "train.csv").read_text().count("\n") == 3
     assert cli_main(["train", "--config", str(config), "--set", "run.steps=0"]) == 2  # a clear error, exit 2
+
+
+@pytest.mark.parametrize("name", ["shelf", "campus", "panoptic", "shelf_cuda"])
+def test_shipped_configs_parse(name):
+    cfg = load_config(REPO / "configs" / f"{name}.yaml")
+    model = cfg.model.preset
+    assert cfg.name == name and model == name.split("_")[0]
+    assert Path(cfg.data.mocap).name == "mocap_cmu" and cfg.data.holdout_trials == ["131_03"]
+
+
+MOCAP = REPO.parent / "shared" / "data" / "mocap_cmu"
+
+
+@pytest.mark.skipif(not MOCAP.exists(), reason="mocap data not available")
+def test_cuda_config_runs_a_few_steps_on_cpu(tmp_path):
+    """The GPU config (64^3 cubes, loader workers) on the CPU for 2 steps of 1 scene."""
+    cfg = load_config(REPO / "configs" / "shelf_cuda.yaml", {
+        "run.device": "cpu", "run.steps": 2, "run.batch_size": 1, "run.val_every": 0, "run.progress": "off",
+        "run.output_dir": str(tmp_path / "cuda"), "data.workers": 2, "data.max_people": 2, "data.pool_size": 64,
+        "run.threads": 1})
+    result = Trainer(cfg).train()
+    assert result.steps == 2 and load_checkpoint(result.final_path).config.cube_voxels == 64

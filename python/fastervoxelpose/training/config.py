@@ -125,6 +125,8 @@ class RunSection:
         output_dir: the run folder (checkpoints/, train.csv, val.csv, final.safetensors).
         tensorboard: also write TensorBoard scalars (needs the tensorboard package).
         progress: show a progress bar (``auto``: on a terminal only).
+        time_limit_s: stop after this much training time (0: no limit), with a checkpoint and
+            the final weights written as at the last step.
     """
 
     steps: int = 1000
@@ -141,6 +143,7 @@ class RunSection:
     output_dir: str = "runs/default"
     tensorboard: bool = False
     progress: str = "auto"
+    time_limit_s: float = 0.0
 
 
 @dataclass
@@ -155,6 +158,8 @@ class TrainingConfig:
 
     def __post_init__(self) -> None:
         d, o, r = self.data, self.optim, self.run
+        if isinstance(r.progress, bool):  # YAML reads a bare on/off as a boolean
+            r.progress = "on" if r.progress else "off"
         checks = [
             (self.model.preset in PRESETS, "model.preset", f"one of {PRESETS}", self.model.preset),
             (d.source in ("synthetic", "panoptic"), "data.source", "'synthetic' or 'panoptic'", d.source),

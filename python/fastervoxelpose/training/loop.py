@@ -35,7 +35,7 @@ from .checkpointing import latest_checkpoint, load_training_checkpoint, save_tra
 from .config import TrainingConfig, build_model_config
 from .data import build_datasets, collate
 
-__all__ = ["Trainer", "TrainResult", "cpu_has_bf16", "learning_rate", "HDN_LOSSES", "JLN_LOSSES"]
+__all__ = ["Trainer", "TrainResult", "cpu_has_bf16", "enable_bf16_training", "learning_rate", "HDN_LOSSES", "JLN_LOSSES"]
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +78,29 @@ class _Indices(torch.utils.data.Sampler):
         return self.stop - self.start
 
 
+def enable_bf16_training(model: FasterVoxelPose) -> None:
+    """Channels-last weights and bfloat16 autocast around the two 2D networks (bird's-eye and
+    plane network) in training mode, outputs returned in float32. The 1D height network, the
+    weight network, the soft-argmax, the fusion and all geometry stay in float32 (world mm in
+    bf16 would lose ~30 mm). Wraps the instances' ``forward`` (the state dict is unchanged)."""
+    model.to(memory_format=torch.channels_last)
+    for net in (model.birds_eye, model.plane_net):
+        if getattr(net, "_bf16_wrapped", False):
+            continue
+        inner = net.forward
+
+        def forward(x: torch.Tensor, _inner: Any = inner) -> Any:
+            x = x.contiguous(memory_format=torch.channels_last)
+            with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
+                out = _inner(x)
+            if isinstance(out, tuple):
+                return type(out)(*(None if t is None else t.float() for t in out))
+            return out.float()
+
+        net.forward = forward  # type: ignore[method-assign]
+        net._bf16_wrapped = True  # type: ignore[attr-defined]
+
+
 def _worker_init(_: int) -> None:
     torch.set_num_threads(1)
 
@@ -114,7 +137,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.model = FasterVoxelPose(self.model_config).to(self.device)
         if self.bf16:
-            self.model.optimize_for_inference(bf16=True)  # channels-last + bf16 autocast of the 2D CNNs
+            enable_bf16_training(self.model)
         self.model.train()
         m = self.model
         hdn = [p for mod in (m.birds_eye, m.height) for p in mod.parameters()]
@@ -280,10 +303,14 @@ class Trainer:
                             if k in v and math.isfinite(v[k]):
                                 tb.add_scalar(f"val/{k}", v[k], done)
                     t_last = time.perf_counter()  # validation time is not training time
-                if done % r.checkpoint_every == 0 or done == r.steps:
+                out_of_time = bool(r.time_limit_s) and elapsed >= r.time_limit_s and done < r.steps
+                if done % r.checkpoint_every == 0 or done == r.steps or out_of_time:
                     self.model.config = self.model_config
                     save_training_checkpoint(self.out, done, self.model, self.optimizers, self._meta(elapsed, last),
                                              keep=r.keep_checkpoints)
+                if out_of_time:
+                    log.warning("run.time_limit_s: stopping after %d of %d steps (%.0f s)", done, r.steps, elapsed)
+                    break
         finally:
             bar.close()
             train_f.close()
@@ -293,7 +320,8 @@ class Trainer:
         self.model.config = self.model_config
         final = self.out / "final.safetensors"
         tmp = self.out / "final.safetensors.tmp"
-        save_checkpoint(self.model, tmp, extra={"step": r.steps, **self._meta(elapsed, last)})
+        trained = step + 1 if r.steps > start else start
+        save_checkpoint(self.model, tmp, extra={"step": trained, **self._meta(elapsed, last)})
         tmp.replace(final)
-        log.info("trained %d steps in %.0f s; weights in %s", r.steps, elapsed, final)
-        return TrainResult(r.steps, elapsed, final, last, validation)
+        log.info("trained %d steps in %.0f s; weights in %s", trained, elapsed, final)
+        return TrainResult(trained, elapsed, final, last, validation)

@@ -1,0 +1,161 @@
+"""Evaluation: the metric plumbing on perfect predictions, the eval command on held-out synthetic
+scenes, Panoptic and Shelf/Campus-format data with detection inputs, and the model zoo."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from fastervoxelpose.checkpoints import load_checkpoint, save_checkpoint
+from fastervoxelpose.cli import main as cli_main
+from fastervoxelpose.config import ModelConfig
+from fastervoxelpose.evaluation import batches, evaluate_samples, format_table
+from fastervoxelpose.models import FasterVoxelPose
+from fastervoxelpose.models.training import box_targets, root_positions
+from fastervoxelpose.training import build_model_config, config_from_dict
+from fastervoxelpose.training.data import SceneDataset, load_pose_sources, resolve_rig
+from fastervoxelpose import zoo
+
+from test_training import TINY
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+class Oracle(torch.nn.Module):
+    """Returns the ground truth of the samples it is fed (in order) as its predictions."""
+
+    def __init__(self, config: ModelConfig, samples: list[dict]):
+        super().__init__()
+        self.config, self.samples, self.k = config, samples, 0
+        self.dummy = torch.nn.Parameter(torch.zeros(1))
+
+    def forward(self, heatmaps, rig):
+        b = heatmaps.shape[0]
+        chunk = self.samples[self.k:self.k + b]
+        self.k += b
+        poses = torch.stack([torch.as_tensor(s["poses"]) for s in chunk]).float()
+        n = torch.as_tensor([s["num_people"] for s in chunk])
+        valid = torch.arange(poses.shape[1])[None] < n[:, None]
+        roots = root_positions(poses, self.config.root_joints)
+        vis = torch.stack([torch.as_tensor(s["visibility"]) for s in chunk]).float()
+        boxes = box_targets(poses, roots, vis, self.config.box_margin_mm, self.config.cube_size_mm,
+                            self.config.visibility_threshold) * self.config.cube_size_mm
+        scores = torch.where(valid, torch.rand(valid.shape), torch.full(valid.shape, float("-inf")))
+        return SimpleNamespace(poses=poses, valid=valid, scores=scores, roots=roots, boxes=boxes)
+
+
+def tiny_dataset(count: int = 6):
+    cfg = config_from_dict(TINY)
+    model_cfg = build_model_config(cfg.model)
+    rig = resolve_rig(cfg.data.rig)
+    ds = SceneDataset(load_pose_sources(cfg.data, "coco17").train, rig, model_cfg, cfg.data, seed=5, length=count)
+    return model_cfg, rig, ds
+
+
+def test_perfect_predictions_score_perfectly():
+    model_cfg, rig, ds = tiny_dataset()
+    samples = [ds[i] for i in range(len(ds))]
+    oracle = Oracle(model_cfg, samples)
+    m = evaluate_samples(oracle, rig, batches(samples, 4))
+    assert m["ap@25"] == pytest.approx(1.0, abs=1e-4) and m["mpjpe@500"] == 0.0
+    assert m["recall@500"] == pytest.approx(1.0, abs=1e-4) and m["pcp3d"] == 1.0
+    assert m["hdn_precision"] == 1.0 and m["hdn_recall"] == 1.0 and m["hdn_box_iou"] == pytest.approx(1.0)
+    assert m["ground_truth"] == sum(s["num_people"] for s in samples)
+    table = format_table({"oracle": m}, ["pcp3d", "ap@25", "mpjpe@500"])
+    assert "100.00" in table and "oracle" in table
+
+
+def test_untrained_model_never_crashes_and_counts_misses():
+    model_cfg, rig, ds = tiny_dataset(3)
+    torch.manual_seed(0)
+    model = FasterVoxelPose(model_cfg)
+    m = evaluate_samples(model, rig, batches(ds, 2))
+    assert m["ground_truth"] > 0 and 0.0 <= m["pcp3d"] <= 1.0 and 0.0 <= m["hdn_recall"] <= 1.0
+
+
+def test_eval_command_on_held_out_synthetic_scenes(tmp_path, capsys):
+    model_cfg, _, _ = tiny_dataset(1)
+    torch.manual_seed(0)
+    ckpt = tmp_path / "tiny.safetensors"
+    save_checkpoint(FasterVoxelPose(model_cfg), ckpt)
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump(TINY))
+    out = tmp_path / "metrics.json"
+    rc = cli_main(["eval", "--model", str(ckpt), "--config", str(config), "--scenes", "4", "--json", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "ap@25" in text and "mpjpe@500" in text and str(ckpt) in text
+    doc = json.loads(out.read_text())
+    assert doc["results"][str(ckpt)]["frames"] == 4.0
+    assert cli_main(["eval", "--model", "no_such_model"]) == 2
+
+
+@pytest.mark.skipif(not (DATA / "shelf" / "mmpose_subset").exists(), reason="Shelf test data not available")
+def test_eval_command_on_shelf_format_detections(tmp_path, capsys):
+    torch.manual_seed(0)
+    ckpt = tmp_path / "shelf.safetensors"
+    save_checkpoint(FasterVoxelPose(ModelConfig.shelf(cube_voxels=8)), ckpt)
+    sub = DATA / "shelf" / "mmpose_subset"
+    out = tmp_path / "shelf.json"
+    rc = cli_main(["eval", "--model", str(ckpt), "--data", "shelf", "--actors-gt", str(sub / "actorsGT.mat"),
+                   "--calibration", str(DATA / "shelf" / "calibration_shelf.json"),
+                   "--predictions", str(sub / "pred_shelf_maskrcnn_hrnet_coco.pkl"), "--json", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())["results"][str(ckpt)]
+    assert res["frames"] == 3.0 and 0.0 <= res["pcp3d"] <= 1.0 and len(res["pcp_per_actor"]) == 4
+    assert "pcp3d" in capsys.readouterr().out
+
+
+@pytest.mark.skipif(not (DATA / "panoptic" / "160906_band1").exists(), reason="Panoptic test data not available")
+def test_eval_command_on_panoptic_format_data(tmp_path):
+    torch.manual_seed(0)
+    ckpt = tmp_path / "pan.safetensors"
+    save_checkpoint(FasterVoxelPose(ModelConfig.panoptic(cube_voxels=8)), ckpt)
+    out = tmp_path / "pan.json"
+    rc = cli_main(["eval", "--model", str(ckpt), "--data", "panoptic", "--root", str(DATA / "panoptic" / "160906_band1"),
+                   "--json", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())["results"][str(ckpt)]
+    assert res["frames"] == 2.0 and res["ground_truth"] >= 2
+
+
+def test_zoo_export_is_fp16_and_loads_back(tmp_path):
+    model_cfg, _, _ = tiny_dataset(1)
+    torch.manual_seed(0)
+    model = FasterVoxelPose(model_cfg)
+    for p in model.parameters():
+        p.data.normal_(0, 0.1)
+    ckpt = tmp_path / "m.safetensors"
+    save_checkpoint(model, ckpt)
+    path = zoo.export_model(ckpt, "shelf", extra={"metrics": {"pcp3d": 0.5}}, out_dir=tmp_path / "w")
+    assert path.stat().st_size < 0.6 * ckpt.stat().st_size
+    back = load_checkpoint(path)
+    for k, v in model.state_dict().items():
+        assert torch.allclose(back.state_dict()[k].float(), v.float(), rtol=1e-3, atol=1e-4), k
+    meta = json.loads((tmp_path / "w" / "shelf.json").read_text())
+    assert meta["extra"]["metrics"]["pcp3d"] == 0.5 and meta["extra"]["stored_dtype"] == "float16"
+    with pytest.raises(ValueError, match="unknown model"):
+        zoo.load_model("nope")
+
+
+@pytest.mark.parametrize("name, skeleton, views", [("shelf", "coco17", 5), ("campus", "coco17", 3),
+                                                   ("panoptic", "panoptic15", 5)])
+def test_shipped_models_load_by_name(name, skeleton, views):
+    if name not in zoo.available_models():
+        pytest.skip(f"{name} weights not installed")
+    model = zoo.load_model(name)
+    assert model.config.skeleton == skeleton and not model.training
+    rig = zoo.model_rig(name)
+    assert len(rig) == views
+    w, h = model.config.heatmap_geometry.heatmap_size
+    with torch.no_grad():
+        out = model(np.zeros((1, views, h, w, model.config.num_joints), np.float32), rig)
+    assert out.poses.shape[-1] == 3
+    info = zoo.model_info(name)
+    assert "metrics" in info["extra"] and "training_config" in info["extra"]
