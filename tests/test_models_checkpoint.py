@@ -191,3 +191,16 @@ def test_official_layout_errors_name_the_key():
     with pytest.raises(ValueError, match="missing key"):  # the released code has no offset head
         load_official_state_dict(FasterVoxelPose(dataclasses.replace(cfg, offset_head=True)),
                                  official_state_dict(cfg.num_joints, prefix=""))
+
+
+def test_a_used_model_deep_copies_and_pickles(tmp_path):
+    import copy
+    rig, cfg = panoptic_rig(), small_config(min_score=float("-inf"))
+    model = FasterVoxelPose(cfg).eval()
+    hm, _, _ = batch(rig, cfg, [1])
+    with torch.no_grad():
+        a = model(hm, rig)
+        b = copy.deepcopy(model)(hm, rig)
+        torch.save(model, tmp_path / "whole.pt")
+        c = torch.load(tmp_path / "whole.pt", weights_only=False)(hm, rig)
+    assert torch.equal(a.poses, b.poses) and torch.equal(a.poses, c.poses)

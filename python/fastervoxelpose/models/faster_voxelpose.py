@@ -127,6 +127,13 @@ class FasterVoxelPose(nn.Module):
         self._builders: OrderedDict[tuple, VolumeBuilder] = OrderedDict()
         self._bf16 = False
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickling and ``copy.deepcopy`` leave the per-rig volume builders behind (they hold
+        Rust objects and are rebuilt on the next call)."""
+        state = self.__dict__.copy()
+        state["_builders"] = OrderedDict()
+        return state
+
     # --- public -----------------------------------------------------------------------------
     def optimize_for_inference(self, bf16: bool = True) -> "FasterVoxelPose":
         """Eval mode, channels-last weights and (with ``bf16``) bfloat16 autocast around the CNNs.
