@@ -3,6 +3,7 @@ validation error, the CPU bf16 path and the CLI. Tiny spaces and cubes keep it f
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -176,3 +177,25 @@ def test_cuda_config_runs_a_few_steps_on_cpu(tmp_path):
         "run.threads": 1})
     result = Trainer(cfg).train()
     assert result.steps == 2 and load_checkpoint(result.final_path).config.cube_voxels == 64
+
+
+PANOPTIC = REPO.parent / "shared" / "data" / "panoptic"
+
+
+@pytest.mark.skipif(not (PANOPTIC / "160906_band1").exists(), reason="Panoptic test data not available")
+def test_trains_on_panoptic_sequences(tmp_path):
+    doc = {"name": "pan", "model": {"preset": "panoptic", "overrides": {
+        "space": {"size_mm": [8000.0, 8000.0, 2000.0], "center_mm": [0.0, -500.0, 800.0], "voxels": [16, 16, 8]},
+        "heatmap_geometry": {"letterbox": [[1920, 1080], [960, 512], [60, 32]]}, "cube_voxels": 8}},
+        "data": {"source": "panoptic", "panoptic_sequences": [str(PANOPTIC / "160906_band1"),
+                                                              str(PANOPTIC / "160906_band2")],
+                 "panoptic_interval": 1, "heatmap_sigma": 1.0},
+        "run": {"steps": 3, "batch_size": 2, "threads": 1, "precision": "fp32", "progress": "off",
+                "checkpoint_every": 3, "output_dir": str(tmp_path / "pan")}}
+    trainer = Trainer(config_from_dict(doc))
+    assert len(trainer.rig) == 5 and len(trainer.train_set.items) == 4
+    sample = trainer.train_set[0]
+    assert sample["heatmaps"].shape == (5, 32, 60, 15) and sample["num_people"] >= 1
+    assert sample["visibility"].max() > 0.1  # the Panoptic confidences weight the joint loss
+    result = trainer.train()
+    assert result.steps == 3 and all(math.isfinite(v) for v in result.last_losses.values())

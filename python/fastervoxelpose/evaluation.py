@@ -78,7 +78,7 @@ def evaluate_samples(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[l
                 poses = out.poses[b].cpu().numpy()[valid]
                 score = getattr(out, rank_by)[b].cpu().numpy()[valid]
                 ap.add_frame(poses, score, gt, vis)
-                if pcp is not None:
+                if pcp is not None and pcp_head is not None:
                     gt14, _ = coco17_to_shelf14(gt, head=pcp_head)
                     pcp.add_frame(poses, gt14, [0] * n)
                 gt_t = torch.as_tensor(gt, dtype=torch.float32)
@@ -158,7 +158,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="training config whose data section defines the synthetic scenes "
                                          "(default: the model's shipped config)")
     parser.add_argument("--scenes", type=int, default=200, help="held-out synthetic scenes")
-    parser.add_argument("--seed", type=int, default=1_000_003, help="seed of the held-out scenes")
+    parser.add_argument("--seed", type=int, default=2_000_003,
+                        help="seed of the held-out scenes (training validation uses 1000003)")
     parser.add_argument("--clean", action="store_true", help="synthetic heatmaps without detector noise")
     parser.add_argument("--root", help="Panoptic sequence folder, or the Shelf/Campus folder")
     parser.add_argument("--actors-gt", help="Shelf/Campus actorsGT.mat")
@@ -175,7 +176,7 @@ def _load(name: str) -> tuple[FasterVoxelPose, dict[str, Any]]:
 
     if name in available_models():
         model = load_model(name)
-        return model, read_checkpoint_metadata(model.zoo_path)  # type: ignore[attr-defined]
+        return model, read_checkpoint_metadata(getattr(model, "zoo_path"))
     path = Path(name)
     if not path.exists():
         raise FileNotFoundError(f"--model: {name} is neither a shipped model ({available_models()}) nor a file")
@@ -216,18 +217,16 @@ def run(args: argparse.Namespace) -> int:
             metrics = evaluate_samples(model, seq.rig, batches(samples, args.batch_size), pcp_head=None)
         else:
             from .datasets import ShelfCampus
-            from .datasets.shelf_campus import SPECS
             if not (args.actors_gt and args.calibration and args.predictions):
                 raise ValueError("--actors-gt, --calibration and --predictions are needed for --data shelf/campus")
-            ds = ShelfCampus(args.actors_gt, args.calibration, args.data, args.predictions)
-            if ds.geometries()[0].heatmap_size != model.config.heatmap_geometry.heatmap_size:
+            real = ShelfCampus(args.actors_gt, args.calibration, args.data, args.predictions)
+            if real.geometries()[0].heatmap_size != model.config.heatmap_geometry.heatmap_size:
                 raise ValueError(f"--model: {name} expects heatmaps {model.config.heatmap_geometry.heatmap_size}, "
-                                 f"{args.data} gives {ds.geometries()[0].heatmap_size}")
-            del SPECS
-            pcp = evaluate_shelf_campus(model, ds, batch_size=args.batch_size)
+                                 f"{args.data} gives {real.geometries()[0].heatmap_size}")
+            pcp = evaluate_shelf_campus(model, real, batch_size=args.batch_size)
             metrics = {"pcp3d": pcp["average"], **{f"pcp_{k}": v for k, v in pcp["groups"].items()},  # type: ignore[union-attr]
                        "recall@500": pcp["recall@500"], "pcp_per_actor": pcp["pcp_per_actor"],
-                       "frames": float(len(ds))}
+                       "frames": float(len(real))}
         metrics["eval_seconds"] = time.perf_counter() - t0
         results[name] = metrics
     print(format_table(results, [k for k in TABLE_KEYS if any(k in m for m in results.values())]))

@@ -48,7 +48,7 @@ def load_model(name: str, device: str | torch.device = "cpu") -> FasterVoxelPose
     """The shipped model ``name`` (``"shelf"``, ``"campus"``, ``"panoptic"``) in eval mode."""
     path = _path(name)
     model = load_checkpoint(path, map_location=device)
-    model.zoo_path = path  # type: ignore[attr-defined]
+    setattr(model, "zoo_path", path)
     return model
 
 
@@ -87,3 +87,51 @@ def export_model(checkpoint: str | Path, name: str, extra: dict[str, Any] | None
     tmp.replace(path)
     (out / f"{name}.json").write_text(json.dumps(doc, indent=1, default=str))
     return path
+
+
+def _learning_curve(run_dir: Path) -> dict[str, list]:
+    """The validation rows and every 10th-logged training loss of a run's CSV logs."""
+    import csv
+
+    curve: dict[str, list] = {"val": [], "train": []}
+    for name, key in (("val.csv", "val"), ("train.csv", "train")):
+        path = run_dir / name
+        if path.exists():
+            with open(path, newline="") as f:
+                curve[key] = list(csv.DictReader(f))
+    return curve
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m fastervoxelpose.zoo RUN_DIR NAME [--metrics JSON] [--hardware TEXT]``: ships the
+    final weights of a training run as ``weights/NAME.safetensors`` + ``NAME.json`` with the
+    training time, the hardware, the learning curve and the measured metrics."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m fastervoxelpose.zoo", description=main.__doc__)
+    parser.add_argument("run_dir")
+    parser.add_argument("name", choices=sorted(MODELS))
+    parser.add_argument("--metrics", help="JSON written by 'fastervoxelpose eval --json'")
+    parser.add_argument("--hardware", default="", help="where it was trained, e.g. '1 core of a Xeon (AMX)'")
+    parser.add_argument("--command", default="", help="the training command, recorded verbatim")
+    parser.add_argument("--out-dir", default=str(WEIGHTS_DIR))
+    args = parser.parse_args(argv)
+    run_dir = Path(args.run_dir)
+    final = run_dir / "final.safetensors"
+    if not final.exists():
+        raise SystemExit(f"run_dir: {final} does not exist")
+    trained = read_checkpoint_metadata(final)["extra"]
+    extra: dict[str, Any] = {"hardware": args.hardware, "command": args.command,
+                             "training_seconds": trained.get("elapsed_s"), "steps": trained.get("step"),
+                             "learning_curve": _learning_curve(run_dir)}
+    if args.metrics:
+        doc = json.loads(Path(args.metrics).read_text())
+        extra["metrics"] = {"data": doc.get("data"), "scenes": doc.get("scenes"), "seed": doc.get("seed"),
+                            "clean": doc.get("clean"), **next(iter(doc["results"].values()))}
+    path = export_model(final, args.name, extra, args.out_dir)
+    print(f"{path} ({path.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-import yaml
+import yaml  # type: ignore[import-untyped]
 
 from .config import load_config
 from .loop import Trainer

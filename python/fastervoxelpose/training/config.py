@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal, Optional
 
-import yaml
+import yaml  # type: ignore[import-untyped]
 
 from ..config import ModelConfig
 from ..geometry import HeatmapGeometry

@@ -94,11 +94,11 @@ def enable_bf16_training(model: FasterVoxelPose) -> None:
             with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
                 out = _inner(x)
             if isinstance(out, tuple):
-                return type(out)(*(None if t is None else t.float() for t in out))
+                return type(out)(*[None if t is None else t.float() for t in out])  # type: ignore[arg-type]
             return out.float()
 
-        net.forward = forward  # type: ignore[method-assign]
-        net._bf16_wrapped = True  # type: ignore[attr-defined]
+        net.forward = forward  # type: ignore[method-assign,assignment]
+        setattr(net, "_bf16_wrapped", True)
 
 
 def _worker_init(_: int) -> None:
@@ -262,7 +262,7 @@ class Trainer:
                                              collate_fn=collate, num_workers=cfg.data.workers,
                                              worker_init_fn=_worker_init if cfg.data.workers else None,
                                              prefetch_factor=4 if cfg.data.workers else None)
-        from tqdm import tqdm
+        from tqdm import tqdm  # type: ignore[import-untyped]
         bar = tqdm(total=r.steps, initial=start, desc=cfg.name, unit="step", dynamic_ncols=True,
                    disable={"auto": None, "on": False, "off": True}[r.progress])
         sums: dict[str, float] = {}
@@ -275,22 +275,22 @@ class Trainer:
                 now = time.perf_counter()
                 elapsed += now - t_last
                 t_last = now
-                for k, v in row.items():
-                    sums[k] = sums.get(k, 0.0) + v
+                for k, value in row.items():
+                    sums[k] = sums.get(k, 0.0) + value
                 count += 1
                 last = row
                 bar.set_postfix({k: f"{row[k]:.3g}" for k in ("heatmap_2d", "heatmap_1d", "fused", "total") if k in row})
                 bar.update(1)
                 done = step + 1
                 if done % r.log_every == 0 or done == r.steps:
-                    mean = {k: v / count for k, v in sums.items()}
+                    mean = {k: total / count for k, total in sums.items()}
                     train_log.writerow({"step": done, "elapsed_s": f"{elapsed:.2f}", "proposals": self._mode(step),
                                         "samples_per_s": f"{count * r.batch_size / (now - window_start):.3f}",
-                                        **{k: f"{v:.6g}" for k, v in mean.items()}})
+                                        **{k: f"{x:.6g}" for k, x in mean.items()}})
                     train_f.flush()
                     if tb is not None:
-                        for k, v in mean.items():
-                            tb.add_scalar(f"train/{k}", v, done)
+                        for k, value in mean.items():
+                            tb.add_scalar(f"train/{k}", value, done)
                     sums, count, window_start = {}, 0, now
                 if r.val_every and self.val_set is not None and (done % r.val_every == 0 or done == r.steps):
                     v = self.validate()
