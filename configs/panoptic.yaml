@@ -20,16 +20,16 @@ optim:
   lr: 1.0e-3
   schedule: cosine
   warmup_steps: 20
-  ground_truth_proposal_steps: 340
+  ground_truth_proposal_steps: 240
 run:
-  steps: 560
+  steps: 400
   batch_size: 2
   device: auto
   precision: auto
   threads: 1
   checkpoint_every: 25
   log_every: 5
-  val_every: 280
+  val_every: 200
   val_scenes: 8
   output_dir: ../out/train/panoptic
-  time_limit_s: 470
+  time_limit_s: 450

@@ -29,7 +29,7 @@ from .models import FasterVoxelPose
 from .models.training import box_targets, root_positions
 from .skeletons import coco17_to_shelf14
 
-__all__ = ["evaluate_samples", "evaluate_shelf_campus", "batches", "format_table", "add_arguments", "run"]
+__all__ = ["evaluate_samples", "evaluate_shelf_campus", "batches", "format_table", "finite_or_none", "add_arguments", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +126,17 @@ def evaluate_shelf_campus(model: FasterVoxelPose, dataset: Any, source: str = "d
     return pcp.compute()
 
 
+def finite_or_none(value: Any) -> Any:
+    """``value`` with every non-finite float (inf, nan) replaced by None, for strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_or_none(v) for v in value]
+    return value
+
+
 def format_table(rows: dict[str, dict[str, Any]], keys: list[str]) -> str:
     """A plain-text table: one row per entry of ``rows``, one column per key."""
     head = ["model"] + keys
@@ -167,7 +178,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--predictions", help="Shelf/Campus 2D detection pickle")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
-    parser.add_argument("--json", dest="json_out", help="write the metrics to this JSON file")
+    parser.add_argument("--json", dest="json_out",
+                        help="write the metrics to this JSON file (inf/nan, e.g. MPJPE with no match, as null)")
 
 
 def _load(name: str) -> tuple[FasterVoxelPose, dict[str, Any]]:
@@ -231,6 +243,7 @@ def run(args: argparse.Namespace) -> int:
         results[name] = metrics
     print(format_table(results, [k for k in TABLE_KEYS if any(k in m for m in results.values())]))
     if args.json_out:
-        Path(args.json_out).write_text(json.dumps({"data": args.data, "scenes": args.scenes, "seed": args.seed,
-                                                   "clean": bool(args.clean), "results": results}, indent=1))
+        doc = {"data": args.data, "scenes": args.scenes, "seed": args.seed, "clean": bool(args.clean),
+               "results": results}
+        Path(args.json_out).write_text(json.dumps(finite_or_none(doc), indent=1, allow_nan=False))
     return 0
