@@ -22,7 +22,7 @@ from fastervoxelpose.training import build_model_config, config_from_dict
 from fastervoxelpose.training.data import SceneDataset, load_pose_sources, resolve_rig
 from fastervoxelpose import zoo
 
-from test_training import TINY
+from test_training import TINY, _restore_torch_threads  # noqa: F401 (autouse fixture)
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

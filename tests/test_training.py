@@ -37,6 +37,14 @@ TINY = {
 }
 
 
+@pytest.fixture(autouse=True)
+def _restore_torch_threads():
+    """The trainer sets torch's process-wide thread count (run.threads); give it back."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
 def write_config(tmp_path: Path, name: str = "tiny.yaml", **sections) -> Path:
     doc = yaml.safe_load(yaml.safe_dump(TINY))
     for sec, values in sections.items():
