@@ -176,6 +176,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--actors-gt", help="Shelf/Campus actorsGT.mat")
     parser.add_argument("--calibration", help="Shelf/Campus calibration JSON")
     parser.add_argument("--predictions", help="Shelf/Campus 2D detection pickle")
+    parser.add_argument("--min-score", type=float, help="override the model's detection threshold (min_score)")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     parser.add_argument("--json", dest="json_out",
@@ -204,6 +205,9 @@ def run(args: argparse.Namespace) -> int:
     results: dict[str, dict[str, Any]] = {}
     for name in args.model:
         model, meta = _load(name)
+        if args.min_score is not None:
+            import dataclasses
+            model.config = dataclasses.replace(model.config, min_score=args.min_score)
         t0 = time.perf_counter()
         if args.data == "synthetic":
             if args.config:
