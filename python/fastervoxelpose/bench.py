@@ -92,6 +92,9 @@ class Row:
 
 
 def volume_benchmark(repeats: int = 30, people: int = 4, box_mm: float = 800.0) -> list[Row]:
+    # Gaussian heatmap tails are full of subnormal floats; let the torch reference flush them so
+    # it is not slowed by them (the Rust core flushes values below 2^-60 itself).
+    torch.set_flush_denormal(True)
     rig = panoptic_rig()
     geometry = HeatmapGeometry.letterbox((1920, 1080), (960, 512), (240, 128))
     space = Space((8000.0, 8000.0, 2000.0), (0.0, -500.0, 800.0), (80, 80, 20))

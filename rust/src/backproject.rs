@@ -26,7 +26,8 @@ fn check_matches(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<()> {
     Ok(())
 }
 
-/// Aggregated, clamped value of every joint at one voxel, written to `out` (length J).
+/// Aggregated, clamped value of every joint at one voxel, written to `out` (`c.lanes()` long;
+/// lanes past the joints are padding).
 #[inline(always)]
 fn voxel_values<C: Channels>(
     c: C,
@@ -36,28 +37,28 @@ fn voxel_values<C: Channels>(
     out: &mut [f32],
     finite: &mut bool,
 ) {
-    let out = &mut out[..c.count()];
+    let out = &mut out[..c.lanes()];
     out.fill(0.0);
     let stride = heatmaps.row_stride();
     for tap in table.taps_of(voxel) {
         accumulate_tap(out, heatmaps.data, tap, c, stride);
     }
-    *finite &= clamp_unit(out);
+    *finite &= clamp_unit(out, c.count());
 }
 
-/// `(positions, channels)` -> `(channels, positions)`.
-pub fn channels_first(data: &[f32], channels: usize) -> Vec<f32> {
-    let positions = data.len() / channels;
-    let mut out = vec![0.0; data.len()];
-    for (p, values) in data.chunks_exact(channels).enumerate() {
-        for (c, &v) in values.iter().enumerate() {
+/// `(positions, lanes)` with `channels <= lanes` used -> `(channels, positions)`.
+pub fn channels_first(data: &[f32], lanes: usize, channels: usize) -> Vec<f32> {
+    let positions = data.len() / lanes;
+    let mut out = vec![0.0; positions * channels];
+    for (p, values) in data.chunks_exact(lanes).enumerate() {
+        for (c, &v) in values[..channels].iter().enumerate() {
             out[c * positions + p] = v;
         }
     }
     out
 }
 
-/// Fills one z column of the channel-last volume; returns whether all values were finite.
+/// Fills one z column of the lane-strided volume; returns whether all values were finite.
 #[inline(always)]
 fn volume_column<C: Channels>(
     c: C,
@@ -68,7 +69,7 @@ fn volume_column<C: Channels>(
 ) -> bool {
     let nz = table.space.voxels[2];
     let mut finite = true;
-    for (iz, values) in out.chunks_exact_mut(c.count()).enumerate() {
+    for (iz, values) in out.chunks_exact_mut(c.lanes()).enumerate() {
         voxel_values(c, table, heatmaps, column * nz + iz, values, &mut finite);
     }
     finite
@@ -77,10 +78,10 @@ isa_variants!(volume_column => volume_column_avx512, volume_column_avx2;
     (table: &SamplingTable, heatmaps: &Heatmaps, column: usize, out: &mut [f32]) -> bool);
 
 fn volume_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
-    let joints = c.count();
-    let mut channel_last = vec![0.0f32; table.space.num_voxels() * joints];
-    let finite = channel_last
-        .par_chunks_mut(joints * table.space.voxels[2])
+    let lanes = c.lanes();
+    let mut lane_strided = vec![0.0f32; table.space.num_voxels() * lanes];
+    let finite = lane_strided
+        .par_chunks_mut(lanes * table.space.voxels[2])
         .enumerate()
         .map(|(column, out)| {
             call_best!(
@@ -95,7 +96,7 @@ fn volume_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) ->
     if !finite {
         return Err(non_finite_error());
     }
-    Ok(channels_first(&channel_last, joints))
+    Ok(channels_first(&lane_strided, lanes, c.count()))
 }
 
 /// The full volume `(J, X, Y, Z)`.
@@ -104,7 +105,7 @@ pub fn volume(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
     with_channels!(heatmaps.joints, volume_with(table, heatmaps))
 }
 
-/// One x row of the channel-last bird's-eye map: `row` is `(Y, J)`.
+/// One x row of the lane-strided bird's-eye map: `row` is `(Y, lanes)`.
 #[inline(always)]
 fn bev_row<C: Channels>(
     c: C,
@@ -114,20 +115,13 @@ fn bev_row<C: Channels>(
     row: &mut [f32],
 ) -> bool {
     let [_, ny, nz] = table.space.voxels;
-    let joints = c.count();
-    let mut values = [0.0f32; 64];
-    let mut values_dynamic = Vec::new();
-    let values: &mut [f32] = if joints <= values.len() {
-        &mut values[..joints]
-    } else {
-        values_dynamic.resize(joints, 0.0);
-        &mut values_dynamic
-    };
+    let lanes = c.lanes();
+    let mut values = vec![0.0f32; lanes];
     let mut finite = true;
-    for (iy, column_max) in row.chunks_exact_mut(joints).enumerate() {
+    for (iy, column_max) in row.chunks_exact_mut(lanes).enumerate() {
         let first_voxel = (ix * ny + iy) * nz;
         for voxel in first_voxel..first_voxel + nz {
-            voxel_values(c, table, heatmaps, voxel, values, &mut finite);
+            voxel_values(c, table, heatmaps, voxel, &mut values, &mut finite);
             for (m, &v) in column_max.iter_mut().zip(values.iter()) {
                 *m = fast_max(*m, v);
             }
@@ -139,11 +133,11 @@ isa_variants!(bev_row => bev_row_avx512, bev_row_avx2;
     (table: &SamplingTable, heatmaps: &Heatmaps, ix: usize, row: &mut [f32]) -> bool);
 
 fn bev_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
-    let joints = c.count();
+    let lanes = c.lanes();
     let [nx, ny, _] = table.space.voxels;
-    let mut channel_last = vec![0.0f32; nx * ny * joints];
-    let finite = channel_last
-        .par_chunks_mut(ny * joints)
+    let mut lane_strided = vec![0.0f32; nx * ny * lanes];
+    let finite = lane_strided
+        .par_chunks_mut(ny * lanes)
         .enumerate()
         .map(|(ix, row)| {
             call_best!(
@@ -158,7 +152,7 @@ fn bev_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) -> Re
     if !finite {
         return Err(non_finite_error());
     }
-    Ok(channels_first(&channel_last, joints))
+    Ok(channels_first(&lane_strided, lanes, c.count()))
 }
 
 /// The bird's-eye map `(J, X, Y)`: the max over z of the volume, without storing the volume.

@@ -48,14 +48,14 @@ impl<'a> Heatmaps<'a> {
     }
 }
 
-/// Clamps aggregated values to [0, 1] in place; returns false if any was NaN or Inf (written
-/// as a count so that the loop vectorises).
+/// Clamps aggregated values to [0, 1] in place; returns false if any of the first `joints` was
+/// NaN or Inf (the lanes past them are padding). Written with comparisons and a count so that it
+/// vectorises.
 #[inline(always)]
-pub fn clamp_unit(values: &mut [f32]) -> bool {
+pub fn clamp_unit(values: &mut [f32], joints: usize) -> bool {
     let mut non_finite = 0u32;
-    for v in values.iter_mut() {
-        non_finite += (!v.is_finite()) as u32;
-        // Written with comparisons (not f32::clamp) so that it vectorises; NaN is counted above.
+    for (k, v) in values.iter_mut().enumerate() {
+        non_finite += (!v.is_finite() & (k < joints)) as u32;
         let clamped = if *v < 0.0 { 0.0 } else { *v };
         *v = if clamped > 1.0 { 1.0 } else { clamped };
     }

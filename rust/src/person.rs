@@ -92,21 +92,23 @@ fn validate(proposals: &[Proposal], cube: &Cube) -> Result<()> {
     Ok(())
 }
 
-/// Channel-last planes `(N, N, J)` of one proposal.
+/// Lane-strided channel-last planes `(N, N, lanes)` of one proposal (see `Channels::lanes`).
 struct ChannelLastPlanes {
     xy: Vec<f32>,
     xz: Vec<f32>,
     yz: Vec<f32>,
+    lanes: usize,
     finite: bool,
 }
 
 impl ChannelLastPlanes {
-    fn zeros(n: usize, joints: usize) -> Self {
-        let len = n * n * joints;
+    fn zeros(n: usize, lanes: usize) -> Self {
+        let len = n * n * lanes;
         Self {
             xy: vec![0.0; len],
             xz: vec![0.0; len],
             yz: vec![0.0; len],
+            lanes,
             finite: true,
         }
     }
@@ -147,10 +149,36 @@ impl IncrementalProjection {
 
 /// The taps of the voxels of one z run in one view (one entry per voxel), and whether each
 /// voxel counts towards the view aggregation.
+/// Structure of arrays, so that the projection loop writes whole vectors.
 struct RunTaps {
-    taps: Vec<Tap>,
+    pixel: Vec<u32>,
+    weights: [Vec<f32>; 4],
     has_taps: Vec<bool>,
     counted: Vec<bool>,
+}
+
+impl RunTaps {
+    fn new(len: usize) -> Self {
+        Self {
+            pixel: vec![0; len],
+            weights: [0, 1, 2, 3].map(|_| vec![0.0; len]),
+            has_taps: vec![false; len],
+            counted: vec![false; len],
+        }
+    }
+
+    #[inline(always)]
+    fn tap(&self, t: usize) -> Tap {
+        Tap {
+            pixel: self.pixel[t],
+            w: [
+                self.weights[0][t],
+                self.weights[1][t],
+                self.weights[2][t],
+                self.weights[3][t],
+            ],
+        }
+    }
 }
 
 /// 1D bilinear taps, branch-free: first index and the two weights, as `axis_taps` in
@@ -202,12 +230,16 @@ fn run_taps(
     let a = view.image_to_heatmap;
     let (width, height) = (view.image_size[0] as f64, view.image_size[1] as f64);
     let [hw, hh] = heatmap_size;
-    let len = out.taps.len();
-    let (taps, has_taps, counted) = (
-        &mut out.taps[..len],
-        &mut out.has_taps[..len],
-        &mut out.counted[..len],
+    let len = out.pixel.len();
+    let pixels = &mut out.pixel[..len];
+    let [w00, w01, w10, w11] = &mut out.weights;
+    let (w00, w01, w10, w11) = (
+        &mut w00[..len],
+        &mut w01[..len],
+        &mut w10[..len],
+        &mut w11[..len],
     );
+    let (has_taps, counted) = (&mut out.has_taps[..len], &mut out.counted[..len]);
     for t in 0..len {
         let tf = t as f64;
         let z = start.z + tf * step.z;
@@ -232,10 +264,11 @@ fn run_taps(
         let (x0, wx0, wx1) = axis_taps_branchless(if inside { hx } else { 0.0 }, hw);
         let (y0, wy0, wy1) = axis_taps_branchless(if inside { hy } else { 0.0 }, hh);
         let pixel = ((v * hh) as f64 + y0) * hw as f64 + x0;
-        taps[t] = Tap {
-            pixel: pixel as u32,
-            w: [wy0 * wx0, wy0 * wx1, wy1 * wx0, wy1 * wx1].map(|w| flush_tiny(w as f32)),
-        };
+        pixels[t] = pixel as u32;
+        w00[t] = flush_tiny((wy0 * wx0) as f32);
+        w01[t] = flush_tiny((wy0 * wx1) as f32);
+        w10[t] = flush_tiny((wy1 * wx0) as f32);
+        w11[t] = flush_tiny((wy1 * wx1) as f32);
         has_taps[t] = inside;
         counted[t] = used;
     }
@@ -255,23 +288,17 @@ struct CubeJob<'a> {
 /// Samples the kept voxels of the cube rows of `chunk` (all kept y and z) and max-reduces them.
 #[inline(always)]
 fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
-    let joints = c.count();
+    let (joints, lanes) = (c.count(), c.lanes());
     let [_, (j0, j1), (k0, k1)] = job.ranges;
     let (n, run) = (job.voxels, k1 - k0 + 1);
     let stride = job.heatmaps.row_stride();
     let num_views = job.rig.num_views();
-    let mut runs: Vec<RunTaps> = (0..num_views)
-        .map(|_| RunTaps {
-            taps: vec![Tap::default(); run],
-            has_taps: vec![false; run],
-            counted: vec![false; run],
-        })
-        .collect();
+    let mut runs: Vec<RunTaps> = (0..num_views).map(|_| RunTaps::new(run)).collect();
     // One accumulator per voxel of the z run: views are gathered one after the other along the
     // run, so consecutive gathers read neighbouring heatmap pixels of the same view.
-    let mut values = vec![0.0f32; run * joints];
+    let mut values = vec![0.0f32; run * lanes];
     let mut views_counted = vec![0u32; run];
-    let rows = chunk.xy_rows.len() / (n * joints);
+    let rows = chunk.xy_rows.len() / (n * lanes);
     for row in 0..rows {
         let i = chunk.first_row + row;
         for j in j0..=j1 {
@@ -294,29 +321,29 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
                     views_counted[t] += r.counted[t] as u32;
                     if r.has_taps[t] {
                         accumulate_tap(
-                            &mut values[t * joints..],
+                            &mut values[t * lanes..],
                             job.heatmaps.data,
-                            &r.taps[t],
+                            &r.tap(t),
                             c,
                             stride,
                         );
                     }
                 }
             }
-            let xy = &mut chunk.xy_rows[(row * n + j) * joints..][..joints];
+            let xy = &mut chunk.xy_rows[(row * n + j) * lanes..][..lanes];
             for t in 0..run {
                 let denominator = match job.aggregation {
                     Aggregation::Mean => num_views as u32,
                     Aggregation::Visible => views_counted[t].max(1),
                 };
                 let scale = 1.0 / denominator as f32;
-                let voxel = &mut values[t * joints..(t + 1) * joints];
+                let voxel = &mut values[t * lanes..(t + 1) * lanes];
                 voxel.iter_mut().for_each(|v| *v *= scale);
-                chunk.finite &= clamp_unit(voxel);
+                chunk.finite &= clamp_unit(voxel, joints);
                 let k = k0 + t;
-                let xz = &mut chunk.xz_rows[(row * n + k) * joints..][..joints];
-                let yz = &mut chunk.yz_block[((j - j0) * run + t) * joints..][..joints];
-                for ch in 0..joints {
+                let xz = &mut chunk.xz_rows[(row * n + k) * lanes..][..lanes];
+                let yz = &mut chunk.yz_block[((j - j0) * run + t) * lanes..][..lanes];
+                for ch in 0..lanes {
                     let value = voxel[ch];
                     xy[ch] = fast_max(xy[ch], value);
                     xz[ch] = fast_max(xz[ch], value);
@@ -331,12 +358,12 @@ isa_variants!(planes_rows => planes_rows_avx512, planes_rows_avx2;
 
 fn planes_with<C: Channels>(c: C, job: &CubeJob) -> ChannelLastPlanes {
     let [(i0, i1), (j0, j1), (k0, k1)] = job.ranges;
-    let (n, joints) = (job.voxels, c.count());
-    let row_len = n * joints;
+    let (n, lanes) = (job.voxels, c.lanes());
+    let row_len = n * lanes;
     let rows = i1 - i0 + 1;
     let rows_per_chunk = rows.div_ceil(rayon::current_num_threads().max(1));
-    let block_len = (j1 - j0 + 1) * (k1 - k0 + 1) * joints;
-    let mut planes = ChannelLastPlanes::zeros(n, joints);
+    let block_len = (j1 - j0 + 1) * (k1 - k0 + 1) * lanes;
+    let mut planes = ChannelLastPlanes::zeros(n, lanes);
     let chunks: Vec<RowChunk> = planes.xy[i0 * row_len..(i1 + 1) * row_len]
         .par_chunks_mut(rows_per_chunk * row_len)
         .zip(planes.xz[i0 * row_len..(i1 + 1) * row_len].par_chunks_mut(rows_per_chunk * row_len))
@@ -364,8 +391,8 @@ fn planes_with<C: Channels>(c: C, job: &CubeJob) -> ChannelLastPlanes {
     for chunk in &chunks {
         finite &= chunk.finite;
         for j in j0..=j1 {
-            let block_row = &chunk.yz_block[(j - j0) * run * joints..][..run * joints];
-            let plane_row = &mut planes.yz[(j * n + k0) * joints..][..run * joints];
+            let block_row = &chunk.yz_block[(j - j0) * run * lanes..][..run * lanes];
+            let plane_row = &mut planes.yz[(j * n + k0) * lanes..][..run * lanes];
             for (a, &b) in plane_row.iter_mut().zip(block_row) {
                 *a = fast_max(*a, b);
             }
@@ -458,7 +485,7 @@ pub fn person_planes(
     let mut planes = Vec::with_capacity(needed / std::mem::size_of::<f32>());
     for parts in &per_proposal {
         for plane in [&parts.xy, &parts.xz, &parts.yz] {
-            planes.extend(channels_first(plane, heatmaps.joints));
+            planes.extend(channels_first(plane, parts.lanes, heatmaps.joints));
         }
     }
     let origins = proposals

@@ -102,7 +102,9 @@ pub fn fast_max(a: f32, b: f32) -> f32 {
 }
 
 /// `acc[j] += sum of the four weighted taps of joint j`, for channel-last heatmaps with
-/// `channels.count()` joints and `row_stride = width * joints`; `acc` holds the joints.
+/// `channels.count()` joints and `row_stride = width * joints`. `acc` holds `channels.lanes()`
+/// values; lanes past the joint count receive the next pixel's channels (see [`Channels`]),
+/// except at the very end of the buffer where only the joints are read.
 #[inline(always)]
 pub fn accumulate_tap<C: Channels>(
     acc: &mut [f32],
@@ -111,15 +113,38 @@ pub fn accumulate_tap<C: Channels>(
     channels: C,
     row_stride: usize,
 ) {
-    let joints = channels.count();
+    let (joints, lanes) = (channels.count(), channels.lanes());
     let base = tap.pixel as usize * joints;
-    let top = &heatmaps[base..base + 2 * joints];
-    let bottom = &heatmaps[base + row_stride..base + row_stride + 2 * joints];
-    let (top_left, top_right) = top.split_at(joints);
-    let (bottom_left, bottom_right) = bottom.split_at(joints);
-    let acc = &mut acc[..joints];
-    let [w0, w1, w2, w3] = tap.w;
-    for j in 0..joints {
+    if base + row_stride + joints + lanes <= heatmaps.len() {
+        accumulate_lanes(&mut acc[..lanes], heatmaps, base, joints, row_stride, tap.w);
+    } else {
+        accumulate_lanes(
+            &mut acc[..joints],
+            heatmaps,
+            base,
+            joints,
+            row_stride,
+            tap.w,
+        );
+    }
+}
+
+#[inline(always)]
+fn accumulate_lanes(
+    acc: &mut [f32],
+    heatmaps: &[f32],
+    base: usize,
+    joints: usize,
+    row_stride: usize,
+    w: [f32; 4],
+) {
+    let n = acc.len();
+    let top_left = &heatmaps[base..base + n];
+    let top_right = &heatmaps[base + joints..base + joints + n];
+    let bottom_left = &heatmaps[base + row_stride..base + row_stride + n];
+    let bottom_right = &heatmaps[base + row_stride + joints..base + row_stride + joints + n];
+    let [w0, w1, w2, w3] = w;
+    for j in 0..n {
         acc[j] += w0 * flush_tiny(top_left[j])
             + w1 * flush_tiny(top_right[j])
             + w2 * flush_tiny(bottom_left[j])

@@ -8,9 +8,15 @@
 
 use std::sync::OnceLock;
 
-/// How many joint channels a heatmap pixel holds.
+/// How many joint channels a heatmap pixel holds, and how many lanes the kernels process.
+///
+/// With a compile-time count the kernels work on `lanes()` = the count rounded up to a multiple
+/// of 8, so that every per-joint loop is whole vectors with no scalar remainder (15 joints: 16
+/// lanes, one AVX-512 register). The extra lanes read the next pixel's first channels and are
+/// never written to an output or checked for finiteness.
 pub trait Channels: Copy + Send + Sync {
     fn count(self) -> usize;
+    fn lanes(self) -> usize;
 }
 
 /// A joint count known at compile time.
@@ -22,6 +28,10 @@ impl<const J: usize> Channels for Fixed<J> {
     fn count(self) -> usize {
         J
     }
+    #[inline(always)]
+    fn lanes(self) -> usize {
+        J.div_ceil(8) * 8
+    }
 }
 
 /// A joint count known only at run time.
@@ -31,6 +41,10 @@ pub struct Dynamic(pub usize);
 impl Channels for Dynamic {
     #[inline(always)]
     fn count(self) -> usize {
+        self.0
+    }
+    #[inline(always)]
+    fn lanes(self) -> usize {
         self.0
     }
 }

@@ -112,10 +112,13 @@ class TorchBackend:
         return self.volume(heatmaps).amax(dim=-1)
 
     def columns(self, heatmaps: torch.Tensor, cells: np.ndarray) -> torch.Tensor:
-        volume = self.volume(heatmaps)
-        ix = torch.as_tensor(cells[:, 0], device=heatmaps.device)
-        iy = torch.as_tensor(cells[:, 1], device=heatmaps.device)
-        return volume[:, ix, iy].permute(1, 0, 2).contiguous()
+        """Samples only the columns' voxels (not the whole volume)."""
+        nz = self.space.voxels[2]
+        index = np.concatenate([np.repeat(cells, nz, axis=0), np.tile(np.arange(nz), len(cells))[:, None]], axis=1)
+        points = torch.from_numpy(self.space.index_to_world(index)).to(heatmaps.device)
+        grid, weights = self.geometry.sampling_grid(points, self.aggregation)
+        values = sample(heatmaps, grid, weights).reshape(-1, len(cells), nz)
+        return values.permute(1, 0, 2).contiguous()
 
     def person_planes(self, heatmaps: torch.Tensor, centres: np.ndarray, box_sizes: np.ndarray, cube_size_mm: float,
                       cube_voxels: int, bounds: np.ndarray | None) -> tuple[torch.Tensor, np.ndarray, float]:
