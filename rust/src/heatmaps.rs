@@ -49,17 +49,21 @@ impl<'a> Heatmaps<'a> {
 }
 
 /// Clamps aggregated values to [0, 1] in place; returns false if any of the first `joints` was
-/// NaN or Inf (the lanes past them are padding). Written with comparisons and a count so that it
-/// vectorises.
+/// NaN or Inf (the lanes past them are padding). The finiteness test is a max-reduction of the
+/// exponent bits (all ones only for NaN and Inf), and the clamp uses comparisons, so that both
+/// loops vectorise.
 #[inline(always)]
 pub fn clamp_unit(values: &mut [f32], joints: usize) -> bool {
-    let mut non_finite = 0u32;
-    for (k, v) in values.iter_mut().enumerate() {
-        non_finite += (!v.is_finite() & (k < joints)) as u32;
+    const EXPONENT: u32 = 0x7f80_0000;
+    let mut largest_exponent = 0u32;
+    for v in &values[..joints] {
+        largest_exponent = largest_exponent.max(v.to_bits() & EXPONENT);
+    }
+    for v in values.iter_mut() {
         let clamped = if *v < 0.0 { 0.0 } else { *v };
         *v = if clamped > 1.0 { 1.0 } else { clamped };
     }
-    non_finite == 0
+    largest_exponent != EXPONENT
 }
 
 pub fn non_finite_error() -> CoreError {
