@@ -1,0 +1,165 @@
+"""``fastervoxelpose infer``: 3D poses from a rig and per-frame 2D evidence, streamed to JSONL.
+
+    fastervoxelpose infer --rig Calib.toml --keypoints pose/ --skeleton body25b --model shelf --out poses.jsonl
+
+One input: ``--keypoints DIR`` (OpenPose JSON folders), ``--coco FILE.json``, ``--predictions
+FILE.pkl`` (VoxelPose/mmpose 2D predictions) or ``--heatmaps FILE.npz``. See
+:mod:`fastervoxelpose.inference` for the formats.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .inference import (KEYPOINT_SKELETONS, JsonlWriter, PoseArrays, adapt_model, coco_frames, load_model,
+                        npz_frames, openpose_frames, rig_geometry, run_inference, voxelpose_frames)
+from .space import Space
+
+log = logging.getLogger(__name__)
+
+RIG_FORMATS = ("auto", "canonical", "panoptic", "voxelpose", "opencv", "pose2sim")
+
+
+def load_rig_arg(path: str, fmt: str = "auto", names: list[str] | None = None,
+                 image_size: tuple[int, int] | None = None) -> Any:
+    """The ``--rig`` file in ``--rig-format`` (``auto``: told apart by content)."""
+    from . import rig_formats as rf
+
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"--rig: {p} does not exist")
+    if fmt == "auto":
+        return rf.load_rig(p, names=names, image_size=image_size)
+    if fmt == "canonical":
+        return rf.load_canonical(p)
+    if fmt == "panoptic":
+        if not names:
+            raise ValueError("--rig-cameras: a Panoptic calibration needs the camera names (e.g. 00_03 00_06)")
+        return rf.load_panoptic(p, names)
+    if fmt == "voxelpose":
+        return rf.load_voxelpose_json(p, image_size=image_size)
+    if fmt == "opencv":
+        return rf.load_opencv_yaml(p / "intri.yml", p / "extri.yml")
+    if fmt == "pose2sim":
+        return rf.load_pose2sim_toml(p)
+    raise ValueError(f"--rig-format: expected one of {RIG_FORMATS}, got {fmt!r}")
+
+
+def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rig", required=True, help="camera rig file (canonical/VoxelPose/Panoptic JSON, Pose2Sim "
+                        "TOML, or a folder with intri.yml + extri.yml)")
+    parser.add_argument("--rig-format", default="auto", choices=RIG_FORMATS, help="rig format (default: detected)")
+    parser.add_argument("--rig-cameras", nargs="+", metavar="NAME", help="camera names (Panoptic: which cameras)")
+    parser.add_argument("--image-size", nargs=2, type=int, metavar=("W", "H"),
+                        help="image size of every camera, when the rig file lacks it (VoxelPose JSON)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_rig_arguments(parser)
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--keypoints", metavar="DIR", help="OpenPose JSON: one sub-folder per camera (named after the "
+                     "cameras, or in rig order), one file per frame")
+    src.add_argument("--coco", metavar="FILE", help="COCO keypoint JSON whose images name camera and frame")
+    src.add_argument("--predictions", metavar="FILE", help="VoxelPose/mmpose 2D prediction pickle ({cam}_{frame})")
+    src.add_argument("--heatmaps", metavar="FILE", help="npz: heatmaps (F, V, J, H, W), image_size, image_to_heatmap")
+    parser.add_argument("--skeleton", default="body25", choices=KEYPOINT_SKELETONS,
+                        help="skeleton of the keypoints (OpenPose BODY_25 / BODY_25B, COCO-17)")
+    parser.add_argument("--model", default="shelf", help="shipped model name or checkpoint path (default: shelf)")
+    parser.add_argument("--out", required=True, help="poses JSONL, one line per frame")
+    parser.add_argument("--npz", help="also write poses/scores/ids/frames to this .npz")
+    parser.add_argument("--pictures", metavar="DIR", help="write pictures of some frames to this folder")
+    parser.add_argument("--picture-every", type=int, default=0, help="a picture every N frames (0: first frame only)")
+    parser.add_argument("--space-center", nargs=3, type=float, metavar=("X", "Y", "Z"), help="capture-space centre, mm")
+    parser.add_argument("--space-size", nargs=3, type=float, metavar=("X", "Y", "Z"), help="capture-space size, mm")
+    parser.add_argument("--min-score", type=float, help="detection threshold (default: the model's)")
+    parser.add_argument("--keypoint-min-score", type=float, default=0.1, help="drop 2D joints below this score")
+    parser.add_argument("--sigma", type=float, default=3.0, help="Gaussian sigma of rendered heatmaps, heatmap px")
+    parser.add_argument("--first", type=int, help="first frame number")
+    parser.add_argument("--last", type=int, help="last frame number")
+    parser.add_argument("--max-frames", type=int, help="at most this many frames")
+    parser.add_argument("--no-track", action="store_true", help="write id null instead of track ids")
+    parser.add_argument("--threads", type=int, help="torch intra-op threads")
+    parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def build_space(model: Any, centre: list[float] | None, size: list[float] | None) -> Space | None:
+    if centre is None and size is None:
+        return None
+    s = model.config.space
+    return Space(tuple(size or s.size_mm), tuple(centre or s.center_mm), tuple(s.voxels))
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    rig = load_rig_arg(args.rig, args.rig_format, args.rig_cameras,
+                       tuple(args.image_size) if args.image_size else None)
+    if args.image_size:
+        from dataclasses import replace
+
+        from .cameras import CameraRig
+        rig = CameraRig(tuple(replace(c, image_size=tuple(args.image_size)) for c in rig))
+    model, origin = load_model(args.model, args.device)
+    space = build_space(model, args.space_center, args.space_size)
+    window = dict(first=args.first, last=args.last, limit=args.max_frames)
+    if args.heatmaps:
+        count, geometry, frames = npz_frames(args.heatmaps, rig, model, **window)
+    else:
+        geometry = rig_geometry(model, rig)
+        opts = dict(geometry=geometry, sigma=args.sigma, **window)
+        if args.keypoints:
+            count, frames = openpose_frames(args.keypoints, rig, model, args.skeleton,
+                                            min_score=args.keypoint_min_score, **opts)
+        elif args.coco:
+            count, frames = coco_frames(args.coco, rig, model, "coco17" if args.skeleton == "body25" else args.skeleton,
+                                        min_score=args.keypoint_min_score, **opts)
+        else:
+            count, frames = voxelpose_frames(args.predictions, rig, model, **opts)
+    adapt_model(model, geometry, space, args.min_score)
+    cfg = model.config
+    print(f"model: {origin}, skeleton {cfg.skeleton} ({cfg.num_joints} joints), min score {cfg.min_score}")
+    print(f"rig: {len(rig)} cameras {rig.names}, images {rig.image_sizes[0]}; heatmaps {cfg.heatmap_geometry.heatmap_size}")
+    print(f"space: {cfg.space.size_mm} mm at {cfg.space.center_mm}, {cfg.space.voxels} voxels; {count} frames")
+    if count == 0:
+        raise ValueError("no frames to process (check the input and --first/--last)")
+
+    arrays = PoseArrays() if args.npz else None
+    pictures = Path(args.pictures) if args.pictures else None
+    written: list[Path] = []
+
+    def picture_wanted(i: int) -> bool:
+        return pictures is not None and (i == 0 if args.picture_every <= 0 else i % args.picture_every == 0)
+
+    progress = None
+    if not args.no_progress and sys.stderr.isatty():
+        from tqdm import tqdm
+        progress = tqdm(total=count, unit="frame", file=sys.stderr)
+    index = [0]
+    with JsonlWriter(args.out) as writer:
+        def on_result(result: Any, item: Any) -> None:
+            writer.write(result.to_json())
+            if arrays is not None:
+                arrays.add(result)
+            if picture_wanted(index[0]):
+                from .viz import frame_pictures
+                assert pictures is not None
+                written.extend(frame_pictures(model, rig, item, result, pictures))
+            index[0] += 1
+            result.output = None
+
+        stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress)
+    if progress is not None:
+        progress.close()
+    if arrays is not None:
+        arrays.save(args.npz, cfg.num_joints)
+    print(stats.text())
+    print(f"wrote {args.out}" + (f", {args.npz}" if args.npz else "") +
+          (f", {len(written)} pictures in {pictures}" if written else ""))
+    return 0

@@ -1,0 +1,474 @@
+"""Streaming inference: 2D evidence per frame in, 3D poses per frame out (JSONL).
+
+Sources of 2D evidence (each yields :class:`FrameInput` one frame at a time, reading files on
+demand):
+
+* :func:`openpose_frames` -- OpenPose JSON folders, one sub-folder per camera (matched to the rig
+  by camera name, else in rig order), one file per frame; frames are matched by the trailing
+  number of the file names (``cam01.0080.json`` -> 80).
+* :func:`coco_frames` -- a COCO keypoint file whose ``images`` carry the camera and the frame
+  (``"camera"``/``"frame"`` fields, or a ``file_name`` like ``<camera>/<frame>.jpg``).
+* :func:`voxelpose_frames` -- the VoxelPose / mmpose 2D prediction pickle (``"{cam}_{frame}"``).
+* :func:`npz_frames` -- precomputed heatmaps: an ``.npz`` with ``heatmaps`` ``(F, V, J, H, W)``
+  and the heatmap geometry (``image_size`` ``(2,)`` and ``image_to_heatmap`` ``(2, 3)``),
+  optionally ``frames`` ``(F,)``.
+
+Keypoints are rendered to the model's heatmaps (:func:`fastervoxelpose.keypoints.heatmaps_from_keypoints`)
+in the model's skeleton. :func:`run_inference` runs the model frame by frame and hands each
+:class:`FrameResult` to a :class:`JsonlWriter`, which writes one whole line per frame and flushes it
+(a crash leaves every finished frame on disk, never half a line)::
+
+    {"frame": 300, "people": [{"id": 0, "score": 0.93, "skeleton": "coco17", "joints": [[x, y, z], ...]}]}
+
+in world millimetres. ``id`` is a track id from a greedy nearest-root tracker
+(:class:`RootTracker`), or ``null`` with ``track=False``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import logging
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Sequence
+
+import numpy as np
+import torch
+
+from .cameras import CameraRig
+from .geometry import HeatmapGeometry
+from .keypoints import (OpenPoseFolders, frame_number, heatmaps_from_keypoints, read_coco_keypoints,
+                        read_voxelpose_predictions)
+from .models import FasterVoxelPose
+from .skeletons import get_skeleton
+from .space import Space
+
+__all__ = ["FrameInput", "Person", "FrameResult", "InferenceStats", "JsonlWriter", "RootTracker",
+           "load_model", "adapt_model", "match_folders", "openpose_frames", "coco_frames", "voxelpose_frames",
+           "npz_frames", "run_inference", "read_jsonl"]
+
+log = logging.getLogger(__name__)
+
+#: Source skeleton names accepted for keypoints (OpenPose / COCO).
+KEYPOINT_SKELETONS = ("body25", "body25b", "coco17")
+
+
+@dataclass
+class FrameInput:
+    """One frame of evidence: ``heatmaps`` ``(V, H, W, J)`` float32 (channel-last) in the model's
+    skeleton, and, for keypoint sources, the per-view detections ``(P_v, J_src, 3)`` (pictures)."""
+
+    frame: int
+    heatmaps: np.ndarray
+    detections: list[np.ndarray] | None = None
+    source_skeleton: str | None = None
+
+
+@dataclass
+class Person:
+    id: int | None
+    score: float
+    skeleton: str
+    joints: np.ndarray  # (J, 3) world mm
+
+    def to_json(self) -> dict[str, Any]:
+        return {"id": self.id, "score": round(float(self.score), 4), "skeleton": self.skeleton,
+                "joints": [[round(float(v), 1) for v in j] for j in self.joints]}
+
+
+@dataclass
+class FrameResult:
+    frame: int
+    people: list[Person]
+    output: Any = None  # the PoseOutput (batch of one) for pictures; None once consumed
+
+    def to_json(self) -> dict[str, Any]:
+        return {"frame": int(self.frame), "people": [p.to_json() for p in self.people]}
+
+
+@dataclass
+class InferenceStats:
+    frames: int = 0
+    people: int = 0
+    input_s: float = 0.0   # reading files and rendering heatmaps
+    model_s: float = 0.0   # the model's forward
+    total_s: float = 0.0
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.total_s if self.total_s > 0 else float("nan")
+
+    def text(self) -> str:
+        n = max(self.frames, 1)
+        return (f"{self.frames} frames, {self.people} people in {self.total_s:.2f} s: {self.fps:.1f} frames/s "
+                f"(input {1e3 * self.input_s / n:.1f} ms/frame, model {1e3 * self.model_s / n:.1f} ms/frame)")
+
+
+class JsonlWriter:
+    """Writes one JSON object per line; each line goes out in one ``write`` and is flushed, so a
+    reader (or a crash) only ever sees whole lines. Use as a context manager."""
+
+    def __init__(self, path: str | Path, fsync: bool = False):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: io.TextIOWrapper | None = open(self.path, "w", encoding="utf-8")
+        self._fsync = fsync
+
+    def write(self, doc: dict[str, Any]) -> None:
+        if self._file is None:
+            raise ValueError(f"{self.path}: writer is closed")
+        self._file.write(json.dumps(doc, separators=(",", ":"), allow_nan=False) + "\n")
+        self._file.flush()
+        if self._fsync:
+            import os
+            os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> "JsonlWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
+    """The frames of a poses JSONL file (one dict per line)."""
+    out = []
+    for i, line in enumerate(Path(path).read_text().splitlines()):
+        if line.strip():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{path}: line {i + 1} is not valid JSON ({exc})") from exc
+    return out
+
+
+class RootTracker:
+    """Greedy nearest-root identities across frames: a person keeps the id of the closest root of
+    the previous frame within ``radius_mm``; others get new ids."""
+
+    def __init__(self, radius_mm: float = 500.0):
+        self.radius_mm = radius_mm
+        self._last: dict[int, np.ndarray] = {}
+        self._next = 0
+
+    def assign(self, roots: np.ndarray) -> list[int]:
+        ids: list[int | None] = [None] * len(roots)
+        pairs = sorted(((float(np.linalg.norm(r[:2] - prev[:2])), i, pid)
+                        for i, r in enumerate(roots) for pid, prev in self._last.items()))
+        used: set[int] = set()
+        for d, i, pid in pairs:
+            if d > self.radius_mm:
+                break
+            if ids[i] is None and pid not in used:
+                ids[i] = pid
+                used.add(pid)
+        for i in range(len(ids)):
+            if ids[i] is None:
+                ids[i] = self._next
+                self._next += 1
+        self._last = {pid: roots[i] for i, pid in enumerate(ids) if pid is not None}
+        return [int(i) for i in ids if i is not None]
+
+
+# --- the model ------------------------------------------------------------------------------------
+def load_model(spec: str, device: str = "cpu") -> tuple[FasterVoxelPose, str]:
+    """``spec`` is a shipped model name (``fastervoxelpose.zoo``) or a checkpoint path; returns the
+    model in eval mode and a description of where it came from."""
+    from .checkpoints import load_checkpoint
+    from .zoo import MODELS, available_models
+    from .zoo import load_model as zoo_load
+
+    if spec in MODELS:
+        if spec not in available_models():
+            raise FileNotFoundError(f"--model: the shipped model {spec!r} is not installed "
+                                    f"(installed: {available_models() or 'none'}); pass a checkpoint path")
+        return zoo_load(spec, device).eval(), f"shipped model {spec!r}"
+    path = Path(spec)
+    if not path.exists():
+        raise FileNotFoundError(f"--model: {spec!r} is neither a shipped model name ({sorted(MODELS)}) nor a file")
+    return load_checkpoint(path, map_location=device).eval(), f"checkpoint {path}"
+
+
+def rig_geometry(model: FasterVoxelPose, rig: CameraRig) -> HeatmapGeometry:
+    """The model's heatmap geometry for ``rig``'s image size: the image letterboxed into the
+    model's input (heatmap size x the model's stride), keeping the model's heatmap size."""
+    g = model.config.heatmap_geometry
+    sizes = set(rig.image_sizes)
+    if None in sizes:
+        raise ValueError("--rig: every camera needs an image size to place its detections in the heatmaps")
+    if len(sizes) != 1:
+        raise ValueError(f"--rig: the cameras have different image sizes {sorted(sizes)}; one size per rig is supported")
+    size = sizes.pop()
+    assert size is not None
+    if tuple(size) == tuple(g.image_size):
+        return g
+    stride = 4  # the backbone stride of every reference config: input = 4 x heatmap
+    w, h = g.heatmap_size
+    return HeatmapGeometry.letterbox(size, (w * stride, h * stride), (w, h))
+
+
+def adapt_model(model: FasterVoxelPose, geometry: HeatmapGeometry | None = None, space: Space | None = None,
+                min_score: float | None = None) -> FasterVoxelPose:
+    """Points the model at another heatmap geometry / capture space / score threshold (the
+    networks are fully convolutional; voxel counts must stay divisible by 4)."""
+    changes: dict[str, Any] = {}
+    if geometry is not None:
+        if tuple(geometry.heatmap_size) != tuple(model.config.heatmap_geometry.heatmap_size):
+            raise ValueError(f"heatmap geometry: the model expects heatmaps {model.config.heatmap_geometry.heatmap_size}"
+                             f" (W, H), got {geometry.heatmap_size}")
+        changes["heatmap_geometry"] = geometry
+    if space is not None:
+        changes["space"] = space
+    if min_score is not None:
+        changes["min_score"] = float(min_score)
+    if changes:
+        model.config = dataclasses.replace(model.config, **changes)
+        model._builders.clear()  # cached sampling tables belong to the old geometry/space
+    return model
+
+
+# --- sources ---------------------------------------------------------------------------------------
+def _norm(name: str) -> str:
+    name = re.sub(r"(_?json|_?keypoints)$", "", name.lower())
+    name = re.sub(r"[^a-z0-9]", "", name)
+    return re.sub(r"(?<=[a-z])0+(?=\d)", "", name)  # cam01 ~ cam_1 ~ cam1
+
+
+def match_folders(root: str | Path, rig: CameraRig) -> list[Path]:
+    """The per-camera sub-folders of ``root`` in rig order: matched by camera name (case, ``_``,
+    a ``_json`` suffix and leading zeros ignored), else, when there are exactly as many folders
+    as cameras, in sorted order."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"--keypoints: {root} is not a folder")
+    subs = sorted(p for p in root.iterdir() if p.is_dir())
+    if not subs:
+        raise ValueError(f"--keypoints: {root} holds no per-camera sub-folders")
+    by_name = {_norm(p.name): p for p in subs}
+    names = rig.names
+    if all(n and _norm(n) in by_name for n in names):
+        return [by_name[_norm(n)] for n in names]
+    if len(subs) == len(rig):
+        log.info("keypoints: folders %s do not match the camera names %s; using rig order",
+                 [p.name for p in subs], names)
+        return subs
+    raise ValueError(f"--keypoints: {root} has {len(subs)} sub-folders {[p.name for p in subs]} for {len(rig)} "
+                     f"cameras {names}: name them after the cameras or give one per camera")
+
+
+def _select(frames: Sequence[int], first: int | None, last: int | None, limit: int | None) -> list[int]:
+    out = [f for f in frames if (first is None or f >= first) and (last is None or f <= last)]
+    return out[:limit] if limit is not None else out
+
+
+def _render(model: FasterVoxelPose, views: list[np.ndarray], geometry: HeatmapGeometry, source: str,
+            sigma: float, min_score: float) -> np.ndarray:
+    return heatmaps_from_keypoints(views, [geometry] * len(views), source, model.config.skeleton,
+                                   sigma=sigma, min_score=min_score).astype(np.float32, copy=False)
+
+
+def openpose_frames(root: str | Path, rig: CameraRig, model: FasterVoxelPose, skeleton: str = "body25",
+                    geometry: HeatmapGeometry | None = None, sigma: float = 3.0, min_score: float = 0.1,
+                    first: int | None = None, last: int | None = None,
+                    limit: int | None = None) -> tuple[int, Iterator[FrameInput]]:
+    """(frame count, iterator of frames) from OpenPose JSON folders under ``root``."""
+    sk = get_skeleton(skeleton)
+    folders = OpenPoseFolders.open(match_folders(root, rig), joints=sk.num_joints)
+    frames = _select(folders.frames, first, last, limit)
+    geo = geometry or model.config.heatmap_geometry
+
+    def gen() -> Iterator[FrameInput]:
+        for f in frames:
+            views = folders.read(f)
+            yield FrameInput(f, _render(model, views, geo, sk.name, sigma, min_score), views, sk.name)
+    return len(frames), gen()
+
+
+def _coco_camera_frame(image: dict[str, Any], names: list[str], path: Path) -> tuple[int, int] | None:
+    cam: Any = image.get("camera", image.get("cam"))
+    frame: Any = image.get("frame", image.get("frame_id"))
+    fname = str(image.get("file_name", ""))
+    if cam is None and fname:
+        parts = Path(fname).parts
+        cam = parts[-2] if len(parts) >= 2 else None
+    if frame is None and fname:
+        try:
+            frame = frame_number(fname)
+        except ValueError:
+            frame = None
+    if cam is None or frame is None:
+        return None
+    if isinstance(cam, str) and cam in names:
+        index = names.index(cam)
+    elif isinstance(cam, str) and _norm(cam) in [_norm(n) for n in names]:
+        index = [_norm(n) for n in names].index(_norm(cam))
+    else:
+        try:
+            index = int(cam)
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: image {image.get('id')!r}: camera {cam!r} is not a rig camera {names}") from None
+    if not 0 <= index < len(names):
+        raise ValueError(f"{path}: image {image.get('id')!r}: camera index {index} outside the rig's {len(names)}")
+    return index, int(frame)
+
+
+def coco_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, skeleton: str = "coco17",
+                geometry: HeatmapGeometry | None = None, sigma: float = 3.0, min_score: float = 0.1,
+                first: int | None = None, last: int | None = None,
+                limit: int | None = None) -> tuple[int, Iterator[FrameInput]]:
+    """Frames from a COCO keypoint file with ``images`` naming camera and frame (see module doc)."""
+    path = Path(path)
+    doc = json.loads(path.read_text())
+    if not isinstance(doc, dict) or "images" not in doc:
+        raise ValueError(f"{path}: --coco needs a COCO file with 'images' (each naming its camera and frame)")
+    by_id = read_coco_keypoints(path)
+    sk = get_skeleton(skeleton)
+    table: dict[int, dict[int, np.ndarray]] = {}
+    for image in doc["images"]:
+        cf = _coco_camera_frame(image, rig.names, path)
+        if cf is None:
+            raise ValueError(f"{path}: image {image.get('id')!r} names no camera/frame ('camera' and 'frame' "
+                             "fields, or file_name '<camera>/<frame>.jpg')")
+        table.setdefault(cf[1], {})[cf[0]] = by_id.get(image["id"], np.zeros((0, sk.num_joints, 3)))
+    return _table_frames(table, rig, model, sk.name, geometry, sigma, min_score, first, last, limit)
+
+
+def voxelpose_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, geometry: HeatmapGeometry | None = None,
+                     sigma: float = 3.0, min_score: float = 0.0, first: int | None = None, last: int | None = None,
+                     limit: int | None = None) -> tuple[int, Iterator[FrameInput]]:
+    """Frames from a VoxelPose / mmpose 2D prediction pickle (COCO-17, camera = rig index)."""
+    table: dict[int, dict[int, np.ndarray]] = {}
+    for (cam, frame), people in read_voxelpose_predictions(path).items():
+        if not 0 <= cam < len(rig):
+            raise ValueError(f"{path}: camera {cam} outside the rig's {len(rig)} cameras")
+        table.setdefault(frame, {})[cam] = people
+    return _table_frames(table, rig, model, "coco17", geometry, sigma, min_score, first, last, limit)
+
+
+def _table_frames(table: dict[int, dict[int, np.ndarray]], rig: CameraRig, model: FasterVoxelPose, source: str,
+                  geometry: HeatmapGeometry | None, sigma: float, min_score: float, first: int | None,
+                  last: int | None, limit: int | None) -> tuple[int, Iterator[FrameInput]]:
+    J = get_skeleton(source).num_joints
+    frames = _select(sorted(table), first, last, limit)
+    geo = geometry or model.config.heatmap_geometry
+
+    def gen() -> Iterator[FrameInput]:
+        for f in frames:
+            views = [table[f].get(v, np.zeros((0, J, 3))) for v in range(len(rig))]
+            yield FrameInput(f, _render(model, views, geo, source, sigma, min_score), views, source)
+    return len(frames), gen()
+
+
+def npz_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, first: int | None = None,
+               last: int | None = None, limit: int | None = None
+               ) -> tuple[int, HeatmapGeometry, Iterator[FrameInput]]:
+    """(frame count, heatmap geometry, frames) from a heatmaps ``.npz`` (see module doc)."""
+    path = Path(path)
+    with np.load(path) as z:
+        for key in ("heatmaps", "image_size", "image_to_heatmap"):
+            if key not in z:
+                raise ValueError(f"{path}: lacks array {key!r} (needs heatmaps (F, V, J, H, W), image_size (2,), "
+                                 "image_to_heatmap (2, 3))")
+        heatmaps = z["heatmaps"]
+        image_size = tuple(int(v) for v in z["image_size"])
+        affine = np.asarray(z["image_to_heatmap"], dtype=np.float64)
+        numbers = z["frames"].astype(int).tolist() if "frames" in z else list(range(len(heatmaps)))
+    J, V = model.config.num_joints, len(rig)
+    if heatmaps.ndim != 5 or heatmaps.shape[1] != V or heatmaps.shape[2] != J:
+        raise ValueError(f"{path}: heatmaps: expected (F, V={V}, J={J}, H, W), got {heatmaps.shape}")
+    if len(numbers) != len(heatmaps):
+        raise ValueError(f"{path}: frames: expected {len(heatmaps)} numbers, got {len(numbers)}")
+    H, W = heatmaps.shape[3:]
+    geometry = HeatmapGeometry(image_size, (W, H), affine)
+    index = {f: i for i, f in enumerate(numbers)}
+    frames = _select(numbers, first, last, limit)
+
+    def gen() -> Iterator[FrameInput]:
+        for f in frames:
+            hm = np.ascontiguousarray(heatmaps[index[f]].transpose(0, 2, 3, 1), dtype=np.float32)
+            yield FrameInput(f, hm)
+    return len(frames), geometry, gen()
+
+
+# --- the loop ------------------------------------------------------------------------------------
+def frame_people(model: FasterVoxelPose, out: Any, tracker: RootTracker | None) -> list[Person]:
+    valid = out.valid[0].cpu().numpy()
+    scores = out.scores[0].float().cpu().numpy()
+    poses = out.poses[0].float().cpu().numpy()
+    roots = out.roots[0].float().cpu().numpy()
+    keep = [k for k in np.argsort(-scores) if valid[k]]
+    ids: list[int | None] = list(tracker.assign(roots[keep])) if tracker is not None else [None] * len(keep)
+    return [Person(ids[i], float(scores[k]), model.config.skeleton, poses[k]) for i, k in enumerate(keep)]
+
+
+def run_inference(model: FasterVoxelPose, rig: CameraRig, frames: Iterable[FrameInput],
+                  on_result: Callable[[FrameResult, FrameInput], None] | None = None,
+                  track: bool = True, progress: Any = None) -> InferenceStats:
+    """Runs ``model`` on each frame as it arrives and calls ``on_result(result, frame_input)``
+    (which may keep ``result.output`` for pictures). Returns the timing statistics."""
+    stats = InferenceStats()
+    tracker = RootTracker() if track else None
+    start = time.perf_counter()
+    it = iter(frames)
+    model.eval()
+    while True:
+        t0 = time.perf_counter()
+        try:
+            item = next(it)
+        except StopIteration:
+            break
+        t1 = time.perf_counter()
+        with torch.no_grad():
+            out = model(item.heatmaps[None], rig)
+        t2 = time.perf_counter()
+        stats.input_s += t1 - t0
+        stats.model_s += t2 - t1
+        result = FrameResult(item.frame, frame_people(model, out, tracker), out)
+        stats.frames += 1
+        stats.people += len(result.people)
+        if on_result is not None:
+            on_result(result, item)
+        if progress is not None:
+            progress.update(1)
+    stats.total_s = time.perf_counter() - start
+    return stats
+
+
+@dataclass
+class PoseArrays:
+    """Collects results for the optional ``.npz``: poses ``(F, K, J, 3)`` (NaN padding), scores,
+    ids (-1 padding) and frame numbers."""
+
+    frames: list[int] = field(default_factory=list)
+    poses: list[np.ndarray] = field(default_factory=list)
+    scores: list[np.ndarray] = field(default_factory=list)
+    ids: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, result: FrameResult) -> None:
+        self.frames.append(result.frame)
+        self.poses.append(np.stack([p.joints for p in result.people]) if result.people else np.zeros((0, 0, 3)))
+        self.scores.append(np.array([p.score for p in result.people]))
+        self.ids.append(np.array([-1 if p.id is None else p.id for p in result.people]))
+
+    def save(self, path: str | Path, num_joints: int) -> None:
+        K = max([len(s) for s in self.scores] + [1])
+        F = len(self.frames)
+        poses = np.full((F, K, num_joints, 3), np.nan, dtype=np.float32)
+        scores = np.full((F, K), np.nan, dtype=np.float32)
+        ids = np.full((F, K), -1, dtype=np.int64)
+        for i, (p, s, d) in enumerate(zip(self.poses, self.scores, self.ids)):
+            if not len(s):
+                continue
+            poses[i, :len(s)] = p
+            scores[i, :len(s)] = s
+            ids[i, :len(s)] = d
+        np.savez_compressed(path, frames=np.array(self.frames, dtype=np.int64), poses=poses, scores=scores, ids=ids)

@@ -1,0 +1,258 @@
+"""Pictures of one frame (matplotlib, PNG; the Agg backend, no display needed):
+
+* :func:`plot_bev` -- the bird's-eye root heatmap with the detected boxes and scores;
+* :func:`plot_planes` -- per person the xy, xz and yz planes of its cube with the joints found;
+* :func:`plot_skeletons_3d` -- the 3D skeletons in the capture space, with the cameras;
+* :func:`plot_views` -- the 3D poses reprojected into every view, over the view's image or over
+  its 2D detections.
+
+:func:`frame_pictures` writes all four for one inference result. With ``rerun=True`` (and the
+``rerun-sdk`` package installed) the same frame is also logged to a Rerun viewer.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .cameras import CameraRig
+from .skeletons import get_skeleton
+from .space import Space
+
+log = logging.getLogger(__name__)
+
+__all__ = ["plot_bev", "plot_planes", "plot_skeletons_3d", "plot_views", "frame_pictures"]
+
+COLOURS = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:cyan", "tab:olive", "tab:pink",
+           "tab:brown", "tab:gray"]
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _limbs(skeleton: str) -> tuple[tuple[int, int], ...]:
+    try:
+        return get_skeleton(skeleton).limbs
+    except ValueError:
+        return ()
+
+
+def plot_bev(bev: np.ndarray, space: Space, roots: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
+             ax: Any = None, title: str = "bird's-eye root heatmap") -> Any:
+    """``bev`` ``(X, Y)``; ``roots`` ``(P, 3)`` mm, ``boxes`` ``(P, 2)`` width/depth mm, ``scores`` ``(P,)``."""
+    plt = _plt()
+    from matplotlib.patches import Rectangle
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5, 5))
+    lo, hi = space.bounds_mm[0], space.bounds_mm[1]
+    ax.imshow(np.asarray(bev).T, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="magma",
+              vmin=0, vmax=max(1e-6, float(np.max(bev))))
+    for k, (r, b, s) in enumerate(zip(roots, boxes, scores)):
+        c = COLOURS[k % len(COLOURS)]
+        ax.add_patch(Rectangle((r[0] - b[0] / 2, r[1] - b[1] / 2), b[0], b[1], fill=False, ec=c, lw=1.5))
+        ax.text(r[0] - b[0] / 2, r[1] + b[1] / 2 + 60, f"{s:.2f}", color=c, fontsize=8)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_title(title, fontsize=9)
+    return ax
+
+
+def plot_planes(planes: np.ndarray, origins: np.ndarray, spacing_mm: float, plane_poses: np.ndarray | None,
+                poses: np.ndarray, skeleton: str, fig: Any = None) -> Any:
+    """``planes`` ``(P, 3, J, N, N)`` (xy, xz, yz), ``origins`` ``(P, 3)``; ``poses`` ``(P, J, 3)``
+    world mm drawn on each plane (the fused joints) and ``plane_poses`` ``(P, 3, J, 2)`` (each
+    plane's own estimate, as dots)."""
+    plt = _plt()
+    planes = np.asarray(planes)
+    P = planes.shape[0]
+    if fig is None:
+        fig = plt.figure(figsize=(9, 3 * max(P, 1)))
+    axes = fig.subplots(max(P, 1), 3, squeeze=False)
+    names = [("xy", 0, 1), ("xz", 0, 2), ("yz", 1, 2)]
+    limbs = _limbs(skeleton)
+    N = planes.shape[-1] if P else 1
+    for p in range(P):
+        for q, (name, a, b) in enumerate(names):
+            ax = axes[p, q]
+            img = planes[p, q].max(0)  # max over joints
+            lo = origins[p]
+            ext = (lo[a], lo[a] + (N - 1) * spacing_mm, lo[b], lo[b] + (N - 1) * spacing_mm)
+            ax.imshow(img.T, origin="lower", extent=ext, cmap="viridis", vmin=0, vmax=max(1e-6, float(img.max())))
+            j = poses[p]
+            for s, e in limbs:
+                ax.plot([j[s, a], j[e, a]], [j[s, b], j[e, b]], "-", color="w", lw=1)
+            ax.plot(j[:, a], j[:, b], "o", color=COLOURS[p % len(COLOURS)], ms=3)
+            if plane_poses is not None:
+                ax.plot(plane_poses[p, q, :, 0], plane_poses[p, q, :, 1], "+", color="yellow", ms=4)
+            ax.set_title(f"person {p}: {name} plane", fontsize=8)
+            ax.tick_params(labelsize=6)
+    fig.tight_layout()
+    return fig
+
+
+def plot_skeletons_3d(poses: np.ndarray, skeleton: str, space: Space | None = None, rig: CameraRig | None = None,
+                      ids: Sequence[int | None] | None = None, ax: Any = None, title: str = "3D poses") -> Any:
+    """``poses`` ``(P, J, 3)`` world mm as skeletons; the space's floor box and the cameras."""
+    plt = _plt()
+    if ax is None:
+        fig = plt.figure(figsize=(6, 5))
+        ax = fig.add_subplot(projection="3d")
+    limbs = _limbs(skeleton)
+    for p, joints in enumerate(poses):
+        c = COLOURS[(ids[p] if ids is not None and ids[p] is not None else p) % len(COLOURS)]
+        for s, e in limbs:
+            ax.plot(*zip(joints[s], joints[e]), color=c, lw=2)
+        ax.scatter(*joints.T, color=c, s=6)
+    pts = [np.asarray(poses).reshape(-1, 3)]
+    if space is not None:
+        lo, hi = space.bounds_mm
+        corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]], [lo[0], lo[1]]])
+        ax.plot(corners[:, 0], corners[:, 1], 0, color="gray", lw=0.8)
+    if rig is not None:
+        centres = np.stack([c.centre for c in rig])
+        ax.scatter(*centres.T, marker="^", color="k", s=20)
+        for c in rig:
+            d = c.viewing_direction * 600
+            ax.plot(*zip(c.centre, c.centre + d), color="k", lw=0.8)
+            ax.text(*c.centre, c.name, fontsize=6)
+        pts.append(centres)
+    allp = np.concatenate([p for p in pts if p.size]) if any(p.size for p in pts) else np.zeros((1, 3))
+    mid, half = (allp.max(0) + allp.min(0)) / 2, max(float((allp.max(0) - allp.min(0)).max()) / 2, 1000.0)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(0, max(2 * half, 2000.0))
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_zlabel("z (mm)")
+    ax.set_title(title, fontsize=9)
+    return ax
+
+
+def plot_views(rig: CameraRig, poses: np.ndarray, skeleton: str, images: Sequence[np.ndarray | None] | None = None,
+               detections: Sequence[np.ndarray] | None = None, detection_skeleton: str | None = None,
+               fig: Any = None, cols: int | None = None) -> Any:
+    """The 3D ``poses`` ``(P, J, 3)`` projected into each camera (coloured skeletons), over the
+    view's image (``images[v]``, HxWx3) or, without one, over its 2D detections (grey)."""
+    plt = _plt()
+    V = len(rig)
+    cols = min(cols or (V if V <= 5 else 3), V)
+    rows = (V + cols - 1) // cols
+    W0, H0 = rig[0].image_size or (1000, 1000)
+    if fig is None:
+        fig = plt.figure(figsize=(3.2 * cols * min(1.4, W0 / H0) + 0.5, 3.2 * rows + 0.4))
+    axes = fig.subplots(rows, cols, squeeze=False)
+    limbs = _limbs(skeleton)
+    dlimbs = _limbs(detection_skeleton) if detection_skeleton else ()
+    for v, cam in enumerate(rig):
+        ax = axes[v // cols, v % cols]
+        W, H = cam.image_size or (1000, 1000)
+        img = images[v] if images is not None else None
+        if img is not None:
+            ax.imshow(img)
+        else:
+            ax.set_facecolor("#f4f4f4")
+        if detections is not None:
+            for det in detections[v]:
+                ok = det[:, 2] > 0
+                for s, e in dlimbs:
+                    if ok[s] and ok[e]:
+                        ax.plot(det[[s, e], 0], det[[s, e], 1], "-", color="0.55", lw=2.5, alpha=0.7)
+                ax.plot(det[ok, 0], det[ok, 1], ".", color="0.4", ms=3)
+        for p, joints in enumerate(poses):
+            px, valid = cam.project(joints)
+            c = COLOURS[p % len(COLOURS)]
+            for s, e in limbs:
+                if valid[s] and valid[e]:
+                    ax.plot(px[[s, e], 0], px[[s, e], 1], "-", color=c, lw=1.2)
+            ax.plot(px[valid, 0], px[valid, 1], "o", color=c, ms=2)
+        ax.set_xlim(0, W)
+        ax.set_ylim(H, 0)
+        ax.set_aspect("equal")
+        ax.set_title(f"{cam.name or v}", fontsize=8)
+        ax.tick_params(labelsize=6)
+    for v in range(V, rows * cols):
+        axes[v // cols, v % cols].axis("off")
+    fig.tight_layout()
+    return fig
+
+
+def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: str | Path,
+                   images: Sequence[np.ndarray | None] | None = None, rerun: bool = False) -> list[Path]:
+    """Writes ``frame_<n>_bev.png``, ``_planes.png``, ``_3d.png`` and ``_views.png`` for one
+    inference result (``result.output`` is the model's :class:`PoseOutput`). Returns the paths."""
+    plt = _plt()
+    from .volume import VolumeBuilder
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cfg = model.config
+    out = result.output
+    valid = out.valid[0].cpu().numpy()
+    keep = np.flatnonzero(valid)
+    keep = keep[np.argsort(-out.scores[0].float().cpu().numpy()[keep])]
+    roots = out.roots[0].float().cpu().numpy()[keep]
+    boxes = out.boxes[0].float().cpu().numpy()[keep]
+    scores = out.scores[0].float().cpu().numpy()[keep]
+    poses = out.poses[0].float().cpu().numpy()[keep]
+    plane_poses = out.plane_poses[0].float().cpu().numpy()[keep]
+    stem = f"frame_{result.frame:06d}"
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(5, 5))
+    plot_bev(out.bev_heatmap[0].float().cpu().numpy(), cfg.space, roots, boxes, scores, ax=ax,
+             title=f"frame {result.frame}: bird's-eye root heatmap, {len(keep)} detected")
+    paths.append(out_dir / f"{stem}_bev.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    if len(keep):
+        builder = VolumeBuilder(rig, cfg.space, cfg.heatmap_geometry, aggregation=cfg.aggregation)
+        planes = builder.person_planes(item.heatmaps, roots, boxes, cube_size_mm=cfg.cube_size_mm,
+                                       cube_voxels=cfg.cube_voxels, clip_to_space=cfg.clip_cubes_to_space)
+        fig = plot_planes(planes.planes, planes.origins, planes.spacing_mm, plane_poses, poses, cfg.skeleton)
+        paths.append(out_dir / f"{stem}_planes.png")
+        fig.savefig(paths[-1], dpi=100)
+        plt.close(fig)
+
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    plot_skeletons_3d(poses, cfg.skeleton, cfg.space, rig, [p.id for p in result.people], ax=ax,
+                      title=f"frame {result.frame}: {len(keep)} people")
+    paths.append(out_dir / f"{stem}_3d.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig = plot_views(rig, poses, cfg.skeleton, images=images, detections=item.detections,
+                     detection_skeleton=item.source_skeleton)
+    fig.suptitle(f"frame {result.frame}: 3D poses reprojected (colour) over the 2D detections (grey)", fontsize=9)
+    fig.tight_layout()
+    paths.append(out_dir / f"{stem}_views.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+    if rerun:
+        log_rerun(rig, result.frame, poses, cfg.skeleton)
+    return paths
+
+
+def log_rerun(rig: CameraRig, frame: int, poses: np.ndarray, skeleton: str) -> bool:
+    """Logs the 3D joints and limbs of one frame to Rerun; False when ``rerun-sdk`` is missing."""
+    try:
+        import rerun as rr  # type: ignore[import-not-found]
+    except ImportError:
+        log.warning("--rerun: the rerun-sdk package is not installed; skipping")
+        return False
+    rr.set_time_sequence("frame", frame)
+    limbs = _limbs(skeleton)
+    for p, joints in enumerate(poses):
+        rr.log(f"world/person{p}/joints", rr.Points3D(joints))
+        rr.log(f"world/person{p}/limbs", rr.LineStrips3D([[joints[s], joints[e]] for s, e in limbs]))
+    return True
