@@ -16,6 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("fastervoxelpose.bench", "benchmarks with ratios against a baseline measured in the same run"),
     "train": ("fastervoxelpose.training.cli", "train a model from a YAML config (synthetic scenes or Panoptic)"),
     "eval": ("fastervoxelpose.evaluation", "evaluate models on held-out synthetic, Panoptic or Shelf/Campus data"),
+    "calib": ("fastervoxelpose.calib_cli", "check a camera rig (coverage, convention warnings) or convert its format"),
     "infer": ("fastervoxelpose.infer_cli", "3D poses from a rig and 2D keypoints/heatmaps per frame, streamed to JSONL"),
 }
 
