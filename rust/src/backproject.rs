@@ -48,14 +48,20 @@ fn voxel_values<C: Channels>(
 
 /// `(positions, lanes)` with `channels <= lanes` used -> `(channels, positions)`.
 pub fn channels_first(data: &[f32], lanes: usize, channels: usize) -> Vec<f32> {
+    let mut out = vec![0.0; data.len() / lanes * channels];
+    channels_first_into(data, lanes, &mut out);
+    out
+}
+
+/// As [`channels_first`], into `out` (`channels * positions` long). Channel-major so that the
+/// writes are sequential (the strided reads stay in cache).
+pub fn channels_first_into(data: &[f32], lanes: usize, out: &mut [f32]) {
     let positions = data.len() / lanes;
-    let mut out = vec![0.0; positions * channels];
-    for (p, values) in data.chunks_exact(lanes).enumerate() {
-        for (c, &v) in values[..channels].iter().enumerate() {
-            out[c * positions + p] = v;
+    for (c, plane) in out.chunks_exact_mut(positions).enumerate() {
+        for (p, value) in plane.iter_mut().enumerate() {
+            *value = data[p * lanes + c];
         }
     }
-    out
 }
 
 /// Fills one z column of the lane-strided volume; returns whether all values were finite.

@@ -50,8 +50,7 @@ impl<'a> Heatmaps<'a> {
 
 /// Clamps aggregated values to [0, 1] in place; returns false if any of the first `joints` was
 /// NaN or Inf (the lanes past them are padding). The finiteness test is a max-reduction of the
-/// exponent bits (all ones only for NaN and Inf), and the clamp uses comparisons, so that both
-/// loops vectorise.
+/// exponent bits (all ones only for NaN and Inf) so that it vectorises.
 #[inline(always)]
 pub fn clamp_unit(values: &mut [f32], joints: usize) -> bool {
     const EXPONENT: u32 = 0x7f80_0000;
@@ -59,11 +58,18 @@ pub fn clamp_unit(values: &mut [f32], joints: usize) -> bool {
     for v in &values[..joints] {
         largest_exponent = largest_exponent.max(v.to_bits() & EXPONENT);
     }
+    clamp_to_unit(values);
+    largest_exponent != EXPONENT
+}
+
+/// Clamps to [0, 1] in place, with comparisons (not `f32::clamp`) so that it vectorises; callers
+/// check finiteness first.
+#[inline(always)]
+pub fn clamp_to_unit(values: &mut [f32]) {
     for v in values.iter_mut() {
         let clamped = if *v < 0.0 { 0.0 } else { *v };
         *v = if clamped > 1.0 { 1.0 } else { clamped };
     }
-    largest_exponent != EXPONENT
 }
 
 pub fn non_finite_error() -> CoreError {

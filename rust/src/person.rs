@@ -6,10 +6,10 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use crate::backproject::channels_first;
+use crate::backproject::channels_first_into;
 use crate::camera::MIN_DEPTH_MM;
 use crate::error::{ensure_finite, CoreError, Result};
-use crate::heatmaps::{clamp_unit, non_finite_error, Heatmaps};
+use crate::heatmaps::{clamp_to_unit, non_finite_error, Heatmaps};
 use crate::sampling::{accumulate_tap, fast_max, flush_tiny, Aggregation, Tap};
 use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::MAX_VIEWS;
@@ -298,6 +298,8 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
     // run, so consecutive gathers read neighbouring heatmap pixels of the same view.
     let mut values = vec![0.0f32; run * lanes];
     let mut views_counted = vec![0u32; run];
+    let mut column_max = vec![0.0f32; lanes];
+    let mut exponents = vec![0u32; lanes];
     let rows = chunk.xy_rows.len() / (n * lanes);
     for row in 0..rows {
         let i = chunk.first_row + row;
@@ -330,29 +332,64 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
                     }
                 }
             }
-            let xy = &mut chunk.xy_rows[(row * n + j) * lanes..][..lanes];
-            for t in 0..run {
+            // Aggregate, check and clamp the whole run at once, then max-reduce it into the
+            // planes with long loops (short per-voxel loops were left scalar by the compiler).
+            let run_values = &mut values[..run * lanes];
+            for (voxel, &count) in run_values.chunks_exact_mut(lanes).zip(&views_counted) {
                 let denominator = match job.aggregation {
                     Aggregation::Mean => num_views as u32,
-                    Aggregation::Visible => views_counted[t].max(1),
+                    Aggregation::Visible => count.max(1),
                 };
                 let scale = 1.0 / denominator as f32;
-                let voxel = &mut values[t * lanes..(t + 1) * lanes];
                 voxel.iter_mut().for_each(|v| *v *= scale);
-                chunk.finite &= clamp_unit(voxel, joints);
-                let k = k0 + t;
-                let xz = &mut chunk.xz_rows[(row * n + k) * lanes..][..lanes];
-                let yz = &mut chunk.yz_block[((j - j0) * run + t) * lanes..][..lanes];
-                for ch in 0..lanes {
-                    let value = voxel[ch];
-                    xy[ch] = fast_max(xy[ch], value);
-                    xz[ch] = fast_max(xz[ch], value);
-                    yz[ch] = fast_max(yz[ch], value);
-                }
             }
+            chunk.finite &= run_is_finite(run_values, lanes, joints, &mut exponents);
+            clamp_to_unit(run_values);
+            let k_first = (row * n + k0) * lanes;
+            max_into(
+                &mut chunk.xz_rows[k_first..k_first + run * lanes],
+                run_values,
+            );
+            let block_first = (j - j0) * run * lanes;
+            max_into(
+                &mut chunk.yz_block[block_first..block_first + run * lanes],
+                run_values,
+            );
+            column_max.fill(0.0);
+            for voxel in run_values.chunks_exact(lanes) {
+                max_into(&mut column_max, voxel);
+            }
+            max_into(
+                &mut chunk.xy_rows[(row * n + j) * lanes..][..lanes],
+                &column_max,
+            );
         }
     }
 }
+
+/// Whether the first `joints` lanes of every voxel of a run are finite: a vertical max of the
+/// exponent bits over the run (all ones only for NaN and Inf), then one check per joint.
+#[inline(always)]
+fn run_is_finite(run_values: &[f32], lanes: usize, joints: usize, exponents: &mut [u32]) -> bool {
+    const EXPONENT: u32 = 0x7f80_0000;
+    exponents.fill(0);
+    for voxel in run_values.chunks_exact(lanes) {
+        for (e, v) in exponents.iter_mut().zip(voxel) {
+            *e = (*e).max(v.to_bits() & EXPONENT);
+        }
+    }
+    exponents[..joints].iter().all(|&e| e != EXPONENT)
+}
+
+/// `plane[c] = max(plane[c], voxel[c])`; a function of its own so that the compiler knows the two
+/// slices do not alias, and vectorises it.
+#[inline(always)]
+fn max_into(plane: &mut [f32], voxel: &[f32]) {
+    for (m, &v) in plane.iter_mut().zip(voxel) {
+        *m = fast_max(*m, v);
+    }
+}
+
 isa_variants!(planes_rows => planes_rows_avx512, planes_rows_avx2;
     (job: &CubeJob, chunk: &mut RowChunk) -> ());
 
@@ -482,12 +519,16 @@ pub fn person_planes(
     if per_proposal.iter().any(|p| !p.finite) {
         return Err(non_finite_error());
     }
-    let mut planes = Vec::with_capacity(needed / std::mem::size_of::<f32>());
-    for parts in &per_proposal {
-        for plane in [&parts.xy, &parts.xz, &parts.yz] {
-            planes.extend(channels_first(plane, parts.lanes, heatmaps.joints));
-        }
-    }
+    let plane_len = cube.voxels * cube.voxels * heatmaps.joints;
+    let mut planes = vec![0.0f32; needed / std::mem::size_of::<f32>()];
+    planes
+        .par_chunks_mut(plane_len)
+        .enumerate()
+        .for_each(|(index, out)| {
+            let parts = &per_proposal[index / 3];
+            let plane = [&parts.xy, &parts.xz, &parts.yz][index % 3];
+            channels_first_into(plane, parts.lanes, out);
+        });
     let origins = proposals
         .iter()
         .flat_map(|p| p.centre.map(|c| c - cube.size_mm / 2.0))
