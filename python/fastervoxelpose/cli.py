@@ -13,6 +13,7 @@ from typing import Sequence
 
 #: command name -> (module providing add_arguments/run, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("fastervoxelpose.demo", "run the shipped models end to end on real rigs shipped with the package"),
     "bench": ("fastervoxelpose.bench", "benchmarks with ratios against a baseline measured in the same run"),
     "train": ("fastervoxelpose.training.cli", "train a model from a YAML config (synthetic scenes or Panoptic)"),
     "eval": ("fastervoxelpose.evaluation", "evaluate models on held-out synthetic, Panoptic or Shelf/Campus data"),

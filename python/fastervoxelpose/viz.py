@@ -144,7 +144,7 @@ def plot_views(rig: CameraRig, poses: np.ndarray, skeleton: str, images: Sequenc
     view's image (``images[v]``, HxWx3) or, without one, over its 2D detections (grey)."""
     plt = _plt()
     V = len(rig)
-    cols = min(cols or (V if V <= 5 else 3), V)
+    cols = min(cols or (V if V <= 4 else 3), V)
     rows = (V + cols - 1) // cols
     W0, H0 = rig[0].image_size or (1000, 1000)
     if fig is None:
@@ -233,7 +233,8 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
 
     fig = plot_views(rig, poses, cfg.skeleton, images=images, detections=item.detections,
                      detection_skeleton=item.source_skeleton)
-    fig.suptitle(f"frame {result.frame}: 3D poses reprojected (colour) over the 2D detections (grey)", fontsize=9)
+    over = "images" if images is not None else "2D detections (grey)"
+    fig.suptitle(f"frame {result.frame}: 3D poses reprojected (colour) over the {over}", fontsize=9)
     fig.tight_layout()
     paths.append(out_dir / f"{stem}_views.png")
     fig.savefig(paths[-1], dpi=100)
