@@ -122,7 +122,7 @@ def run_shelf(model: Any, out_dir: Path, frames: int, seed: int, pictures: bool)
                 err = f", MPJPE of the best matches {np.mean(m.min(0)):.0f} mm"
             lines.append(f"  frame {result.frame:3d}: {len(gt)} people in the scene, {len(result.people)} detected{err}")
             if pictures and result.frame == 0:
-                frame_pictures(model, rig, item, result, out_dir / "shelf")
+                frame_pictures(model, rig, item, result, out_dir / "shelf", truth=gt)
             result.output = None
         stats = run_inference(model, rig, items, on)
     print("\n".join(lines))

@@ -100,8 +100,10 @@ def plot_planes(planes: np.ndarray, origins: np.ndarray, spacing_mm: float, plan
 
 
 def plot_skeletons_3d(poses: np.ndarray, skeleton: str, space: Space | None = None, rig: CameraRig | None = None,
-                      ids: Sequence[int | None] | None = None, ax: Any = None, title: str = "3D poses") -> Any:
-    """``poses`` ``(P, J, 3)`` world mm as skeletons; the space's floor box and the cameras."""
+                      ids: Sequence[int | None] | None = None, ax: Any = None, title: str = "3D poses",
+                      truth: np.ndarray | None = None) -> Any:
+    """``poses`` ``(P, J, 3)`` world mm as skeletons; the space's floor box, the cameras and, when
+    given, the ground truth ``truth`` ``(G, J, 3)`` as thin black skeletons."""
     plt = _plt()
     if ax is None:
         fig = plt.figure(figsize=(6, 5))
@@ -112,6 +114,10 @@ def plot_skeletons_3d(poses: np.ndarray, skeleton: str, space: Space | None = No
         for s, e in limbs:
             ax.plot(*zip(joints[s], joints[e]), color=c, lw=2)
         ax.scatter(*joints.T, color=c, s=6)
+    if truth is not None:
+        for joints in truth:
+            for s, e in limbs:
+                ax.plot(*zip(joints[s], joints[e]), color="k", lw=0.8, ls="--")
     pts = [np.asarray(poses).reshape(-1, 3)]
     if space is not None:
         lo, hi = space.bounds_mm
@@ -127,9 +133,11 @@ def plot_skeletons_3d(poses: np.ndarray, skeleton: str, space: Space | None = No
         pts.append(centres)
     allp = np.concatenate([p for p in pts if p.size]) if any(p.size for p in pts) else np.zeros((1, 3))
     mid, half = (allp.max(0) + allp.min(0)) / 2, max(float((allp.max(0) - allp.min(0)).max()) / 2, 1000.0)
+    top = max(float(allp[:, 2].max()) + 300.0, 2000.0)
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(0, max(2 * half, 2000.0))
+    ax.set_zlim(0, top)
+    ax.set_box_aspect((1.0, 1.0, top / (2 * half)))
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z (mm)")
@@ -186,9 +194,11 @@ def plot_views(rig: CameraRig, poses: np.ndarray, skeleton: str, images: Sequenc
 
 
 def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: str | Path,
-                   images: Sequence[np.ndarray | None] | None = None, rerun: bool = False) -> list[Path]:
+                   images: Sequence[np.ndarray | None] | None = None, rerun: bool = False,
+                   truth: np.ndarray | None = None) -> list[Path]:
     """Writes ``frame_<n>_bev.png``, ``_planes.png``, ``_3d.png`` and ``_views.png`` for one
-    inference result (``result.output`` is the model's :class:`PoseOutput`). Returns the paths."""
+    inference result (``result.output`` is the model's :class:`PoseOutput`; ``truth`` optional
+    ground-truth poses for the 3D view). Returns the paths."""
     plt = _plt()
     from .volume import VolumeBuilder
 
@@ -226,7 +236,8 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
     plot_skeletons_3d(poses, cfg.skeleton, cfg.space, rig, [p.id for p in result.people], ax=ax,
-                      title=f"frame {result.frame}: {len(keep)} people")
+                      title=f"frame {result.frame}: {len(keep)} people" +
+                      (" (ground truth dashed)" if truth is not None else ""), truth=truth)
     paths.append(out_dir / f"{stem}_3d.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
