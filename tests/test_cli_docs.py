@@ -1,0 +1,60 @@
+"""Runs every ``fastervoxelpose`` command of docs/cli.md (bash blocks), in a temporary folder,
+with ../shared/data resolved, a small untrained model for ``--model shelf`` when the shipped one
+is absent, and at most 3 frames for ``infer``."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+import torch
+
+from conftest import DATA, data_path
+from fastervoxelpose.checkpoints import save_checkpoint
+from fastervoxelpose.cli import main
+from fastervoxelpose.config import ModelConfig
+from fastervoxelpose.models import FasterVoxelPose
+from fastervoxelpose.zoo import available_models
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
+
+
+def commands() -> list[str]:
+    blocks = re.findall(r"```bash\n(.*?)```", DOC.read_text(), flags=re.S)
+    lines = "\n".join(blocks).replace("\\\n", " ").splitlines()
+    return [line.strip() for line in lines if line.strip().startswith("fastervoxelpose ")]
+
+
+def test_doc_has_the_commands():
+    names = {c.split()[1] for c in commands()}
+    assert {"demo", "infer", "calib"} <= names
+
+
+@pytest.mark.parametrize("command", commands())
+def test_doc_command_runs(command, tmp_path, monkeypatch, capsys):
+    data_path()  # skip without ../shared/data
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        monkeypatch.chdir(tmp_path)
+        argv = shlex.split(command.replace("../shared/data", str(DATA)))[1:]
+        if argv[0] in ("infer", "demo") and "shelf" not in available_models():
+            model = tmp_path / "small.safetensors"
+            save_checkpoint(FasterVoxelPose(ModelConfig.shelf(cube_voxels=16, max_people=4)), model)
+            if "--model" in argv:
+                argv[argv.index("--model") + 1] = str(model)
+            else:
+                argv += ["--model", str(model)]
+        if argv[0] == "infer":
+            argv += ["--max-frames", "3", "--no-progress"]
+        if argv[0] == "demo":
+            argv += ["--frames", "2"]
+        assert main(argv) == 0, command
+        out = capsys.readouterr().out
+        assert ("no warnings" if argv[:2] == ["calib", "check"] else "wrote") in out
+        if argv[0] == "infer":
+            assert Path(argv[argv.index("--out") + 1]).read_text().count("\n") == 3
+    finally:
+        torch.set_num_threads(threads)
