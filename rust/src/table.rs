@@ -60,16 +60,17 @@ pub struct SamplingTable {
     pub num_views: usize,
     /// Heatmap width and height the table was built for.
     pub heatmap_size: [usize; 2],
-    /// `num_views` slots per voxel, voxels in (x, y, z) C order; only the first `counts[voxel]`
-    /// slots of a voxel are used.
+    /// The taps of every voxel, voxels in (x, y, z) C order, only the (voxel, view) pairs that
+    /// land in a heatmap (compact: a frame streams only what it gathers).
     taps: Vec<Tap>,
-    counts: Vec<u8>,
+    /// Voxel `v`'s taps are `taps[starts[v]..starts[v + 1]]`.
+    starts: Vec<u32>,
 }
 
 impl SamplingTable {
-    /// Bytes a table for this space and view count needs.
+    /// Bytes the build needs at most (every (voxel, view) slot, before compaction).
     pub fn required_bytes(space: &Space, num_views: usize) -> usize {
-        space.num_voxels() * (num_views * std::mem::size_of::<Tap>() + 1)
+        space.num_voxels() * (num_views * std::mem::size_of::<Tap>() + 1 + 4)
     }
 
     /// Builds the table in parallel; fails before allocating when it would exceed
@@ -100,6 +101,12 @@ impl SamplingTable {
                 ),
             ));
         }
+        if space.num_voxels() * num_views > u32::MAX as usize {
+            return Err(CoreError::new(
+                "space",
+                format!("expected at most 2^32 (voxel, view) pairs, got {:?} voxels x {num_views} views", space.voxels),
+            ));
+        }
         let [nx, ny, nz] = space.voxels;
         let mut taps = vec![Tap::default(); space.num_voxels() * num_views];
         let mut counts = vec![0u8; space.num_voxels()];
@@ -122,31 +129,38 @@ impl SamplingTable {
                     column_counts[iz] = n as u8;
                 }
             });
+        // Compact the slots into one run per voxel.
+        let mut starts = Vec::with_capacity(counts.len() + 1);
+        starts.push(0u32);
+        let mut compact = Vec::with_capacity(counts.iter().map(|&c| c as usize).sum());
+        for (slots, &count) in taps.chunks_exact(num_views).zip(&counts) {
+            compact.extend_from_slice(&slots[..count as usize]);
+            starts.push(compact.len() as u32);
+        }
         Ok(Self {
             space,
             aggregation,
             num_views,
             heatmap_size: rig.heatmap_size,
-            taps,
-            counts,
+            taps: compact,
+            starts,
         })
     }
 
     /// The taps of voxel `voxel` (flat (x, y, z) C-order index).
     #[inline]
     pub fn taps_of(&self, voxel: usize) -> &[Tap] {
-        let start = voxel * self.num_views;
-        &self.taps[start..start + self.counts[voxel] as usize]
+        &self.taps[self.starts[voxel] as usize..self.starts[voxel + 1] as usize]
     }
 
     /// Bytes held by the table.
     pub fn nbytes(&self) -> usize {
-        self.taps.len() * std::mem::size_of::<Tap>() + self.counts.len()
+        self.taps.len() * std::mem::size_of::<Tap>()
+            + self.starts.len() * std::mem::size_of::<u32>()
     }
 
     /// Share of (voxel, view) pairs that have taps.
     pub fn occupancy(&self) -> f64 {
-        let used: usize = self.counts.iter().map(|&c| c as usize).sum();
-        used as f64 / self.taps.len().max(1) as f64
+        self.taps.len() as f64 / (self.space.num_voxels() * self.num_views).max(1) as f64
     }
 }

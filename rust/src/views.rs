@@ -92,6 +92,12 @@ impl Rig {
                 format!("expected width and height in 2..=32768 pixels, got {heatmap_size:?}"),
             ));
         }
+        if n * (heatmap_size[0] * heatmap_size[1]) as usize > u32::MAX as usize {
+            return Err(CoreError::new(
+                "heatmap_size",
+                format!("expected at most 2^32 heatmap pixels over all {n} views, got {heatmap_size:?} each"),
+            ));
+        }
         let mut views = Vec::with_capacity(n);
         for i in 0..n {
             let camera = Camera::from_packed(
