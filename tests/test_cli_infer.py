@@ -223,3 +223,34 @@ def test_clear_errors(tmp_path, model_path, capsys):
 def test_frame_input_dataclass():
     f = FrameInput(3, np.zeros((1, 2, 2, 1), np.float32))
     assert f.detections is None
+
+
+def test_yaml_config_and_command_line_override(tmp_path, model_path, capsys):
+    cfg = tmp_path / "infer.yaml"
+    cfg.write_text(f"rig: {data_path(*P2S_CALIB)}\nkeypoints: {data_path(*P2S_POSE)}\nskeleton: body25b\n"
+                   f"model: {model_path}\nout: {tmp_path / 'a.jsonl'}\nmax-frames: 2\nfirst: 7\nno_progress: true\n"
+                   "space-center: [0, 0, 900]\n")
+    assert main(["infer", "--config", str(cfg)]) == 0
+    assert "at (0.0, 0.0, 900.0)" in capsys.readouterr().out
+    check_jsonl(tmp_path / "a.jsonl", [7, 8])
+    assert main(["infer", "--config", str(cfg), "--out", str(tmp_path / "b.jsonl"), "--first", "20"]) == 0
+    check_jsonl(tmp_path / "b.jsonl", [20, 21])
+    (tmp_path / "bad.yaml").write_text("rig: x\nwidth: 3\n")
+    assert main(["infer", "--config", str(tmp_path / "bad.yaml")]) == 2
+    assert "unknown option 'width'" in capsys.readouterr().err
+    assert main(["infer", "--rig", "x.toml", "--out", "o.jsonl"]) == 2
+    assert "give exactly one" in capsys.readouterr().err
+
+
+def test_rerun_flag_without_rerun_installed(tmp_path, model_path, caplog):
+    pytest.importorskip("matplotlib")
+    import importlib.util
+    if importlib.util.find_spec("rerun") is not None:
+        pytest.skip("rerun-sdk is installed: --rerun would spawn a viewer")
+    out = tmp_path / "p.jsonl"
+    assert main(["infer", "--rig", str(data_path(*P2S_CALIB)), "--keypoints", str(data_path(*P2S_POSE)),
+                 "--skeleton", "body25b", "--model", str(model_path), "--out", str(out), "--max-frames", "2",
+                 "--min-score", "-1", "--rerun", "--pictures", str(tmp_path / "pics"), "--no-progress"]) == 0
+    check_jsonl(out, [0, 1])
+    assert sorted(p.name for p in (tmp_path / "pics").iterdir()) == [
+        "frame_000000_3d.png", "frame_000000_bev.png", "frame_000000_planes.png", "frame_000000_views.png"]

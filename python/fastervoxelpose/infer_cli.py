@@ -1,7 +1,10 @@
 """``fastervoxelpose infer``: 3D poses from a rig and per-frame 2D evidence, streamed to JSONL.
 
     fastervoxelpose infer --rig Calib.toml --keypoints pose/ --skeleton body25b --model shelf --out poses.jsonl
+    fastervoxelpose infer --config infer.yaml [--out other.jsonl]
 
+A ``--config`` YAML file holds the same options by their long names (``rig: Calib.toml``,
+``keypoints: pose/``, ``space-center: [0, 0, 1000]``); options on the command line win.
 One input: ``--keypoints DIR`` (OpenPose JSON folders), ``--coco FILE.json``, ``--predictions
 FILE.pkl`` (VoxelPose/mmpose 2D predictions) or ``--heatmaps FILE.npz``. See
 :mod:`fastervoxelpose.inference` for the formats.
@@ -15,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from .inference import (KEYPOINT_SKELETONS, JsonlWriter, PoseArrays, adapt_model, coco_frames, load_model,
@@ -51,8 +55,8 @@ def load_rig_arg(path: str, fmt: str = "auto", names: list[str] | None = None,
     raise ValueError(f"--rig-format: expected one of {RIG_FORMATS}, got {fmt!r}")
 
 
-def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--rig", required=True, help="camera rig file (canonical/VoxelPose/Panoptic JSON, Pose2Sim "
+def add_rig_arguments(parser: argparse.ArgumentParser, required: bool = True) -> None:
+    parser.add_argument("--rig", required=required, help="camera rig file (canonical/VoxelPose/Panoptic JSON, Pose2Sim "
                         "TOML, or a folder with intri.yml + extri.yml)")
     parser.add_argument("--rig-format", default="auto", choices=RIG_FORMATS, help="rig format (default: detected)")
     parser.add_argument("--rig-cameras", nargs="+", metavar="NAME", help="camera names (Panoptic: which cameras)")
@@ -60,9 +64,13 @@ def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
                         help="image size of every camera, when the rig file lacks it (VoxelPose JSON)")
 
 
+SOURCES = ("keypoints", "coco", "predictions", "heatmaps")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_rig_arguments(parser)
-    src = parser.add_mutually_exclusive_group(required=True)
+    parser.add_argument("--config", metavar="FILE.yaml", help="options from a YAML file (long names as keys)")
+    add_rig_arguments(parser, required=False)
+    src = parser.add_mutually_exclusive_group()
     src.add_argument("--keypoints", metavar="DIR", help="OpenPose JSON: one sub-folder per camera (named after the "
                      "cameras, or in rig order), one file per frame")
     src.add_argument("--coco", metavar="FILE", help="COCO keypoint JSON whose images name camera and frame")
@@ -71,7 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--skeleton", default="body25", choices=KEYPOINT_SKELETONS,
                         help="skeleton of the keypoints (OpenPose BODY_25 / BODY_25B, COCO-17)")
     parser.add_argument("--model", default="shelf", help="shipped model name or checkpoint path (default: shelf)")
-    parser.add_argument("--out", required=True, help="poses JSONL, one line per frame")
+    parser.add_argument("--out", help="poses JSONL, one line per frame (required)")
     parser.add_argument("--npz", help="also write poses/scores/ids/frames to this .npz")
     parser.add_argument("--pictures", metavar="DIR", help="write pictures of some frames to this folder")
     parser.add_argument("--picture-every", type=int, default=0, help="a picture every N frames (0: first frame only)")
@@ -87,6 +95,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, help="torch intra-op threads")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--rerun", action="store_true", help="also log the 3D poses to a Rerun viewer (rerun-sdk)")
+
+
+def apply_config(args: argparse.Namespace, parser_defaults: dict[str, Any] | None = None) -> argparse.Namespace:
+    """Fills options not given on the command line from ``args.config`` (YAML, long option
+    names with ``-`` or ``_``), then checks the required ones."""
+    if getattr(args, "config", None):
+        import yaml
+
+        path = Path(args.config)
+        if not path.exists():
+            raise FileNotFoundError(f"--config: {path} does not exist")
+        doc = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(doc, dict):
+            raise ValueError(f"--config: {path}: expected a mapping of option names to values")
+        for key, value in doc.items():
+            name = str(key).replace("-", "_")
+            if not hasattr(args, name) or name == "config":
+                raise ValueError(f"--config: {path}: unknown option {key!r}")
+            current = getattr(args, name)
+            default = (parser_defaults or {}).get(name)
+            if current is None or current is False or current == default:
+                setattr(args, name, value)
+    if not args.rig:
+        raise ValueError("--rig: required (on the command line or in --config)")
+    if not args.out:
+        raise ValueError("--out: required (on the command line or in --config)")
+    given = [s for s in SOURCES if getattr(args, s)]
+    if len(given) != 1:
+        raise ValueError(f"--keypoints/--coco/--predictions/--heatmaps: give exactly one, got {given or 'none'}")
+    return args
+
+
+_DEFAULTS: dict[str, Any] = {}
 
 
 def build_space(model: Any, centre: list[float] | None, size: list[float] | None) -> Space | None:
@@ -97,6 +139,11 @@ def build_space(model: Any, centre: list[float] | None, size: list[float] | None
 
 
 def run(args: argparse.Namespace) -> int:
+    if not _DEFAULTS:
+        probe = argparse.ArgumentParser()
+        add_arguments(probe)
+        _DEFAULTS.update(vars(probe.parse_args([])))
+    apply_config(args, _DEFAULTS)
     if args.threads:
         torch.set_num_threads(args.threads)
     rig = load_rig_arg(args.rig, args.rig_format, args.rig_cameras,
@@ -147,6 +194,10 @@ def run(args: argparse.Namespace) -> int:
             writer.write(result.to_json())
             if arrays is not None:
                 arrays.add(result)
+            if args.rerun:
+                from .viz import log_rerun
+                log_rerun(rig, result.frame, np.stack([p.joints for p in result.people]) if result.people
+                          else np.zeros((0, cfg.num_joints, 3)), cfg.skeleton)
             if picture_wanted(index[0]):
                 from .viz import frame_pictures
                 assert pictures is not None

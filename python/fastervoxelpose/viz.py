@@ -255,13 +255,25 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
     return paths
 
 
+_RERUN: bool | None = None  # None: not tried yet
+
+
 def log_rerun(rig: CameraRig, frame: int, poses: np.ndarray, skeleton: str) -> bool:
     """Logs the 3D joints and limbs of one frame to Rerun; False when ``rerun-sdk`` is missing."""
+    global _RERUN
+    if _RERUN is False:
+        return False
     try:
         import rerun as rr  # type: ignore[import-not-found]
     except ImportError:
-        log.warning("--rerun: the rerun-sdk package is not installed; skipping")
+        log.warning("--rerun: the rerun-sdk package is not installed (pip install rerun-sdk); skipping")
+        _RERUN = False
         return False
+    if _RERUN is None:
+        rr.init("fastervoxelpose", spawn=True)
+        for cam in rig:
+            rr.log(f"world/cameras/{cam.name}", rr.Points3D([cam.centre]), static=True)
+        _RERUN = True
     rr.set_time_sequence("frame", frame)
     limbs = _limbs(skeleton)
     for p, joints in enumerate(poses):
