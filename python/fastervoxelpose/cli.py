@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("fastervoxelpose.training.cli", "train a model from a YAML config (synthetic scenes or Panoptic)"),
     "eval": ("fastervoxelpose.evaluation", "evaluate models on held-out synthetic, Panoptic or Shelf/Campus data"),
     "calib": ("fastervoxelpose.calib_cli", "check a camera rig (coverage, convention warnings) or convert its format"),
+    "export": ("fastervoxelpose.export_cli", "export a checkpoint as fp16 safetensors and/or its CNNs as TorchScript"),
     "infer": ("fastervoxelpose.infer_cli", "3D poses from a rig and 2D keypoints/heatmaps per frame, streamed to JSONL"),
 }
 

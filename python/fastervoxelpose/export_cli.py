@@ -1,0 +1,80 @@
+"""``fastervoxelpose export``: a checkpoint as a compact shipped-style model, and/or its four CNNs
+as TorchScript for deployment without this package's Python code.
+
+    fastervoxelpose export CHECKPOINT --out model.safetensors           # fp16 weights + metadata
+    fastervoxelpose export CHECKPOINT --torchscript nets/               # birds_eye.pt, height.pt, plane.pt, weight.pt
+
+The safetensors output loads with :func:`fastervoxelpose.checkpoints.load_checkpoint` (the
+weights are converted back to float32). The TorchScript files are the networks alone, traced at
+the config's shapes with dynamic batch: the volume back-projection (the Rust core) and the
+proposal logic stay in :class:`fastervoxelpose.models.FasterVoxelPose`; a ``config.json`` beside
+them records the :class:`ModelConfig` they belong to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from .inference import load_model
+
+
+def export_torchscript(model: torch.nn.Module, out_dir: str | Path) -> list[Path]:
+    """Traces ``birds_eye``, ``height``, ``plane_net`` and ``weight_net`` (eval mode) at the
+    model's config shapes; writes ``<name>.pt`` and ``config.json``. Returns the paths."""
+    cfg = model.config  # type: ignore[attr-defined]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    J, (X, Y, Z), N = cfg.num_joints, cfg.space.voxels, cfg.cube_voxels
+    examples = {"birds_eye": (model.birds_eye, torch.rand(1, J, X, Y)),  # type: ignore[attr-defined]
+                "height": (model.height, torch.rand(2, J, Z)),  # type: ignore[attr-defined]
+                "plane": (model.plane_net, torch.rand(3, J, N, N)),  # type: ignore[attr-defined]
+                "weight": (model.weight_net, torch.rand(3, J, N, N))}  # type: ignore[attr-defined]
+    paths = []
+    model.eval()
+    import warnings
+
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.jit.trace's deprecation and shape-constant notes
+        for name, (net, x) in examples.items():
+            traced = torch.jit.trace(net, x, check_trace=False, strict=False)
+            path = out / f"{name}.pt"
+            traced.save(str(path))
+            paths.append(path)
+    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+    paths.append(out / "config.json")
+    return paths
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("checkpoint", help="checkpoint path or shipped model name")
+    parser.add_argument("--out", help="write the model as fp16 safetensors (+ .json metadata) to this file")
+    parser.add_argument("--fp32", action="store_true", help="keep float32 weights in --out")
+    parser.add_argument("--torchscript", metavar="DIR", help="write the four CNNs as TorchScript to this folder")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (args.out or args.torchscript):
+        raise ValueError("--out / --torchscript: give at least one")
+    model, origin = load_model(args.checkpoint)
+    print(f"model: {origin}, skeleton {model.config.skeleton}, {sum(p.numel() for p in model.parameters()):,} parameters")
+    if args.out:
+        from .checkpoints import save_checkpoint
+        from .zoo import export_model
+
+        out = Path(args.out)
+        src = Path(args.checkpoint)
+        if not src.exists():  # a shipped name: write it out first
+            src = out.with_suffix(".src.safetensors")
+            save_checkpoint(model, src)
+        path = export_model(src, out.stem, out_dir=out.parent, half=not args.fp32)
+        if src != Path(args.checkpoint):
+            src.unlink()
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, {'float32' if args.fp32 else 'float16'})")
+    if args.torchscript:
+        paths = export_torchscript(model, args.torchscript)
+        print(f"wrote {', '.join(p.name for p in paths)} to {args.torchscript}")
+    return 0
