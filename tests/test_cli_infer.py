@@ -254,3 +254,23 @@ def test_rerun_flag_without_rerun_installed(tmp_path, model_path, caplog):
     check_jsonl(out, [0, 1])
     assert sorted(p.name for p in (tmp_path / "pics").iterdir()) == [
         "frame_000000_3d.png", "frame_000000_bev.png", "frame_000000_planes.png", "frame_000000_views.png"]
+
+
+def test_infer_on_real_panoptic_images_through_the_backbone(tmp_path, capsys):
+    """--images: the real Panoptic HD frames (one folder per camera, named after the cameras),
+    through the PoseResNet-50 (random weights) at 4 x the model's heatmap size."""
+    from fastervoxelpose import HeatmapGeometry
+
+    root = data_path("panoptic", "hd_frames_160422")
+    torch.manual_seed(0)
+    model = tmp_path / "pan.safetensors"
+    save_checkpoint(FasterVoxelPose(ModelConfig.panoptic(
+        heatmap_geometry=HeatmapGeometry.letterbox((1920, 1080), (480, 256), (120, 64)), cube_voxels=16,
+        max_people=2)), model)
+    out = tmp_path / "p.jsonl"
+    assert main(["infer", "--rig", str(root / "camera_parameters.json"), "--rig-cameras", "00_03", "00_06", "00_12",
+                 "00_13", "00_23", "--images", str(root), "--model", str(model), "--out", str(out),
+                 "--max-frames", "1", "--min-score", "-1", "--no-progress"]) == 0
+    assert "heatmaps (120, 64)" in capsys.readouterr().out
+    docs = check_jsonl(out, [4500], joints=15, skeleton="panoptic15")  # 00_03_00004500.jpg -> 4500
+    assert len(docs[0]["people"]) == 2

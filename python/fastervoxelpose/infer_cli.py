@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .inference import (KEYPOINT_SKELETONS, JsonlWriter, PoseArrays, adapt_model, coco_frames, load_model,
+from .inference import (KEYPOINT_SKELETONS, JsonlWriter, PoseArrays, adapt_model, coco_frames, image_frames, load_model,
                         npz_frames, openpose_frames, rig_geometry, run_inference, voxelpose_frames)
 from .space import Space
 
@@ -64,7 +64,7 @@ def add_rig_arguments(parser: argparse.ArgumentParser, required: bool = True) ->
                         help="image size of every camera, when the rig file lacks it (VoxelPose JSON)")
 
 
-SOURCES = ("keypoints", "coco", "predictions", "heatmaps")
+SOURCES = ("keypoints", "coco", "predictions", "heatmaps", "images")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -76,6 +76,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--coco", metavar="FILE", help="COCO keypoint JSON whose images name camera and frame")
     src.add_argument("--predictions", metavar="FILE", help="VoxelPose/mmpose 2D prediction pickle ({cam}_{frame})")
     src.add_argument("--heatmaps", metavar="FILE", help="npz: heatmaps (F, V, J, H, W), image_size, image_to_heatmap")
+    src.add_argument("--images", metavar="DIR", help="images, one sub-folder per camera, through the PoseResNet-50 "
+                     "backbone (--backbone)")
+    parser.add_argument("--backbone", metavar="FILE", help="official PoseResNet-50 checkpoint for --images "
+                        "(without it: random weights, for testing only)")
     parser.add_argument("--skeleton", default="body25", choices=KEYPOINT_SKELETONS,
                         help="skeleton of the keypoints (OpenPose BODY_25 / BODY_25B, COCO-17)")
     parser.add_argument("--model", default="shelf", help="shipped model name or checkpoint path (default: shelf)")
@@ -124,7 +128,7 @@ def apply_config(args: argparse.Namespace, parser_defaults: dict[str, Any] | Non
         raise ValueError("--out: required (on the command line or in --config)")
     given = [s for s in SOURCES if getattr(args, s)]
     if len(given) != 1:
-        raise ValueError(f"--keypoints/--coco/--predictions/--heatmaps: give exactly one, got {given or 'none'}")
+        raise ValueError(f"--keypoints/--coco/--predictions/--heatmaps/--images: give exactly one, got {given or 'none'}")
     return args
 
 
@@ -158,6 +162,15 @@ def run(args: argparse.Namespace) -> int:
     window = dict(first=args.first, last=args.last, limit=args.max_frames)
     if args.heatmaps:
         count, geometry, frames = npz_frames(args.heatmaps, rig, model, **window)
+    elif args.images:
+        from .backbone import PoseResNet
+        backbone = PoseResNet(num_joints=model.config.num_joints)
+        if args.backbone:
+            backbone.load_official(args.backbone)
+        else:
+            log.warning("--images without --backbone: the PoseResNet-50 has RANDOM weights (testing only)")
+        backbone.to(args.device).eval()
+        count, geometry, frames = image_frames(args.images, rig, model, backbone, **window)
     else:
         geometry = rig_geometry(model, rig)
         opts = dict(geometry=geometry, sigma=args.sigma, **window)
@@ -201,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
             if picture_wanted(index[0]):
                 from .viz import frame_pictures
                 assert pictures is not None
-                written.extend(frame_pictures(model, rig, item, result, pictures))
+                written.extend(frame_pictures(model, rig, item, result, pictures, images=item.images))
             index[0] += 1
             result.output = None
 

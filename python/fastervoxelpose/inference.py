@@ -34,7 +34,7 @@ import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence  # noqa: F401
 
 import numpy as np
 import torch
@@ -49,7 +49,7 @@ from .space import Space
 
 __all__ = ["FrameInput", "Person", "FrameResult", "InferenceStats", "JsonlWriter", "RootTracker",
            "load_model", "adapt_model", "match_folders", "openpose_frames", "coco_frames", "voxelpose_frames",
-           "npz_frames", "run_inference", "read_jsonl"]
+           "npz_frames", "image_frames", "run_inference", "read_jsonl"]
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +66,7 @@ class FrameInput:
     heatmaps: np.ndarray
     detections: list[np.ndarray] | None = None
     source_skeleton: str | None = None
+    images: list[np.ndarray] | None = None
 
 
 @dataclass
@@ -396,6 +397,48 @@ def npz_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, first: 
         for f in frames:
             hm = np.ascontiguousarray(heatmaps[index[f]].transpose(0, 2, 3, 1), dtype=np.float32)
             yield FrameInput(f, hm)
+    return len(frames), geometry, gen()
+
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
+
+
+def image_frames(root: str | Path, rig: CameraRig, model: FasterVoxelPose, backbone: Any,
+                 first: int | None = None, last: int | None = None, limit: int | None = None
+                 ) -> tuple[int, HeatmapGeometry, Iterator[FrameInput]]:
+    """(frame count, heatmap geometry, frames) from images: one sub-folder per camera (matched as
+    :func:`match_folders`), frames matched by the trailing number of the file names, turned into
+    heatmaps by ``backbone`` (a :class:`fastervoxelpose.backbone.PoseResNet` with the model's
+    joints) at input = 4 x the model's heatmap size. Frames keep their images (``FrameInput.images``)."""
+    import cv2
+
+    folders = match_folders(root, rig)
+    files = []
+    for folder in folders:
+        by_frame = {frame_number(p): p for p in sorted(folder.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES}
+        if not by_frame:
+            raise ValueError(f"--images: {folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+        files.append(by_frame)
+    common = sorted(set(files[0]).intersection(*files[1:]))
+    frames = _select(common, first, last, limit)
+    if getattr(backbone, "num_joints", None) != model.config.num_joints:
+        raise ValueError(f"--backbone: it has {getattr(backbone, 'num_joints', None)} joints, the model "
+                         f"{model.config.num_joints}")
+    w, h = model.config.heatmap_geometry.heatmap_size
+    geometry = rig_geometry(model, rig)
+
+    def gen() -> Iterator[FrameInput]:
+        for f in frames:
+            images = []
+            for by_frame in files:
+                im = cv2.imread(str(by_frame[f]), cv2.IMREAD_COLOR)
+                if im is None:
+                    raise ValueError(f"--images: {by_frame[f]} is not a readable image")
+                images.append(cv2.cvtColor(im, cv2.COLOR_BGR2RGB))
+            heatmaps, _ = backbone.images_to_heatmaps(images, input_size=(4 * w, 4 * h))
+            item = FrameInput(f, np.ascontiguousarray(heatmaps.transpose(0, 2, 3, 1), dtype=np.float32))
+            item.images = images
+            yield item
     return len(frames), geometry, gen()
 
 
