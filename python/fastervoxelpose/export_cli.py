@@ -20,19 +20,20 @@ from pathlib import Path
 import torch
 
 from .inference import load_model
+from .models import FasterVoxelPose
 
 
-def export_torchscript(model: torch.nn.Module, out_dir: str | Path) -> list[Path]:
+def export_torchscript(model: FasterVoxelPose, out_dir: str | Path) -> list[Path]:
     """Traces ``birds_eye``, ``height``, ``plane_net`` and ``weight_net`` (eval mode) at the
     model's config shapes; writes ``<name>.pt`` and ``config.json``. Returns the paths."""
-    cfg = model.config  # type: ignore[attr-defined]
+    cfg = model.config
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     J, (X, Y, Z), N = cfg.num_joints, cfg.space.voxels, cfg.cube_voxels
-    examples = {"birds_eye": (model.birds_eye, torch.rand(1, J, X, Y)),  # type: ignore[attr-defined]
-                "height": (model.height, torch.rand(2, J, Z)),  # type: ignore[attr-defined]
-                "plane": (model.plane_net, torch.rand(3, J, N, N)),  # type: ignore[attr-defined]
-                "weight": (model.weight_net, torch.rand(3, J, N, N))}  # type: ignore[attr-defined]
+    examples = {"birds_eye": (model.birds_eye, torch.rand(1, J, X, Y)),
+                "height": (model.height, torch.rand(2, J, Z)),
+                "plane": (model.plane_net, torch.rand(3, J, N, N)),
+                "weight": (model.weight_net, torch.rand(3, J, N, N))}
     paths = []
     model.eval()
     import warnings

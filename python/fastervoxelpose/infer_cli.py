@@ -106,7 +106,7 @@ def apply_config(args: argparse.Namespace, parser_defaults: dict[str, Any] | Non
     """Fills options not given on the command line from ``args.config`` (YAML, long option
     names with ``-`` or ``_``), then checks the required ones."""
     if getattr(args, "config", None):
-        import yaml
+        import yaml  # type: ignore[import-untyped]
 
         path = Path(args.config)
         if not path.exists():
@@ -199,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
 
     progress = None
     if not args.no_progress and sys.stderr.isatty():
-        from tqdm import tqdm
+        from tqdm import tqdm  # type: ignore[import-untyped]
         progress = tqdm(total=count, unit="frame", file=sys.stderr)
     index = [0]
     with JsonlWriter(args.out) as writer:

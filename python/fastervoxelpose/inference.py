@@ -207,7 +207,7 @@ def rig_geometry(model: FasterVoxelPose, rig: CameraRig) -> HeatmapGeometry:
     if None in sizes:
         raise ValueError("--rig: every camera needs an image size to place its detections in the heatmaps")
     if len(sizes) != 1:
-        raise ValueError(f"--rig: the cameras have different image sizes {sorted(sizes)}; one size per rig is supported")
+        raise ValueError(f"--rig: the cameras have different image sizes {sorted(sizes, key=str)}; one size per rig is supported")
     size = sizes.pop()
     assert size is not None
     if tuple(size) == tuple(g.image_size):
@@ -380,7 +380,7 @@ def npz_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, first: 
                 raise ValueError(f"{path}: lacks array {key!r} (needs heatmaps (F, V, J, H, W), image_size (2,), "
                                  "image_to_heatmap (2, 3))")
         heatmaps = z["heatmaps"]
-        image_size = tuple(int(v) for v in z["image_size"])
+        image_size = (int(z["image_size"][0]), int(z["image_size"][1]))
         affine = np.asarray(z["image_to_heatmap"], dtype=np.float64)
         numbers = z["frames"].astype(int).tolist() if "frames" in z else list(range(len(heatmaps)))
     J, V = model.config.num_joints, len(rig)

@@ -110,7 +110,8 @@ def plot_skeletons_3d(poses: np.ndarray, skeleton: str, space: Space | None = No
         ax = fig.add_subplot(projection="3d")
     limbs = _limbs(skeleton)
     for p, joints in enumerate(poses):
-        c = COLOURS[(ids[p] if ids is not None and ids[p] is not None else p) % len(COLOURS)]
+        pid = ids[p] if ids is not None else None
+        c = COLOURS[(pid if pid is not None else p) % len(COLOURS)]
         for s, e in limbs:
             ax.plot(*zip(joints[s], joints[e]), color=c, lw=2)
         ax.scatter(*joints.T, color=c, s=6)
@@ -126,10 +127,10 @@ def plot_skeletons_3d(poses: np.ndarray, skeleton: str, space: Space | None = No
     if rig is not None:
         centres = np.stack([c.centre for c in rig])
         ax.scatter(*centres.T, marker="^", color="k", s=20)
-        for c in rig:
-            d = c.viewing_direction * 600
-            ax.plot(*zip(c.centre, c.centre + d), color="k", lw=0.8)
-            ax.text(*c.centre, c.name, fontsize=6)
+        for cam in rig:
+            d = cam.viewing_direction * 600
+            ax.plot(*zip(cam.centre, cam.centre + d), color="k", lw=0.8)
+            ax.text(*cam.centre, cam.name, fontsize=6)
         pts.append(centres)
     allp = np.concatenate([p for p in pts if p.size]) if any(p.size for p in pts) else np.zeros((1, 3))
     mid, half = (allp.max(0) + allp.min(0)) / 2, max(float((allp.max(0) - allp.min(0)).max()) / 2, 1000.0)
