@@ -46,8 +46,9 @@ def _limbs(skeleton: str) -> tuple[tuple[int, int], ...]:
 
 
 def plot_bev(bev: np.ndarray, space: Space, roots: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
-             ax: Any = None, title: str = "bird's-eye root heatmap") -> Any:
-    """``bev`` ``(X, Y)``; ``roots`` ``(P, 3)`` mm, ``boxes`` ``(P, 2)`` width/depth mm, ``scores`` ``(P,)``."""
+             ax: Any = None, title: str = "bird's-eye root heatmap", truth_roots: np.ndarray | None = None) -> Any:
+    """``bev`` ``(X, Y)``; ``roots`` ``(P, 3)`` mm, ``boxes`` ``(P, 2)`` width/depth mm, ``scores`` ``(P,)``;
+    ``truth_roots`` ``(G, 2+)`` mm drawn as white crosses."""
     plt = _plt()
     from matplotlib.patches import Rectangle
 
@@ -60,6 +61,10 @@ def plot_bev(bev: np.ndarray, space: Space, roots: np.ndarray, boxes: np.ndarray
         c = COLOURS[k % len(COLOURS)]
         ax.add_patch(Rectangle((r[0] - b[0] / 2, r[1] - b[1] / 2), b[0], b[1], fill=False, ec=c, lw=1.5))
         ax.text(r[0] - b[0] / 2, r[1] + b[1] / 2 + 60, f"{s:.2f}", color=c, fontsize=8)
+    if truth_roots is not None and len(truth_roots):
+        t = np.asarray(truth_roots)
+        ax.plot(t[:, 0], t[:, 1], "x", color="w", ms=8, mew=2, label="ground truth")
+        ax.legend(loc="lower right", fontsize=7)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_title(title, fontsize=9)
@@ -219,8 +224,10 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
     paths = []
 
     fig, ax = plt.subplots(figsize=(5, 5))
+    truth_roots = None if truth is None else np.asarray(truth)[:, list(cfg.root_joints)].mean(1)
     plot_bev(out.bev_heatmap[0].float().cpu().numpy(), cfg.space, roots, boxes, scores, ax=ax,
-             title=f"frame {result.frame}: bird's-eye root heatmap, {len(keep)} detected")
+             title=f"frame {result.frame}: bird's-eye root heatmap, {len(keep)} detected", truth_roots=truth_roots)
+    fig.tight_layout()
     paths.append(out_dir / f"{stem}_bev.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
