@@ -58,3 +58,15 @@ def test_doc_command_runs(command, tmp_path, monkeypatch, capsys):
             assert Path(argv[argv.index("--out") + 1]).read_text().count("\n") == 3
     finally:
         torch.set_num_threads(threads)
+
+
+def test_doc_python_examples_run(tmp_path, monkeypatch, capsys):
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        monkeypatch.chdir(tmp_path)
+        for i, block in enumerate(re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)):
+            exec(compile(block, f"docs/cli.md python example {i}", "exec"), {})
+        assert "[0, 5, 10]" in capsys.readouterr().out
+    finally:
+        torch.set_num_threads(threads)
