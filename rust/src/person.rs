@@ -166,19 +166,6 @@ impl RunTaps {
             counted: vec![false; len],
         }
     }
-
-    #[inline(always)]
-    fn tap(&self, t: usize) -> Tap {
-        Tap {
-            pixel: self.pixel[t],
-            w: [
-                self.weights[0][t],
-                self.weights[1][t],
-                self.weights[2][t],
-                self.weights[3][t],
-            ],
-        }
-    }
 }
 
 /// 1D bilinear taps, branch-free: first index and the two weights, as `axis_taps` in
@@ -319,16 +306,23 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
                     *sz,
                     r,
                 );
-                for t in 0..run {
-                    views_counted[t] += r.counted[t] as u32;
-                    if r.has_taps[t] {
-                        accumulate_tap(
-                            &mut values[t * lanes..],
-                            job.heatmaps.data,
-                            &r.tap(t),
-                            c,
-                            stride,
-                        );
+                for (count, &counted) in views_counted.iter_mut().zip(&r.counted) {
+                    *count += counted as u32;
+                }
+                // Iterators rather than indices: no bounds checks in the hottest loop.
+                let [w0, w1, w2, w3] = &r.weights;
+                let weights = w0.iter().zip(w1).zip(w2).zip(w3);
+                let voxels = values
+                    .chunks_exact_mut(lanes)
+                    .zip(&r.has_taps)
+                    .zip(&r.pixel);
+                for (((acc, &has_taps), &pixel), (((&w0, &w1), &w2), &w3)) in voxels.zip(weights) {
+                    if has_taps {
+                        let tap = Tap {
+                            pixel,
+                            w: [w0, w1, w2, w3],
+                        };
+                        accumulate_tap(acc, job.heatmaps.data, &tap, c, stride);
                     }
                 }
             }
