@@ -175,6 +175,13 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    pictures = not args.no_pictures
+    if pictures:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            print("pictures skipped: matplotlib is not installed (pip install matplotlib)")
+            pictures = False
     model, origin, trained = demo_model(args.model)
     print(f"model: {origin}")
     if not trained:
@@ -182,11 +189,11 @@ def run(args: argparse.Namespace) -> int:
     if "shelf" in args.parts:
         print(f"[shelf] real Shelf calibration (5 cameras, 1032x776), {args.frames} frames of held-out real mocap "
               "people (CMU trial 131_03) rendered as perfect 2D heatmaps")
-        run_shelf(model, out, args.frames, args.seed, not args.no_pictures)
+        run_shelf(model, out, args.frames, args.seed, pictures)
     if "pose2sim" in args.parts:
         print("[pose2sim] real Pose2Sim calibration (4 portrait cameras, 1088x1920) and real OpenPose BODY_25B "
               "detections, 20 frames")
-        run_pose2sim(model, out, not args.no_pictures)
+        run_pose2sim(model, out, pictures)
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
     print(f"wrote to {out}/: {', '.join(files)}")
     print(f"demo done in {time.perf_counter() - t0:.1f} s")

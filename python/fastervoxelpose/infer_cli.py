@@ -192,6 +192,11 @@ def run(args: argparse.Namespace) -> int:
 
     arrays = PoseArrays() if args.npz else None
     pictures = Path(args.pictures) if args.pictures else None
+    if pictures is not None:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise ValueError("--pictures: needs matplotlib (pip install matplotlib)") from None
     written: list[Path] = []
 
     def picture_wanted(i: int) -> bool:
