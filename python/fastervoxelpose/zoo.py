@@ -85,6 +85,7 @@ def export_model(checkpoint: str | Path, name: str, extra: dict[str, Any] | None
     tmp = path.with_suffix(".tmp")
     save_file(state, str(tmp), metadata={_METADATA_KEY: json.dumps({**doc, "format": FORMAT})})
     tmp.replace(path)
+    path.chmod(0o644)  # safetensors writes 0600; installed package data must be readable
     (out / f"{name}.json").write_text(json.dumps(doc, indent=1, default=str))
     return path
 
