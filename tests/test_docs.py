@@ -19,7 +19,7 @@ def test_readme_python_examples_run(index, capsys):
 
 def test_readme_gives_the_two_commands_and_ci_runs_the_test_command():
     text = README.read_text()
-    assert "bash scripts/setup.sh && .venv/bin/fastervoxelpose bench volume" in text
+    assert "bash scripts/setup.sh && .venv/bin/fastervoxelpose demo --out demo_out" in text
     assert "bash scripts/test.sh" in text
     ci = (README.parent / ".ci" / "run").read_text()
     assert "scripts/test.sh" in ci
