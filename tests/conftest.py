@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from fastervoxelpose import Camera, CameraRig
 
@@ -48,6 +49,16 @@ def random_rig(rng: np.random.Generator, num_cameras: int, target: np.ndarray, i
                                                                      [0, 0, 1]]), dist, image_size=image_size,
                                                 name=f"cam{i}"))
     return CameraRig(tuple(cams))
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Tests run many small torch ops: one intra-op thread is faster for them and keeps their time
+    steady on a busy 2-core machine (OpenMP threads spin when the cores are shared)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture

@@ -19,13 +19,6 @@ from fastervoxelpose.rig_formats import load_rig
 VIEWS = ["00_03", "00_06", "00_12", "00_13", "00_23"]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 @pytest.fixture(scope="module")
 def net() -> PoseResNet:

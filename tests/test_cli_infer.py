@@ -32,13 +32,6 @@ P2S_CALIB = P2S + ("S00_Calibration", "Calib_qualisys.toml")
 PERSON_KEYS = {"id", "score", "skeleton", "joints"}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 @pytest.fixture(scope="module")
 def model_path(tmp_path_factory) -> Path:

@@ -15,13 +15,6 @@ from fastervoxelpose.models import FasterVoxelPose
 from fastervoxelpose.zoo import available_models
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 def test_demo_end_to_end_untrained_small_model(tmp_path, capsys):
     torch.manual_seed(0)

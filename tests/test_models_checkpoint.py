@@ -15,7 +15,7 @@ from fastervoxelpose.checkpoints import (load_checkpoint, load_official_state_di
 from fastervoxelpose.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose, PoseTargets
 
-from test_models_support import batch, panoptic_rig, small_config, one_thread  # noqa: F401 (autouse fixture)
+from test_models_support import batch, panoptic_rig, small_config
 
 
 def test_config_round_trips_through_a_dict():

@@ -5,7 +5,6 @@ from pathlib import Path
 
 import numpy as np
 
-from test_models_support import one_thread  # noqa: F401 (autouse fixture)
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "embed_in_pytorch.py"
 

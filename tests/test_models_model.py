@@ -11,7 +11,7 @@ from fastervoxelpose.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose, PoseTargets
 from fastervoxelpose.models.training import match_proposals, substitute_boxes
 
-from test_models_support import batch, panoptic_rig, small_config, one_thread  # noqa: F401 (autouse fixture)
+from test_models_support import batch, panoptic_rig, small_config
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ from torch import nn
 from fastervoxelpose.models import BirdsEyeNet, HeightNet, PlaneNet, WeightNet, fuse_planes, soft_argmax_2d
 from fastervoxelpose.models.blocks import EncoderDecoder
 
-from test_models_support import one_thread  # noqa: F401 (autouse fixture)
 
 
 def count(module: nn.Module) -> int:

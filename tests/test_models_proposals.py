@@ -8,7 +8,7 @@ from torch import nn
 from fastervoxelpose.models import FasterVoxelPose, height_from_heatmap, refine_peak_1d, top_k_peaks
 from fastervoxelpose.models.networks import BirdsEyeOutput
 
-from test_models_support import batch, panoptic_rig, small_config, one_thread  # noqa: F401 (autouse fixture)
+from test_models_support import batch, panoptic_rig, small_config
 
 
 def hand_built_map(shape, peaks):

@@ -10,22 +10,11 @@ from fastervoxelpose import HeatmapGeometry, Space
 from fastervoxelpose.config import ModelConfig
 from fastervoxelpose.rig_formats import load_panoptic
 
-PANOPTIC = "/work/shared/data/panoptic/160906_band1/calibration_160906_band1.json"
-VIEWS = ["00_03", "00_06", "00_12", "00_13", "00_23"]
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """The model tests run many tiny ops: one intra-op thread is faster for them and keeps their
-    time steady on a busy 2-core machine (OpenMP threads spin when cores are shared)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+from conftest import PANOPTIC_HD5, data_path
 
 
 def panoptic_rig():
-    return load_panoptic(PANOPTIC, VIEWS)
+    return load_panoptic(data_path("panoptic", "160906_band1", "calibration_160906_band1.json"), PANOPTIC_HD5)
 
 
 def small_config(**overrides) -> ModelConfig:
