@@ -31,8 +31,8 @@ pub struct Camera {
     pub max_r2: f64,
 }
 
-/// A projected point: pixel coordinates, and whether the point is in front of the camera and
-/// inside the monotonic part of the distortion model.
+/// A projected point's pixel coordinates (only points in front of the camera and inside the
+/// monotonic part of the distortion model are projected at all).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Projection {
     pub u: f64,
