@@ -15,11 +15,15 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 PANOPTIC_HD5 = ["00_03", "00_06", "00_12", "00_13", "00_23"]
 
 
-def data_path(*parts: str) -> Path:
-    path = DATA.joinpath(*parts)
+def need(path: Path) -> Path:
+    """`path`, or skip the test when the real data is not available."""
     if not path.exists():
         pytest.skip(f"real data not available: {path}")
     return path
+
+
+def data_path(*parts: str) -> Path:
+    return need(DATA.joinpath(*parts))
 
 
 def look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -14,16 +14,11 @@ from fastervoxelpose.rig_formats import (PANOPTIC_TO_Z_UP, load_canonical, load_
                                          save_opencv_yaml, save_panoptic, save_pose2sim_toml,
                                          save_voxelpose_json, voxelpose_camera_dict)
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+from conftest import DATA, PANOPTIC_HD5, need
+
 PANOPTIC_CALIB = DATA / "panoptic" / "160906_band1" / "calibration_160906_band1.json"
 DEMO_CALIB = DATA / "panoptic" / "fvp_demo_160906" / "calibration.json"
-DEMO_CAMERAS = ["00_03", "00_06", "00_12", "00_13", "00_23"]
-
-
-def need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"real data not available: {path}")
-    return path
+DEMO_CAMERAS = PANOPTIC_HD5
 
 
 def random_rig(seed: int = 0, n: int = 4, k3: bool = True) -> CameraRig:

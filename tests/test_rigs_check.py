@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,15 +11,10 @@ from fastervoxelpose import Camera, CameraRig, Space
 from fastervoxelpose.rig_check import check_rig
 from fastervoxelpose.rig_formats import load_panoptic, load_pose2sim_toml, load_voxelpose_json
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+from conftest import DATA, PANOPTIC_HD5, need
+
 PANOPTIC = DATA / "panoptic" / "160906_band1" / "calibration_160906_band1.json"
-CAMS = ["00_03", "00_06", "00_12", "00_13", "00_23"]
-
-
-def need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"real data not available: {path}")
-    return path
+CAMS = PANOPTIC_HD5
 
 
 def test_real_rigs_pass() -> None:
