@@ -177,6 +177,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration", help="Shelf/Campus calibration JSON")
     parser.add_argument("--predictions", help="Shelf/Campus 2D detection pickle")
     parser.add_argument("--min-score", type=float, help="override the model's detection threshold (min_score)")
+    parser.add_argument("--adapt", action="store_true",
+                        help="synthetic data: point each model at the config's capture space (regridded to the model's "
+                             "voxel spacing) and heatmap geometry, e.g. the 'universal' model on any rig")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     parser.add_argument("--json", dest="json_out",
@@ -217,6 +220,11 @@ def run(args: argparse.Namespace) -> int:
             else:
                 raise ValueError(f"--config: {name} carries no training config; pass --config")
             rig = resolve_rig(tcfg.data.rig, tcfg.data.rig_names)
+            if getattr(args, "adapt", False):
+                from .training.config import build_model_config
+                from .zoo import adapt_to
+                target = build_model_config(tcfg.model)
+                adapt_to(model, target.space, target.heatmap_geometry)
             sources = load_pose_sources(tcfg.data, model.config.skeleton)
             ds = SceneDataset(sources.holdout or sources.train, rig, model.config, tcfg.data, args.seed, args.scenes,
                               noise=not args.clean)

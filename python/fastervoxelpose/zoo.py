@@ -12,6 +12,7 @@ The rig a model was trained for is packaged too: :func:`model_rig`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -20,14 +21,19 @@ import torch
 from safetensors.torch import save_file
 
 from .cameras import CameraRig
+from .geometry import HeatmapGeometry
+from .space import Space
 from .checkpoints import _METADATA_KEY, FORMAT, load_checkpoint, read_checkpoint_metadata
 from .models import FasterVoxelPose
 
-__all__ = ["WEIGHTS_DIR", "MODELS", "available_models", "load_model", "model_info", "model_rig", "export_model"]
+__all__ = ["WEIGHTS_DIR", "MODELS", "available_models", "load_model", "model_info", "model_rig", "export_model",
+           "adapt_to", "load_universal"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-#: Shipped model names -> the packaged rig they were trained for.
-MODELS = {"shelf": "builtin:shelf", "campus": "builtin:campus", "panoptic": "builtin:panoptic"}
+#: Shipped model names -> the packaged rig they were trained for ("universal": randomised rigs;
+#: its entry is the rig of its validation scenes).
+MODELS = {"shelf": "builtin:shelf", "campus": "builtin:campus", "panoptic": "builtin:panoptic",
+          "universal": "builtin:shelf"}
 
 
 def available_models() -> list[str]:
@@ -50,6 +56,38 @@ def load_model(name: str, device: str | torch.device = "cpu") -> FasterVoxelPose
     model = load_checkpoint(path, map_location=device)
     setattr(model, "zoo_path", path)
     return model
+
+
+def adapt_to(model: FasterVoxelPose, space: Space, geometry: HeatmapGeometry | None = None) -> FasterVoxelPose:
+    """Points ``model`` at the capture ``space`` regridded to the model's own voxel spacing
+    (:func:`~fastervoxelpose.training.data.regrid_space`: the same box, voxel counts rounded to
+    multiples of 4) and, when given, at another heatmap ``geometry``. The networks are fully
+    convolutional, so the weights stay; only what a voxel and a heatmap pixel mean must match
+    training. Returns ``model``."""
+    from .training.data import regrid_space
+
+    new = regrid_space(space, model.config.space.spacing_mm)
+    changes: dict[str, Any] = {"space": new}
+    if geometry is not None:
+        changes["heatmap_geometry"] = geometry
+    model.config = dataclasses.replace(model.config, **changes)
+    model._builders.clear()  # cached sampling tables belong to the old space / geometry
+    return model
+
+
+def load_universal(rig: CameraRig, space: Space, heatmap_size: tuple[int, int] = (200, 152),
+                   device: str | torch.device = "cpu") -> FasterVoxelPose:
+    """The shipped ``universal`` model set up for ``rig`` and the capture ``space``: the space
+    regridded to the model's voxel spacing, heatmaps of ``heatmap_size`` (W, H) on the rig's
+    images letterboxed into 4 x that size (all cameras must share one image size)."""
+    sizes = set(rig.image_sizes)
+    if None in sizes or len(sizes) != 1:
+        raise ValueError(f"rig: expected cameras that share one known image size, got {sorted(sizes, key=str)}")
+    image = sizes.pop()
+    assert image is not None
+    w, h = (int(v) for v in heatmap_size)
+    geometry = HeatmapGeometry.letterbox(image, (4 * w, 4 * h), (w, h))
+    return adapt_to(load_model("universal", device), space, geometry)
 
 
 def model_info(name: str) -> dict[str, Any]:

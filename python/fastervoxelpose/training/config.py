@@ -24,7 +24,7 @@ from ..config import ModelConfig
 from ..geometry import HeatmapGeometry
 from ..space import Space
 
-__all__ = ["ModelSection", "DataSection", "OptimSection", "RunSection", "TrainingConfig", "load_config",
+__all__ = ["ModelSection", "RandomRigs", "DataSection", "OptimSection", "RunSection", "TrainingConfig", "load_config",
            "build_model_config", "PRESETS"]
 
 PRESETS = ("panoptic", "shelf", "campus", "none")
@@ -34,10 +34,73 @@ PRESETS = ("panoptic", "shelf", "campus", "none")
 class ModelSection:
     """``preset``: ``panoptic`` / ``shelf`` / ``campus`` (reference §7.1) or ``none`` (then
     ``overrides`` must hold a whole :meth:`ModelConfig.to_dict`); ``overrides``: keys of
-    :meth:`ModelConfig.to_dict`, merged into the preset (nested dicts key by key)."""
+    :meth:`ModelConfig.to_dict`, merged into the preset (nested dicts key by key); ``init``: start from
+    these weights, a shipped model name (``shelf``...) or a checkpoint path (the networks must
+    have the same shapes; the optimizer starts fresh)."""
 
     preset: str = "shelf"
     overrides: dict[str, Any] = field(default_factory=dict)
+    init: Optional[str] = None
+
+
+@dataclass
+class RandomRigs:
+    """Randomised rigs (``data.random_rigs``): every optimizer step draws a new camera rig and
+    capture space, shared by the step's scenes (and by every rank of a distributed run).
+
+    The space keeps the model preset's voxel spacing (mm per voxel); its x and y voxel counts are
+    drawn from ``space_voxels_xy`` (multiples of 4), z keeps the preset's count. The cameras
+    stand on a ring around the space centre (azimuths evenly spaced plus jitter), at a distance of
+    ``radius`` x half the space's mean x-y size, at ``height_mm``, each looking at a point inside
+    the space (``look_at_jitter`` x half-size from the centre, at ``look_at_height_mm``), rolled
+    by ``N(0, roll_deg)``. All cameras of a rig share one image size (one of ``image_sizes``) and
+    one heatmap geometry (the image letterboxed to 4 x a ``heatmap_sizes`` entry, stride 4);
+    each camera draws its horizontal field of view from ``fov_deg`` and its radial distortion
+    ``k1``, ``k2``. Ranges are ``[low, high]``, drawn uniformly.
+    """
+
+    cameras: list[int] = field(default_factory=lambda: [3, 12])
+    space_voxels_xy: list[int] = field(default_factory=lambda: [48, 120])
+    space_center_jitter_mm: float = 2000.0
+    space_center_z_mm: list[float] = field(default_factory=lambda: [800.0, 1000.0])
+    radius: list[float] = field(default_factory=lambda: [0.3, 1.8])
+    height_mm: list[float] = field(default_factory=lambda: [800.0, 3500.0])
+    look_at_jitter: float = 0.4
+    look_at_height_mm: list[float] = field(default_factory=lambda: [0.0, 1500.0])
+    roll_deg: float = 3.0
+    fov_deg: list[float] = field(default_factory=lambda: [28.0, 75.0])
+    k1: list[float] = field(default_factory=lambda: [-0.3, 0.05])
+    k2: list[float] = field(default_factory=lambda: [-0.05, 0.25])
+    image_sizes: list[list[int]] = field(default_factory=lambda: [[1032, 776], [1920, 1080], [360, 288], [1280, 720],
+                                                                  [1088, 1920], [640, 480]])
+    heatmap_sizes: list[list[int]] = field(default_factory=lambda: [[200, 152], [200, 160], [240, 128]])
+
+    def check(self, where: str) -> None:
+        """Raises a ``ValueError`` naming the first bad field."""
+        def rng(name: str, lo_min: float, hi_max: float = float("inf")) -> None:
+            v = getattr(self, name)
+            if not (isinstance(v, (list, tuple)) and len(v) == 2 and lo_min <= v[0] <= v[1] <= hi_max):
+                raise ValueError(f"{where}data.random_rigs.{name}: expected [low, high] with {lo_min} <= low <= high"
+                                 f"{'' if hi_max == float('inf') else f' <= {hi_max}'}, got {v!r}")
+        rng("cameras", 2, 64)
+        rng("space_voxels_xy", 8)
+        if any(int(v) % 4 for v in self.space_voxels_xy):
+            raise ValueError(f"{where}data.random_rigs.space_voxels_xy: expected multiples of 4, got {self.space_voxels_xy}")
+        rng("space_center_z_mm", -1e5)
+        rng("radius", 0.0)
+        rng("height_mm", -1e5)
+        rng("look_at_height_mm", -1e5)
+        rng("fov_deg", 1.0, 170.0)
+        rng("k1", -1.0, 1.0)
+        rng("k2", -1.0, 1.0)
+        for name in ("image_sizes", "heatmap_sizes"):
+            sizes = getattr(self, name)
+            if not sizes or not all(isinstance(s, (list, tuple)) and len(s) == 2 and min(s) >= 2 for s in sizes):
+                raise ValueError(f"{where}data.random_rigs.{name}: expected a non-empty list of [width, height], "
+                                 f"got {sizes!r}")
+        if self.space_center_jitter_mm < 0 or self.look_at_jitter < 0 or self.roll_deg < 0:
+            raise ValueError(f"{where}data.random_rigs: space_center_jitter_mm, look_at_jitter and roll_deg must be "
+                             f">= 0, got {self.space_center_jitter_mm}, {self.look_at_jitter}, {self.roll_deg}")
 
 
 @dataclass
@@ -48,7 +111,10 @@ class DataSection:
         source: ``synthetic`` (scenes generated for ``rig``, §11) or ``panoptic`` (the sequence
             folders in ``panoptic_sequences``, heatmaps of the projected ground truth).
         rig: a rig file in any supported format, or ``builtin:shelf`` / ``builtin:campus`` /
-            ``builtin:panoptic`` (the packaged calibrations).
+            ``builtin:panoptic`` (the packaged calibrations). With ``random_rigs`` it is the
+            validation rig only (seen with the preset's space and heatmap geometry).
+        random_rigs: train on a new random rig every step (:class:`RandomRigs`; a mapping of
+            its fields, ``{}`` for the defaults), or None (``rig`` only).
         rig_names: camera names, for a Panoptic calibration file.
         poses: ``mocap`` (the CMU pose prior from the folder ``mocap``, augmented), ``pickle``
             (``pose_file``: the reference's ``panoptic_training_pose.pkl`` layout) or
@@ -79,6 +145,7 @@ class DataSection:
     panoptic_sequences: list[str] = field(default_factory=list)
     panoptic_interval: int = 3
     workers: int = 0
+    random_rigs: Optional[RandomRigs] = None
 
 
 @dataclass
@@ -182,6 +249,18 @@ class TrainingConfig:
             (r.progress in ("auto", "on", "off"), "run.progress", "'auto', 'on' or 'off'", r.progress),
         ]
         where = f"{self.source_path}: " if self.source_path else ""
+        if isinstance(d.random_rigs, dict):
+            known = {f.name for f in fields(RandomRigs)}
+            unknown = sorted(set(d.random_rigs) - known)
+            if unknown:
+                raise ValueError(f"{where}data.random_rigs: unknown keys {unknown} (known: {sorted(known)})")
+            d.random_rigs = RandomRigs(**d.random_rigs)
+        if d.random_rigs is not None:
+            if not isinstance(d.random_rigs, RandomRigs):
+                raise ValueError(f"{where}data.random_rigs: expected a mapping, got {type(d.random_rigs).__name__}")
+            if d.source != "synthetic":
+                raise ValueError(f"{where}data.random_rigs: needs data.source 'synthetic', got {d.source!r}")
+            d.random_rigs.check(where)
         for ok, name, expected, got in checks:
             if not ok:
                 raise ValueError(f"{where}{name}: expected {expected}, got {got!r}")
@@ -209,7 +288,9 @@ class TrainingConfig:
 
 
 _SECTIONS = {"model": ModelSection, "data": DataSection, "optim": OptimSection, "run": RunSection}
-_PATH_KEYS = {"data": ("rig", "mocap", "pose_file"), "run": ("output_dir",)}
+_PATH_KEYS = {"model": ("init",), "data": ("rig", "mocap", "pose_file"), "run": ("output_dir",)}
+#: ``model.init`` values that name a shipped model rather than a file.
+_ZOO_NAMES = ("shelf", "campus", "panoptic", "universal")
 
 
 def _section(cls: type, value: Any, name: str, where: str) -> Any:
@@ -238,7 +319,8 @@ def config_from_dict(doc: dict[str, Any], where: str = "config", base: Path | No
             part = doc.get(sec) or {}
             for key in keys:
                 value = part.get(key)
-                if isinstance(value, str) and not value.startswith("builtin:") and not Path(value).is_absolute():
+                if isinstance(value, str) and not value.startswith("builtin:") and not Path(value).is_absolute() \
+                        and not (sec == "model" and value in _ZOO_NAMES):
                     part[key] = str((base / value).resolve())
             if sec == "data" and part.get("panoptic_sequences"):
                 part["panoptic_sequences"] = [p if Path(p).is_absolute() else str((base / p).resolve())

@@ -17,15 +17,18 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from ..cameras import CameraRig
+from ..cameras import Camera, CameraRig
 from ..config import ModelConfig
+from ..geometry import HeatmapGeometry
 from ..rig_formats import load_rig
+from ..space import Space
 from ..synthetic import (DetectorErrors, HeatmapAugmentation, HeatmapSynthesizer, PlacementRules, PosePool,
                          SceneGenerator)
-from .config import DataSection
+from .config import DataSection, RandomRigs
 
 __all__ = ["DATA_DIR", "resolve_rig", "standing_coco17", "PoseSources", "load_pose_sources", "SceneDataset",
-           "PanopticDataset", "collate", "build_datasets"]
+           "PanopticDataset", "RigSetup", "regrid_space", "random_rig", "RandomRigDataset", "collate",
+           "build_datasets"]
 
 log = logging.getLogger(__name__)
 
@@ -135,6 +138,125 @@ class SceneDataset(torch.utils.data.Dataset):
                 "index": int(index)}
 
 
+@dataclass(frozen=True)
+class RigSetup:
+    """What one randomised step trains on: the ``rig``, its capture ``space`` and the heatmap
+    ``geometry`` of its views; ``key`` identifies the draw (seed, step)."""
+
+    rig: CameraRig
+    space: Space
+    geometry: HeatmapGeometry
+    key: tuple[int, int]
+
+    def model_config(self, base: ModelConfig) -> ModelConfig:
+        """``base`` pointed at this setup's space and heatmap geometry."""
+        import dataclasses
+        return dataclasses.replace(base, space=self.space, heatmap_geometry=self.geometry)
+
+
+def regrid_space(space: Space, spacing_mm: Sequence[float], size_mm: Sequence[float] | None = None,
+                 center_mm: Sequence[float] | None = None) -> Space:
+    """A space of (about) ``size_mm`` around ``center_mm`` (default: ``space``'s) with the grid
+    spacing ``spacing_mm``: each axis gets the voxel count nearest ``size / spacing + 1`` rounded
+    to a multiple of 4 (the networks' stride), and the size becomes ``(count - 1) x spacing``
+    exactly. E.g. the Campus space (12 x 12 x 2 m) at the Shelf spacing (101.27 mm) gets
+    120 x 120 x 20 voxels."""
+    size = np.asarray(space.size_mm if size_mm is None else size_mm, dtype=np.float64)
+    spacing = np.asarray(spacing_mm, dtype=np.float64)
+    if spacing.shape != (3,) or np.any(spacing <= 0):
+        raise ValueError(f"spacing_mm: expected three spacings > 0 mm, got {list(spacing_mm)}")
+    counts = np.maximum(4, 4 * np.round((size / spacing + 1) / 4)).astype(int)
+    centre = space.center_mm if center_mm is None else tuple(float(c) for c in center_mm)
+    return Space(tuple((counts - 1) * spacing), centre, tuple(int(c) for c in counts))
+
+
+def _look_at(centre: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
+    """World->camera rotation of a camera at ``centre`` looking at ``target`` (image y down,
+    world z up), rolled by ``roll`` radians about the optical axis."""
+    z = target - centre
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, np.array([0.0, 0.0, 1.0]))
+    if np.linalg.norm(x) < 1e-6:  # looking straight down or up
+        x = np.array([1.0, 0.0, 0.0])
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    c, s = np.cos(roll), np.sin(roll)
+    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
+
+
+def random_rig(spec: RandomRigs, base: Space, rng: np.random.Generator, key: tuple[int, int] = (0, 0)) -> RigSetup:
+    """One random rig and space (see :class:`~fastervoxelpose.training.config.RandomRigs`) at
+    the voxel spacing of ``base``."""
+    spacing = base.spacing_mm
+    lo, hi = (int(v) // 4 for v in spec.space_voxels_xy)
+    nx, ny = (4 * int(rng.integers(lo, hi + 1)) for _ in range(2))
+    nz = int(base.voxels[2])
+    centre = np.array([*rng.uniform(-spec.space_center_jitter_mm, spec.space_center_jitter_mm, 2),
+                       rng.uniform(*spec.space_center_z_mm)])
+    space = Space(((nx - 1) * spacing[0], (ny - 1) * spacing[1], (nz - 1) * spacing[2]), tuple(centre), (nx, ny, nz))
+    image = tuple(int(v) for v in spec.image_sizes[int(rng.integers(len(spec.image_sizes)))])
+    hm = tuple(int(v) for v in spec.heatmap_sizes[int(rng.integers(len(spec.heatmap_sizes)))])
+    geometry = HeatmapGeometry.letterbox(image, (4 * hm[0], 4 * hm[1]), hm)  # type: ignore[arg-type]
+    n = int(rng.integers(spec.cameras[0], spec.cameras[1] + 1))
+    half = 0.5 * (space.size_mm[0] + space.size_mm[1]) / 2
+    phase = rng.uniform(0, 2 * np.pi)
+    azimuths = phase + 2 * np.pi * np.arange(n) / n + rng.normal(0, 0.35 * np.pi / n, n)
+    w, h = image
+    cameras = []
+    for k in range(n):
+        r = rng.uniform(*spec.radius) * half
+        pos = centre[:2] + r * np.array([np.cos(azimuths[k]), np.sin(azimuths[k])])
+        cam_centre = np.array([pos[0], pos[1], rng.uniform(*spec.height_mm)])
+        jitter = rng.uniform(-1, 1, 2) * spec.look_at_jitter * np.array(space.size_mm[:2]) / 2
+        target = np.array([centre[0] + jitter[0], centre[1] + jitter[1], rng.uniform(*spec.look_at_height_mm)])
+        if np.linalg.norm(target[:2] - cam_centre[:2]) < 300.0:  # nearly overhead: look at the centre
+            target[:2] = centre[:2]
+        R = _look_at(cam_centre, target, np.radians(rng.normal(0, spec.roll_deg)))
+        fx = (w / 2) / np.tan(np.radians(rng.uniform(*spec.fov_deg)) / 2)
+        fy = fx * (1 + rng.normal(0, 0.003))
+        cx, cy = w / 2 + rng.normal(0, 0.01 * w), h / 2 + rng.normal(0, 0.01 * h)
+        dist = [rng.uniform(*spec.k1), rng.uniform(*spec.k2), rng.normal(0, 5e-4), rng.normal(0, 5e-4), 0.0]
+        cameras.append(Camera(R=R, centre=cam_centre, fx=fx, fy=fy, cx=cx, cy=cy, dist=np.asarray(dist),
+                              image_size=(w, h), name=f"cam{k}"))
+    return RigSetup(CameraRig(cameras), space, geometry, key)
+
+
+class RandomRigDataset(torch.utils.data.Dataset):
+    """Synthetic scenes on randomised rigs: samples ``[s * group, (s + 1) * group)`` share the
+    rig of step ``s`` (``group``: the global batch size), drawn from ``(seed, s)`` alone, so all
+    ranks of a distributed run and a resumed run see the same rigs. Each sample carries its
+    :class:`RigSetup` under ``"setup"``."""
+
+    def __init__(self, poses: PosePool, model: ModelConfig, data: DataSection, seed: int, length: int,
+                 group: int, noise: bool | None = None) -> None:
+        assert data.random_rigs is not None
+        self.spec, self.poses, self.model, self.data = data.random_rigs, poses, model, data
+        self.seed, self.length, self.group, self.max_people = int(seed), int(length), int(group), data.max_people
+        self.noisy = data.detector_noise if noise is None else noise
+        self._cached: tuple[int, RigSetup, SceneDataset] | None = None
+
+    def __len__(self) -> int:
+        return self.length
+
+    def setup(self, step: int) -> RigSetup:
+        """The rig, space and geometry of step ``step``."""
+        return random_rig(self.spec, self.model.space, np.random.default_rng([self.seed, 0x716, int(step)]),
+                          (self.seed, int(step)))
+
+    def _scenes(self, step: int) -> tuple[RigSetup, SceneDataset]:
+        if self._cached is None or self._cached[0] != step:
+            setup = self.setup(step)
+            scenes = SceneDataset(self.poses, setup.rig, setup.model_config(self.model), self.data, self.seed,
+                                  self.length, noise=self.noisy)
+            self._cached = (step, setup, scenes)
+        return self._cached[1], self._cached[2]
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        setup, scenes = self._scenes(int(index) // self.group)
+        return {**scenes[int(index)], "setup": setup}
+
+
 class PanopticDataset(torch.utils.data.Dataset):
     """Panoptic frames (ground-truth heatmaps of the model's geometry), visited in a seeded
     permutation: sample ``i`` is frame ``perm[i % N]`` of epoch ``i // N``."""
@@ -173,10 +295,17 @@ class PanopticDataset(torch.utils.data.Dataset):
         return {"heatmaps": hm, "poses": poses, "visibility": vis, "num_people": n, "index": int(index)}
 
 
-def collate(items: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
+def collate(items: list[dict[str, Any]]) -> dict[str, Any]:
     """Stacks samples: heatmaps ``(B, V, H, W, J)``, poses ``(B, M, J, 3)``, visibility
-    ``(B, M, J)``, num_people ``(B,)``, index ``(B,)``."""
-    return {"heatmaps": torch.from_numpy(np.stack([it["heatmaps"] for it in items])),
+    ``(B, M, J)``, num_people ``(B,)``, index ``(B,)``; and ``setup`` (a :class:`RigSetup`) for
+    randomised-rig samples, which must all share it."""
+    out: dict[str, Any] = {}
+    if "setup" in items[0]:
+        keys = {it["setup"].key for it in items}
+        if len(keys) != 1:
+            raise ValueError(f"collate: a batch must share one random rig, got the rigs of steps {sorted(keys)}")
+        out["setup"] = items[0]["setup"]
+    return out | {"heatmaps": torch.from_numpy(np.stack([it["heatmaps"] for it in items])),
             "poses": torch.from_numpy(np.stack([it["poses"] for it in items])),
             "visibility": torch.from_numpy(np.stack([it["visibility"] for it in items])),
             "num_people": torch.as_tensor([it["num_people"] for it in items], dtype=torch.long),
@@ -184,15 +313,21 @@ def collate(items: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
 
 
 def build_datasets(data: DataSection, model: ModelConfig, seed: int, train_length: int, val_seed: int,
-                   val_length: int) -> tuple[torch.utils.data.Dataset, torch.utils.data.Dataset | None, CameraRig]:
+                   val_length: int, group: int = 1
+                   ) -> tuple[torch.utils.data.Dataset, torch.utils.data.Dataset | None, CameraRig]:
     """The training dataset, the validation dataset (held-out poses and another seed, or None
-    when ``val_length`` is 0) and the rig."""
+    when ``val_length`` is 0) and the rig (with ``data.random_rigs``: the validation rig;
+    ``group`` is then the global batch size, the samples that share a rig)."""
     if data.source == "panoptic":
         train = PanopticDataset(data.panoptic_sequences, data.rig_names, model, data, seed, train_length)
         return train, None, train.rig
     rig = resolve_rig(data.rig, data.rig_names)
     sources = load_pose_sources(data, model.skeleton)
-    train_ds = SceneDataset(sources.train, rig, model, data, seed, train_length)
+    train_ds: torch.utils.data.Dataset
+    if data.random_rigs is not None:
+        train_ds = RandomRigDataset(sources.train, model, data, seed, train_length, group)
+    else:
+        train_ds = SceneDataset(sources.train, rig, model, data, seed, train_length)
     val = None
     if val_length > 0:
         val = SceneDataset(sources.holdout or sources.train, rig, model, data, val_seed, val_length)

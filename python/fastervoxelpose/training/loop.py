@@ -133,9 +133,13 @@ class Trainer:
             raise ValueError("data.poses: 'standing' gives COCO-17 people; the model needs 17 joints")
         val_len = r.val_scenes if r.val_every else 0
         self.train_set, self.val_set, self.rig = build_datasets(cfg.data, self.model_config, cfg.seed,
-                                                                r.steps * r.batch_size, r.val_seed, val_len)
+                                                                r.steps * r.batch_size, r.val_seed, val_len,
+                                                                group=r.batch_size)
         torch.manual_seed(cfg.seed)
         self.model = FasterVoxelPose(self.model_config).to(self.device)
+        if cfg.model.init:
+            self._init_weights(cfg.model.init)
+        self._setup_key: tuple[int, int] | None = None
         if self.bf16:
             enable_bf16_training(self.model)
         self.model.train()
@@ -146,6 +150,20 @@ class Trainer:
         self._configs = {mode: dataclasses.replace(self.model_config, train_proposals=mode)
                          for mode in ("matched", "ground_truth")}
         self.out = cfg.output_dir
+
+    def _init_weights(self, source: str) -> None:
+        """``model.init``: a shipped model name or a checkpoint path; the shapes must match."""
+        from ..checkpoints import load_checkpoint
+        from ..zoo import MODELS, load_model
+
+        init = load_model(source) if source in MODELS else load_checkpoint(source)
+        mine, theirs = self.model.state_dict(), init.state_dict()
+        bad = sorted(k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape)
+        if bad or set(theirs) - set(mine):
+            raise ValueError(f"model.init: {source} has other network shapes than this model "
+                             f"(first differing keys: {(bad or sorted(set(theirs) - set(mine)))[:3]})")
+        self.model.load_state_dict({k: v.to(self.device) for k, v in theirs.items()})
+        log.info("model.init: weights from %s", source)
 
     # ------------------------------------------------------------------------------------------
     def _mode(self, step: int) -> str:
@@ -164,7 +182,15 @@ class Trainer:
             for g in opt.param_groups:
                 g["lr"] = lr
         self.model.config = self._configs[self._mode(step)]
-        out = self.model(batch["heatmaps"].to(self.device), self.rig, self._targets(batch))
+        rig = self.rig
+        setup = batch.get("setup")
+        if setup is not None:  # a randomised rig: its space and heatmap geometry for this step
+            self.model.config = setup.model_config(self.model.config)
+            rig = setup.rig
+            if setup.key != self._setup_key:
+                self.model._builders.clear()  # the builder cache is keyed by rig, not by space
+                self._setup_key = setup.key
+        out = self.model(batch["heatmaps"].to(self.device), rig, self._targets(batch))
         zero = torch.zeros((), device=self.device)
         hdn = sum((out.losses.get(k, zero) for k in HDN_LOSSES), zero)
         jln = sum((out.losses.get(k, zero) for k in JLN_LOSSES), zero)
@@ -198,6 +224,9 @@ class Trainer:
         assert self.val_set is not None
         model = self.model
         model.eval()
+        if self._setup_key is not None:  # cached builders may hold a random step's space
+            model._builders.clear()
+            self._setup_key = None
         l1, n = 0.0, 0
         model.config = self._configs["ground_truth"]
         for chunk in batches(self.val_set, self.cfg.run.batch_size):
