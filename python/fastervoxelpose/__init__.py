@@ -3,15 +3,30 @@
 Public surface: cameras (:class:`Camera`, :class:`CameraRig`), the capture :class:`Space`, the
 per-view :class:`HeatmapGeometry`, the volume core (:class:`VolumeBuilder`, :class:`PersonPlanes`)
 and the model (:class:`FasterVoxelPose` built from a :class:`ModelConfig`, returning
-:class:`PoseOutput`; :class:`PoseTargets` for training)."""
+:class:`PoseOutput`; :class:`PoseTargets` for training).
+
+The torch-backed names load on first use, so that ``fastervoxelpose.onnx_backend`` runs
+without PyTorch installed."""
+
+from typing import Any
 
 from .cameras import Camera, CameraRig
 from .config import ModelConfig
 from .geometry import HeatmapGeometry
-from .models import FasterVoxelPose, PoseOutput, PoseTargets
 from .space import Space
-from .volume import PersonPlanes, VolumeBuilder
 
 __all__ = ["Camera", "CameraRig", "HeatmapGeometry", "Space", "VolumeBuilder", "PersonPlanes", "FasterVoxelPose",
            "ModelConfig", "PoseOutput", "PoseTargets"]
 __version__ = "0.1.0"
+
+_LAZY = {"FasterVoxelPose": ".models", "PoseOutput": ".models", "PoseTargets": ".models",
+         "VolumeBuilder": ".volume", "PersonPlanes": ".volume"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'fastervoxelpose' has no attribute {name!r}")
