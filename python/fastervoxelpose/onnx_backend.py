@@ -327,3 +327,48 @@ def benchmark(folder: str | Path, torch_model: Any, heatmaps: np.ndarray, rig: C
     diff = float(np.abs(ref.poses.numpy()[both] - got.poses[both]).max()) if both.any() else 0.0
     return {"torch_ms": t_ms, "onnx_ms": o_ms, "speedup": t_ms / o_ms, "max_pose_diff_mm": diff,
             "same_valid": float(bool(np.array_equal(ref.valid.numpy(), got.valid)))}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m fastervoxelpose.onnx_backend [--model shelf] [--frames 8] [--threads 1]``:
+    exports the model to a temporary folder and prints torch vs onnxruntime ms per frame on
+    held-out synthetic scenes of its rig (one frame per call), measured in the same run."""
+    import argparse
+    import tempfile
+
+    from .export_cli import export_onnx
+    from .inference import load_model
+    from .training.config import config_from_dict
+    from .training.data import SceneDataset, load_pose_sources, resolve_rig
+
+    parser = argparse.ArgumentParser(prog="python -m fastervoxelpose.onnx_backend", description=main.__doc__)
+    parser.add_argument("--model", default="shelf", help="shipped model name or checkpoint (default: shelf)")
+    parser.add_argument("--frames", type=int, default=8, help="held-out scenes (seed 2000003), one per call")
+    parser.add_argument("--repeats", type=int, default=5, help="timed calls per frame and backend (median)")
+    parser.add_argument("--threads", type=int, default=1, help="CPU threads of both backends")
+    args = parser.parse_args(argv)
+    model, origin = load_model(args.model)
+    from .checkpoints import read_checkpoint_metadata
+    meta = read_checkpoint_metadata(getattr(model, "zoo_path", args.model))
+    tcfg = config_from_dict(meta["extra"]["training_config"], f"{args.model} (embedded config)")
+    rig = resolve_rig(tcfg.data.rig, tcfg.data.rig_names)
+    sources = load_pose_sources(tcfg.data, model.config.skeleton)
+    scenes = SceneDataset(sources.holdout or sources.train, rig, model.config, tcfg.data, 2_000_003, args.frames)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        export_onnx(model, tmp)
+        for i in range(args.frames):
+            item = scenes[i]
+            r = benchmark(tmp, model, item["heatmaps"][None], rig, repeats=args.repeats, threads=args.threads)
+            rows.append((int(item["num_people"]), r))
+            print(f"frame {i}: {item['num_people']} people  torch {r['torch_ms']:.1f} ms  onnxruntime "
+                  f"{r['onnx_ms']:.1f} ms  ({r['speedup']:.2f}x)  max |pose diff| {r['max_pose_diff_mm']:.2e} mm")
+    t = float(np.mean([r["torch_ms"] for _, r in rows]))
+    o = float(np.mean([r["onnx_ms"] for _, r in rows]))
+    print(f"{origin}, {args.threads} thread(s), {args.frames} frames: torch {t:.1f} ms/frame, onnxruntime {o:.1f} "
+          f"ms/frame, ratio {t / o:.2f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
