@@ -52,12 +52,18 @@ class Camera:
                 f" and |R R^T - I| = {np.abs(R @ R.T - np.eye(3)).max():.2e}"
             )
         for key in ("fx", "fy", "cx", "cy"):
-            value = float(getattr(self, key))
+            try:
+                value = float(getattr(self, key))
+            except (TypeError, ValueError):
+                raise ValueError(f"{key}: expected a number, got {getattr(self, key)!r}") from None
             if not np.isfinite(value) or (key in ("fx", "fy") and value <= 0):
                 raise ValueError(f"{key}: expected a finite{' positive' if key in ('fx', 'fy') else ''} value, got {value}")
             object.__setattr__(self, key, value)
         if self.image_size is not None:
-            size = tuple(int(s) for s in self.image_size)
+            try:
+                size = tuple(int(s) for s in self.image_size)
+            except (TypeError, ValueError, OverflowError):
+                raise ValueError(f"image_size: expected (width, height) > 0, got {self.image_size!r}") from None
             if len(size) != 2 or min(size) <= 0:
                 raise ValueError(f"image_size: expected (width, height) > 0, got {self.image_size}")
             object.__setattr__(self, "image_size", size)

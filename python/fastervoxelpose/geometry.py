@@ -27,8 +27,11 @@ class HeatmapGeometry:
 
     def __post_init__(self) -> None:
         for name in ("image_size", "heatmap_size"):
-            size = tuple(int(v) for v in getattr(self, name))
             minimum = 2 if name == "heatmap_size" else 1
+            try:
+                size = tuple(int(v) for v in getattr(self, name))
+            except (TypeError, ValueError, OverflowError):
+                raise ValueError(f"{name}: expected (width, height) >= {minimum}, got {getattr(self, name)!r}") from None
             if len(size) != 2 or min(size) < minimum:
                 raise ValueError(f"{name}: expected (width, height) >= {minimum}, got {getattr(self, name)}")
             object.__setattr__(self, name, size)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,7 +52,7 @@ class Space:
 
     @property
     def num_voxels(self) -> int:
-        return int(np.prod(self.voxels))
+        return math.prod(self.voxels)  # exact (np.prod would wrap past 2^63)
 
     def axis_centres(self, axis: int) -> np.ndarray:
         """Voxel centre coordinates along one axis (0 = x, 1 = y, 2 = z)."""

@@ -23,6 +23,9 @@ __all__ = ["VolumeBuilder", "PersonPlanes", "DEFAULT_MEMORY_LIMIT_BYTES"]
 #: Default cap on one sampling table or one kernel output (2 GiB).
 DEFAULT_MEMORY_LIMIT_BYTES = 2 << 30
 
+#: Bytes of one bilinear tap in the Rust table (a u32 pixel index and four f32 weights).
+_TAP_BYTES = 20
+
 Aggregation = Literal["mean", "visible"]
 Backend = Literal["rust", "torch"]
 Array = Any  # numpy array or torch tensor, matching the heatmaps' type
@@ -78,6 +81,10 @@ class VolumeBuilder:
         self._core_rig = _core.Rig(rig.packed(), np.array([v.image_size for v in self.views], dtype=np.int64),
                                    np.stack([v.image_to_heatmap for v in self.views]), self.heatmap_size)
         if backend == "rust":
+            # Checked here in exact integers too: the core's byte count is a usize product, which
+            # wraps for absurd voxel counts (e.g. 2^32 x 2^32 x 2) and would pass its own check.
+            self._check_memory(space.num_voxels * (len(rig) * _TAP_BYTES + 5),
+                               f"the sampling table of {space.voxels} voxels x {len(rig)} views")
             self._table = _core.SamplingTable(self._core_rig, space.size_mm, space.center_mm, space.voxels,
                                               aggregation, self.memory_limit_bytes)
         else:

@@ -117,7 +117,7 @@ class TorchBackend:
         index = np.concatenate([np.repeat(cells, nz, axis=0), np.tile(np.arange(nz), len(cells))[:, None]], axis=1)
         points = torch.from_numpy(self.space.index_to_world(index)).to(heatmaps.device)
         grid, weights = self.geometry.sampling_grid(points, self.aggregation)
-        values = sample(heatmaps, grid, weights).reshape(-1, len(cells), nz)
+        values = sample(heatmaps, grid, weights).reshape(heatmaps.shape[1], len(cells), nz)  # (J, K, Z); K may be 0
         return values.permute(1, 0, 2).contiguous()
 
     def person_planes(self, heatmaps: torch.Tensor, centres: np.ndarray, box_sizes: np.ndarray, cube_size_mm: float,
