@@ -19,16 +19,18 @@ from .common import hardware, load_average
 
 __all__ = ["SUITE_ARGS", "run_all", "write_report", "plot_reports"]
 
-#: suite -> extra arguments of the full run and of ``--quick`` (a smoke run: seconds, not minutes)
-SUITE_ARGS: dict[str, tuple[list[str], list[str]]] = {
-    "threads": (["--frames", "16"], ["--frames", "1", "--no-competitor"]),
-    "volume": (["--repeats", "30"], ["--repeats", "1"]),
-    "e2e": (["--repeats", "60", "--rounds", "6", "--pipelined-frames", "16"],
+#: report name -> (suite, arguments of the full run, arguments of ``--quick``: a smoke run of seconds)
+SUITE_ARGS: dict[str, tuple[str, list[str], list[str]]] = {
+    "threads": ("threads", ["--frames", "8"], ["--frames", "1", "--no-competitor"]),
+    "volume": ("volume", ["--repeats", "30"], ["--repeats", "1"]),
+    "e2e": ("e2e", ["--repeats", "40", "--rounds", "5", "--pipelined-frames", "16"],
             ["--repeats", "1", "--rounds", "1", "--pipelined-frames", "2", "--people", "2", "--cube-voxels", "32"]),
-    "voxelpose": (["--repeats", "2", "--faster-repeats", "20"],
+    "e2e_32": ("e2e", ["--repeats", "40", "--rounds", "5", "--cube-voxels", "32"],
+               ["--repeats", "1", "--rounds", "1", "--people", "1", "--cube-voxels", "32"]),
+    "voxelpose": ("voxelpose", ["--repeats", "2", "--faster-repeats", "20"],
                   ["--repeats", "1", "--faster-repeats", "1", "--people", "1", "--cube-voxels", "16",
                    "--precision", "bf16"]),
-    "scaling": (["--repeats", "10", "--fp32"],
+    "scaling": ("scaling", ["--repeats", "5"],
                 ["--repeats", "1", "--people", "1", "2", "--cameras", "3", "--spaces", "8", "--cubes", "16"]),
 }
 
@@ -46,19 +48,20 @@ def run_all(out: Path, quick: bool = False, suites: list[str] | None = None) -> 
     """Runs the suites as child processes, each writing ``out/<suite>.json``; returns the reports."""
     out.mkdir(parents=True, exist_ok=True)
     reports: dict[str, dict[str, Any]] = {}
-    for suite, (full, smoke) in SUITE_ARGS.items():
-        if suites and suite not in suites:
+    for name, (suite, full, smoke) in SUITE_ARGS.items():
+        if suites and name not in suites:
             continue
-        path = out / f"{suite}.json"
+        path = out / f"{name}.json"
         cmd = [sys.executable, "-m", "fastervoxelpose.bench", suite, *(smoke if quick else full), "--json", str(path)]
         start = time.perf_counter()
         print(f"[bench all] {' '.join(cmd[2:])}  (load average {load_average()[0]:.2f})", flush=True)
         done = subprocess.run(cmd, env=benchmark_env(), capture_output=True, text=True)
-        (out / f"{suite}.txt").write_text(done.stdout + done.stderr)
+        (out / f"{name}.txt").write_text(done.stdout + done.stderr)
         if done.returncode != 0:
             raise RuntimeError(f"bench {suite} failed ({done.returncode}): {done.stderr[-2000:]}")
-        print(f"[bench all] {suite} done in {time.perf_counter() - start:.0f} s", flush=True)
-        reports[suite] = json.loads(path.read_text())
+        print(f"[bench all] {name} done in {time.perf_counter() - start:.0f} s", flush=True)
+        reports[name] = json.loads(path.read_text())
+        reports[name]["wall_s"] = time.perf_counter() - start
     return reports
 
 
@@ -69,7 +72,8 @@ def write_report(reports: dict[str, dict[str, Any]], out: Path, images: Path | N
     from .threads import format_threads
     from .voxelpose_baseline import format_voxelpose
 
-    parts = [f"Hardware: {json.dumps(hardware())}", ""]
+    first = next(iter(reports.values()), {})
+    parts = [f"Hardware (as the suites saw it): {json.dumps(first.get('hardware', hardware()))}", ""]
     if "threads" in reports:
         parts += ["## Thread settings", "", format_threads(reports["threads"]), ""]
     if "volume" in reports:
@@ -78,10 +82,12 @@ def write_report(reports: dict[str, dict[str, Any]], out: Path, images: Path | N
         parts += [f"| {r['kernel']} | {r['rust_ms']:.3f} | {r['torch_ms']:.3f} | {r['ratio']:.1f}x | {r['target']} |"
                   for r in rows]
         parts.append("")
-    if "e2e" in reports:
-        r = reports["e2e"]
-        parts += ["## End to end", "", f"load average {r['load_average_before'][0]:.2f} -> {r['load_average_after'][0]:.2f}",
-                  "", format_e2e(r), ""]
+    for name in ("e2e", "e2e_32"):
+        if name in reports:
+            r = reports[name]
+            parts += [f"## End to end, {r['setting']['cube']} cubes, {r['setting']['people']} people", "",
+                      f"load average {r['load_average_before'][0]:.2f} -> {r['load_average_after'][0]:.2f}; "
+                      f"{r['setting']['model']}", "", format_e2e(r), ""]
     if "voxelpose" in reports:
         r = reports["voxelpose"]
         parts += ["## VoxelPose baseline", "",
