@@ -21,6 +21,7 @@ import argparse
 import contextlib
 import copy
 import json
+import os
 import statistics
 import threading
 import time
@@ -407,6 +408,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--people: expected 1..10, got {args.people}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device: {args.device} asked for, but torch sees no CUDA device")
+    if "OMP_WAIT_POLICY" not in os.environ:
+        print("note: OMP_WAIT_POLICY is unset: on a shared 2-core machine torch's spinning OpenMP threads can "
+              "slow a frame 2-10x; `bench all` runs with OMP_WAIT_POLICY=PASSIVE (see `bench threads`)")
     report = e2e_benchmark(args.repeats, args.people, args.rounds, args.torch_repeats, args.device,
                            args.pipelined_frames, args.cube_voxels)
     print(f"End to end, Panoptic setting, {args.people} people, batch 1, backbone excluded; {report['setting']['model']}")
