@@ -3,7 +3,8 @@ expected and what came."""
 
 from __future__ import annotations
 
-from typing import Any
+import functools
+from typing import Any, Callable, TypeVar
 
 import numpy as np
 
@@ -33,3 +34,31 @@ def positive_int(value: Any, name: str) -> int:
 
 def _shape_text(shape: tuple[int | None, ...]) -> str:
     return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def names_the_file(paths: int = 1) -> Callable[[_F], _F]:
+    """Decorator for file readers whose first ``paths`` arguments are file paths: any error that
+    malformed content raises inside (a wrong type, a missing key, bad bytes, a parser's own
+    exception) comes out as a ``ValueError`` naming the file; errors that already name it pass
+    unchanged, and so do ``OSError`` (a missing or unreadable file names itself)."""
+
+    def decorate(func: _F) -> _F:
+        @functools.wraps(func)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            try:
+                return func(*args, **kwargs)
+            except OSError:
+                raise
+            except Exception as exc:
+                names = [str(a) for a in args[:paths]]
+                if isinstance(exc, ValueError) and any(n in str(exc) for n in names):
+                    raise
+                kind = "" if isinstance(exc, ValueError) else f"{type(exc).__name__}: "
+                raise ValueError(f"{' / '.join(names)}: malformed content ({kind}{exc})") from exc
+
+        return wrapper  # type: ignore[return-value]
+
+    return decorate

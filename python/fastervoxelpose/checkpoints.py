@@ -41,11 +41,21 @@ def save_checkpoint(model: FasterVoxelPose, path: str | Path, extra: Mapping[str
 
 def read_checkpoint_metadata(path: str | Path) -> dict[str, Any]:
     """The JSON metadata of a checkpoint: ``{"format", "config", "extra"}``."""
-    with safe_open(str(path), framework="pt") as f:
-        meta = f.metadata() or {}
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"path: no checkpoint file {path}")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+    except Exception as exc:  # safetensors raises its own error type for a bad header
+        raise ValueError(f"path: {path} is not a readable safetensors file ({exc})") from exc
     if _METADATA_KEY not in meta:
         raise ValueError(f"path: {path} is not a fastervoxelpose checkpoint (no '{_METADATA_KEY}' metadata)")
-    doc = json.loads(meta[_METADATA_KEY])
+    try:
+        doc = json.loads(meta[_METADATA_KEY])
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"path: {path}: metadata '{_METADATA_KEY}' is not valid JSON ({exc})") from exc
+    if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict):
+        raise ValueError(f"path: {path}: metadata '{_METADATA_KEY}' lacks the field 'config'")
     if doc.get("format") != FORMAT:
         raise ValueError(f"path: {path} has format {doc.get('format')!r}, expected {FORMAT!r}")
     return doc
@@ -54,11 +64,28 @@ def read_checkpoint_metadata(path: str | Path) -> dict[str, Any]:
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> FasterVoxelPose:
     """Rebuilds the model saved by :func:`save_checkpoint` (in eval mode, on ``map_location``)."""
     doc = read_checkpoint_metadata(path)
-    model = FasterVoxelPose(ModelConfig.from_dict(doc["config"]))
+    try:
+        model = FasterVoxelPose(ModelConfig.from_dict(doc["config"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"path: {path}: field 'config' does not describe a model ({type(exc).__name__}: {exc})"
+                         ) from exc
     state = {}
-    with safe_open(str(path), framework="pt", device="cpu") as f:
-        for key in f.keys():
-            state[key] = f.get_tensor(key)
+    try:
+        with safe_open(str(path), framework="pt", device="cpu") as f:
+            for key in f.keys():
+                state[key] = f.get_tensor(key)
+    except Exception as exc:  # truncated or corrupted tensor data
+        raise ValueError(f"path: {path}: unreadable tensor data ({exc})") from exc
+    expected = model.state_dict()
+    missing, unexpected = sorted(set(expected) - set(state)), sorted(set(state) - set(expected))
+    if missing:
+        raise ValueError(f"path: {path}: missing tensors {missing[:5]} for the model its config describes")
+    if unexpected:
+        raise ValueError(f"path: {path}: unexpected tensors {unexpected[:5]} for the model its config describes")
+    for key, tensor in state.items():
+        if tensor.shape != expected[key].shape:
+            raise ValueError(f"path: {path}: tensor '{key}' has shape {tuple(tensor.shape)}, expected "
+                             f"{tuple(expected[key].shape)} for the model its config describes")
     model.load_state_dict(state, strict=True)
     return model.to(map_location).eval()
 

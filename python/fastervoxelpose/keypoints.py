@@ -22,6 +22,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ._validation import names_the_file
 from .geometry import HeatmapGeometry
 from .heatmap_render import render_heatmaps
 from .skeletons import Skeleton, convert, get_skeleton
@@ -41,6 +42,7 @@ def _keypoint_array(flat: Any, joints: int | None, path: str | Path, where: str)
 
 
 # --- OpenPose ---------------------------------------------------------------------------------
+@names_the_file()
 def read_openpose_json(path: str | Path, joints: int | None = 25) -> np.ndarray:
     """One OpenPose JSON file -> ``(P, J, 3)`` from ``people[].pose_keypoints_2d``."""
     try:
@@ -51,7 +53,7 @@ def read_openpose_json(path: str | Path, joints: int | None = 25) -> np.ndarray:
         raise ValueError(f"{path}: lacks field 'people'")
     people = []
     for i, person in enumerate(doc["people"]):
-        if "pose_keypoints_2d" not in person:
+        if not isinstance(person, dict) or "pose_keypoints_2d" not in person:
             raise ValueError(f"{path}: people[{i}] lacks field 'pose_keypoints_2d'")
         people.append(_keypoint_array(person["pose_keypoints_2d"], joints, path, f"people[{i}].pose_keypoints_2d"))
     J = joints if joints is not None else (people[0].shape[0] if people else 0)
@@ -108,6 +110,7 @@ class OpenPoseFolders:
 
 
 # --- COCO ---------------------------------------------------------------------------------------
+@names_the_file()
 def read_coco_keypoints(path: str | Path, by: str = "image_id") -> dict[Any, np.ndarray]:
     """COCO-style keypoints: a ground-truth file (``{"images", "annotations": [{"image_id",
     "keypoints": 3 J values with visibility v in 0/1/2}]}``) or a results list (``[{"image_id",
@@ -132,11 +135,16 @@ def read_coco_keypoints(path: str | Path, by: str = "image_id") -> dict[Any, np.
     elif by != "image_id":
         raise ValueError(f"by: expected 'image_id' or 'file_name', got {by!r}")
     out: dict[Any, list[np.ndarray]] = {}
+    joints = 0
     for i, ann in enumerate(anns):
         for key in ("image_id", "keypoints"):
-            if key not in ann:
+            if not isinstance(ann, dict) or key not in ann:
                 raise ValueError(f"{path}: annotations[{i}] lacks field {key!r}")
         k = _keypoint_array(ann["keypoints"], None, path, f"annotations[{i}].keypoints")
+        if out and len(k) != joints:
+            raise ValueError(f"{path}: annotations[{i}].keypoints: expected {joints} joints like annotations[0], "
+                             f"got {len(k)}")
+        joints = len(k)
         if is_gt:
             k[:, 2] = (k[:, 2] > 0).astype(np.float64)
         key = names.get(ann["image_id"], ann["image_id"]) if by == "file_name" else ann["image_id"]

@@ -25,7 +25,9 @@ from typing import Any, Sequence
 
 import cv2
 import numpy as np
+import yaml
 
+from ._validation import names_the_file
 from .cameras import Camera, CameraRig
 
 #: Panoptic (y-down, cm) -> ours (z-up, mm): X_ours = 10 * PANOPTIC_TO_Z_UP.T @ X_panoptic,
@@ -59,6 +61,7 @@ def _camera(path: str | Path, where: str, build: Any) -> Camera:
 
 
 # --- canonical JSON -------------------------------------------------------------------------------
+@names_the_file()
 def load_canonical(path: str | Path) -> CameraRig:
     """Our canonical rig JSON (``"format": "fastervoxelpose.rig/1"``, see :meth:`CameraRig.to_json`)."""
     try:
@@ -83,6 +86,7 @@ def save_canonical(rig: CameraRig, path: str | Path) -> None:
 
 
 # --- CMU Panoptic -------------------------------------------------------------------------------
+@names_the_file()
 def load_panoptic(path: str | Path, names: Sequence[str]) -> CameraRig:
     """CMU Panoptic calibration JSON (``{"cameras": [{"name", "K", "distCoef", "R", "t", ...}]}``,
     y-down, cm), cameras selected and ordered by ``names`` (e.g. ``["00_03", "00_06"]``).
@@ -130,6 +134,7 @@ def save_panoptic(rig: CameraRig, path: str | Path) -> None:
 
 
 # --- VoxelPose / Faster VoxelPose ---------------------------------------------------------------
+@names_the_file()
 def load_voxelpose_json(path: str | Path, image_size: tuple[int, int] | None = None,
                         sequence: str | None = None) -> CameraRig:
     """The VoxelPose / Faster VoxelPose camera JSON: Shelf/Campus style ``{"0": cam, "1": cam}`` or
@@ -189,23 +194,63 @@ def save_voxelpose_json(rig: CameraRig, path: str | Path, sequence: str | None =
 
 
 # --- OpenCV FileStorage YAML (EasyMocap intri.yml / extri.yml) -----------------------------------
-def _read_names(fs: cv2.FileStorage, path: str | Path) -> list[str]:
-    node = fs.getNode("names")
-    if node.empty():
-        raise ValueError(f"{path}: lacks field 'names'")
-    return [node.at(i).string() for i in range(node.size())]
+class _OpenCVLoader(yaml.SafeLoader):
+    """PyYAML's safe loader plus OpenCV's ``!!opencv-matrix`` tag. The files are parsed in Python,
+    not by ``cv2.FileStorage``, which can crash the process on a corrupted file."""
 
 
-def _read_mat(fs: cv2.FileStorage, key: str, path: str | Path) -> np.ndarray:
-    node = fs.getNode(key)
-    if node.empty():
+def _opencv_matrix(loader: yaml.SafeLoader, node: yaml.Node) -> dict[str, Any]:
+    return {"__opencv_matrix__": True, **loader.construct_mapping(node, deep=True)}  # type: ignore[arg-type]
+
+
+_OpenCVLoader.add_constructor("tag:yaml.org,2002:opencv-matrix", _opencv_matrix)
+
+
+def _read_storage(path: str | Path) -> dict[str, Any]:
+    if not Path(path).is_file():
+        raise ValueError(f"{path}: cannot be opened as OpenCV FileStorage (no such file)")
+    text = Path(path).read_text()
+    if text.startswith("%YAML"):  # OpenCV writes "%YAML:1.0" or "%YAML 1.2", which PyYAML rejects
+        text = text.split("\n", 1)[1] if "\n" in text else ""
+    try:
+        doc = yaml.load(text, Loader=_OpenCVLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path}: not valid OpenCV YAML ({str(exc).splitlines()[0]})") from exc
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: expected an OpenCV FileStorage mapping, got {type(doc).__name__}")
+    return doc
+
+
+def _read_names(doc: dict[str, Any], path: str | Path) -> list[str]:
+    names = doc.get("names")
+    if not isinstance(names, list) or not all(isinstance(n, (str, int)) for n in names):
+        raise ValueError(f"{path}: lacks field 'names' (a list of camera names)")
+    return [str(n) for n in names]
+
+
+def _read_mat(doc: dict[str, Any], key: str, path: str | Path) -> np.ndarray:
+    if key not in doc:
         raise ValueError(f"{path}: lacks field {key!r}")
-    mat = node.mat()
-    if mat is None:
+    node = doc[key]
+    if not (isinstance(node, dict) and node.get("__opencv_matrix__")):
         raise ValueError(f"{path}: field {key!r} is not an OpenCV matrix")
-    return np.asarray(mat, dtype=np.float64)
+    rows, cols = node.get("rows"), node.get("cols")
+    data = _array(node.get("data"), (len(node.get("data") or []),), path, f"field {key!r} data")
+    if not (isinstance(rows, int) and isinstance(cols, int) and rows * cols == data.size):
+        raise ValueError(f"{path}: field {key!r}: expected rows x cols = {rows} x {cols} values, got {data.size}")
+    return data.reshape(rows, cols)
 
 
+def _read_int(doc: dict[str, Any], key: str, path: str | Path) -> int | None:
+    value = doc.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise ValueError(f"{path}: field {key!r}: expected a number, got {value!r}")
+    return int(value)
+
+
+@names_the_file(paths=2)
 def load_opencv_yaml(intri_path: str | Path, extri_path: str | Path, units_per_mm: float = 1e-3) -> CameraRig:
     """EasyMocap-style OpenCV FileStorage pair: ``intri.yml`` with ``names``, ``K_<name>``,
     ``dist_<name>`` (and optional ``H_<name>``, ``W_<name>``) and ``extri.yml`` with ``R_<name>``
@@ -213,28 +258,23 @@ def load_opencv_yaml(intri_path: str | Path, extri_path: str | Path, units_per_m
 
     ``units_per_mm`` is the file's length unit per mm: 1e-3 for metres (EasyMocap's default),
     1.0 for mm. The world frame is taken as is: it must be z-up (check with ``rig_check``)."""
-    fi = cv2.FileStorage(str(intri_path), cv2.FILE_STORAGE_READ)
-    fe = cv2.FileStorage(str(extri_path), cv2.FILE_STORAGE_READ)
-    if not fi.isOpened():
-        raise ValueError(f"{intri_path}: cannot be opened as OpenCV FileStorage")
-    if not fe.isOpened():
-        raise ValueError(f"{extri_path}: cannot be opened as OpenCV FileStorage")
+    fi, fe = _read_storage(intri_path), _read_storage(extri_path)
     cameras = []
     for name in _read_names(fi, intri_path):
         K = _read_mat(fi, f"K_{name}", intri_path)
         dist = _read_mat(fi, f"dist_{name}", intri_path).ravel()
-        rot = fe.getNode(f"Rot_{name}")
-        if not rot.empty():
-            R = np.asarray(rot.mat(), dtype=np.float64)
+        if f"Rot_{name}" in fe:
+            R = _read_mat(fe, f"Rot_{name}", extri_path)
         else:
-            R = np.asarray(cv2.Rodrigues(_read_mat(fe, f"R_{name}", extri_path).reshape(3, 1))[0], dtype=np.float64)
+            rvec = _read_mat(fe, f"R_{name}", extri_path)
+            if rvec.size != 3:
+                raise ValueError(f"{extri_path}: field 'R_{name}': expected 3 Rodrigues values, got {rvec.size}")
+            R = np.asarray(cv2.Rodrigues(rvec.reshape(3, 1))[0], dtype=np.float64)
         T = _read_mat(fe, f"T_{name}", extri_path).ravel() / units_per_mm
-        w, h = fi.getNode(f"W_{name}"), fi.getNode(f"H_{name}")
-        size = (int(w.real()), int(h.real())) if not w.empty() and not h.empty() else None
+        w, h = _read_int(fi, f"W_{name}", intri_path), _read_int(fi, f"H_{name}", intri_path)
+        size = (w, h) if w is not None and h is not None else None
         cameras.append(_camera(extri_path, f"camera {name!r}", lambda: Camera.from_opencv(
             K, dist.tolist(), R=R, tvec=T, image_size=size, name=name)))
-    fi.release()
-    fe.release()
     return CameraRig(tuple(cameras))
 
 
@@ -263,6 +303,7 @@ def save_opencv_yaml(rig: CameraRig, intri_path: str | Path, extri_path: str | P
 
 
 # --- Pose2Sim TOML ------------------------------------------------------------------------------
+@names_the_file()
 def load_pose2sim_toml(path: str | Path, units_per_mm: float = 1e-3) -> CameraRig:
     """Pose2Sim calibration TOML: one table per camera with ``name``, ``size`` [W, H], ``matrix``
     (K), ``distortions`` (k1 k2 p1 p2), ``rotation`` (Rodrigues, world->camera), ``translation``

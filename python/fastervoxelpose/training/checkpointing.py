@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import pickle
 import re
 import shutil
 from pathlib import Path
@@ -103,7 +104,10 @@ def load_training_checkpoint(folder: str | Path, model: FasterVoxelPose,
         raise ValueError(f"{folder}: the checkpoint's model config differs from the training config's")
     device = next(model.parameters()).device
     model.load_state_dict({k: v.to(device) for k, v in saved.state_dict().items()})
-    state = torch.load(folder / "optimizer.pt", map_location=device, weights_only=True)
+    try:
+        state = torch.load(folder / "optimizer.pt", map_location=device, weights_only=True)
+    except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as exc:
+        raise ValueError(f"{folder}: unreadable optimizer.pt ({exc})") from exc
     for name, opt in optimizers.items():
         if name not in state["optimizers"]:
             raise ValueError(f"{folder}: optimizer.pt lacks the optimizer {name!r}")
