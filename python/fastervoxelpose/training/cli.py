@@ -43,7 +43,12 @@ def run(args: argparse.Namespace) -> int:
     if args.output:  # relative to the working directory, not the config file
         from pathlib import Path
         cfg.run.output_dir = str(Path(args.output).resolve())
-    result = Trainer(cfg).train(resume=args.resume)
+    try:
+        result = Trainer(cfg).train(resume=args.resume)
+    finally:
+        import torch.distributed as tdist
+        if tdist.is_available() and tdist.is_initialized():  # a torchrun process: leave the group cleanly
+            tdist.destroy_process_group()
     last = ", ".join(f"{k} {v:.4g}" for k, v in result.last_losses.items())
     log.info("done: %d steps, %.0f s; last losses: %s", result.steps, result.elapsed_s, last)
     print(f"final weights: {result.final_path}")

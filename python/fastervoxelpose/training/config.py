@@ -164,6 +164,10 @@ class OptimSection:
         hdn_accumulation: 1 (every step), or the reference's 4 with its "drop the 4th batch" quirk
             reproduced (§6.3).
         grad_clip: max gradient norm per network (0: off).
+        freeze_batchnorm: BatchNorm layers use (and keep) their running statistics while their
+            affine weights train: for fine-tuning with small batches; it also makes a
+            distributed run compute exactly what one process computes (otherwise each rank
+            normalises with its own batch's statistics, as PyTorch DDP does by default).
     """
 
     lr: float = 1e-4
@@ -173,6 +177,7 @@ class OptimSection:
     ground_truth_proposal_steps: int = 0
     hdn_accumulation: int = 1
     grad_clip: float = 0.0
+    freeze_batchnorm: bool = False
 
 
 @dataclass

@@ -12,6 +12,17 @@ Determinism: the weights are drawn after ``torch.manual_seed(seed)``; sample ``i
 function of the seed and ``i``; the learning rate is a function of the step; so a run resumed
 from its checkpoint at step ``s`` computes bit-identical weights to an uninterrupted run (same
 device, threads and precision).
+
+Distributed data parallel: started by ``torchrun --nproc_per_node=N`` (the ``RANK`` /
+``WORLD_SIZE`` / ``LOCAL_RANK`` / ``MASTER_ADDR`` environment), the trainer joins the process
+group (``gloo`` on the CPU, ``nccl`` on CUDA, rank ``r`` on ``cuda:LOCAL_RANK``) and wraps the
+model in ``DistributedDataParallel``. ``run.batch_size`` stays the global batch: step ``s``
+trains on samples ``[s B, (s + 1) B)`` as in one process, rank ``r`` taking the ``r``-th slice
+of ``B / N``; gradients are averaged across ranks. Only rank 0 writes checkpoints, logs and the
+final weights; every rank resumes from rank 0's newest checkpoint. The per-rank loss means
+(over each rank's people) and per-rank BatchNorm statistics are the two differences from one
+process; with ``optim.freeze_batchnorm`` and the same number of people per rank the runs are
+equal up to floating-point summation order (``tests/test_distributed.py``).
 """
 
 from __future__ import annotations
@@ -20,6 +31,7 @@ import csv
 import dataclasses
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +47,8 @@ from .checkpointing import latest_checkpoint, load_training_checkpoint, save_tra
 from .config import TrainingConfig, build_model_config
 from .data import build_datasets, collate
 
-__all__ = ["Trainer", "TrainResult", "cpu_has_bf16", "enable_bf16_training", "learning_rate", "HDN_LOSSES", "JLN_LOSSES"]
+__all__ = ["Trainer", "TrainResult", "Distributed", "distributed_from_env", "rank_indices", "cpu_has_bf16",
+           "enable_bf16_training", "learning_rate", "HDN_LOSSES", "JLN_LOSSES"]
 
 log = logging.getLogger(__name__)
 
@@ -67,15 +80,53 @@ def learning_rate(step: int, cfg: TrainingConfig) -> float:
     return o.lr * (o.min_lr_ratio + (1 - o.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
+@dataclass(frozen=True)
+class Distributed:
+    """This process's place in a distributed run."""
+
+    rank: int
+    world_size: int
+    local_rank: int
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def distributed_from_env() -> Distributed | None:
+    """The torchrun environment (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``), or None for one process."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return None
+    try:
+        rank, local = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", os.environ["RANK"]))
+    except (KeyError, ValueError) as exc:
+        raise ValueError(f"WORLD_SIZE={world} but RANK / LOCAL_RANK are missing or not integers ({exc}); "
+                         "start distributed runs with torchrun") from exc
+    if not 0 <= rank < world:
+        raise ValueError(f"RANK: expected 0 <= RANK < WORLD_SIZE={world}, got {rank}")
+    return Distributed(rank, world, local)
+
+
+def rank_indices(start_step: int, stop_step: int, batch_size: int, rank: int = 0, world_size: int = 1) -> list[int]:
+    """The sample indices rank ``rank`` trains on in steps ``[start_step, stop_step)``: its
+    slice of ``batch_size / world_size`` of each step's global batch ``[s B, (s + 1) B)``."""
+    if batch_size % world_size:
+        raise ValueError(f"run.batch_size: the global batch ({batch_size}) must be divisible by the number of "
+                         f"processes ({world_size})")
+    local = batch_size // world_size
+    return [s * batch_size + rank * local + i for s in range(start_step, stop_step) for i in range(local)]
+
+
 class _Indices(torch.utils.data.Sampler):
-    def __init__(self, start: int, stop: int) -> None:
-        self.start, self.stop = start, stop
+    def __init__(self, indices: list[int]) -> None:
+        self.indices = indices
 
     def __iter__(self) -> Iterator[int]:
-        return iter(range(self.start, self.stop))
+        return iter(self.indices)
 
     def __len__(self) -> int:
-        return self.stop - self.start
+        return len(self.indices)
 
 
 def enable_bf16_training(model: FasterVoxelPose) -> None:
@@ -126,6 +177,17 @@ class Trainer:
                                    else "cpu")
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError("run.device: 'cuda' requested but no CUDA device is available")
+        self.dist = distributed_from_env()
+        if self.dist is not None:
+            rank_indices(0, 0, r.batch_size, 0, self.dist.world_size)  # checks the divisibility
+            import torch.distributed as tdist
+            if self.device.type == "cuda":
+                self.device = torch.device("cuda", self.dist.local_rank)
+                torch.cuda.set_device(self.device)
+            if not tdist.is_initialized():
+                tdist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
+            log.info("distributed: rank %d of %d (%s, %s)", self.dist.rank, self.dist.world_size,
+                     tdist.get_backend(), self.device)
         self.bf16 = r.precision == "bf16" or (r.precision == "auto" and (self.device.type == "cuda" or cpu_has_bf16()))
         self.model_config: ModelConfig = build_model_config(cfg.model)
         if self.model_config.skeleton and cfg.data.source == "synthetic" and cfg.data.poses == "standing" \
@@ -142,7 +204,11 @@ class Trainer:
         self._setup_key: tuple[int, int] | None = None
         if self.bf16:
             enable_bf16_training(self.model)
-        self.model.train()
+        self._train_mode()
+        self.net: torch.nn.Module = self.model  # what the step calls: the model, or its DDP wrapper
+        if self.dist is not None:
+            self.net = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
         m = self.model
         hdn = [p for mod in (m.birds_eye, m.height) for p in mod.parameters()]
         jln = [p for mod in (m.plane_net, m.weight_net) for p in mod.parameters()]
@@ -164,6 +230,42 @@ class Trainer:
                              f"(first differing keys: {(bad or sorted(set(theirs) - set(mine)))[:3]})")
         self.model.load_state_dict({k: v.to(self.device) for k, v in theirs.items()})
         log.info("model.init: weights from %s", source)
+
+    @property
+    def is_main(self) -> bool:
+        """True in one-process runs and on rank 0 (the one that writes)."""
+        return self.dist is None or self.dist.is_main
+
+    def _train_mode(self) -> None:
+        self.model.train()
+        if self.cfg.optim.freeze_batchnorm:
+            for module in self.model.modules():
+                if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
+                    module.eval()
+
+    def _all_mean(self, row: dict[str, float]) -> dict[str, float]:
+        """The logged losses averaged over the ranks (every rank has the same keys)."""
+        if self.dist is None:
+            return row
+        import torch.distributed as tdist
+        keys = sorted(row)
+        values = torch.tensor([row[k] for k in keys], dtype=torch.float64, device=self.device)
+        tdist.all_reduce(values)
+        return {k: float(v) / self.dist.world_size for k, v in zip(keys, values.tolist())}
+
+    def _any(self, flag: bool) -> bool:
+        """``flag`` on any rank (a collective stop decision, so that no rank waits forever)."""
+        if self.dist is None:
+            return flag
+        import torch.distributed as tdist
+        value = torch.tensor([1.0 if flag else 0.0], device=self.device)
+        tdist.all_reduce(value, op=tdist.ReduceOp.MAX)
+        return bool(value.item() > 0)
+
+    def _barrier(self) -> None:
+        if self.dist is not None:
+            import torch.distributed as tdist
+            tdist.barrier()
 
     # ------------------------------------------------------------------------------------------
     def _mode(self, step: int) -> str:
@@ -190,7 +292,7 @@ class Trainer:
             if setup.key != self._setup_key:
                 self.model._builders.clear()  # the builder cache is keyed by rig, not by space
                 self._setup_key = setup.key
-        out = self.model(batch["heatmaps"].to(self.device), rig, self._targets(batch))
+        out = self.net(batch["heatmaps"].to(self.device), rig, self._targets(batch))
         zero = torch.zeros((), device=self.device)
         hdn = sum((out.losses.get(k, zero) for k in HDN_LOSSES), zero)
         jln = sum((out.losses.get(k, zero) for k in JLN_LOSSES), zero)
@@ -214,6 +316,7 @@ class Trainer:
                 self.optimizers["hdn"].zero_grad(set_to_none=True)
         row = {k: float(v.detach()) for k, v in out.losses.items()}
         row["total"] = float((hdn + jln).detach())
+        row = self._all_mean(row)
         row["lr"] = lr
         return row
 
@@ -237,7 +340,7 @@ class Trainer:
         model.config = self.model_config
         head = "campus" if self.cfg.model.preset == "campus" else "shelf"
         metrics = evaluate_samples(model, self.rig, batches(self.val_set, self.cfg.run.batch_size), pcp_head=head)
-        model.train()
+        self._train_mode()
         return {"val_joint_l1_mm": l1 / max(n, 1), **metrics}
 
     # ------------------------------------------------------------------------------------------
@@ -261,8 +364,11 @@ class Trainer:
 
     def train(self, resume: bool = False) -> TrainResult:
         cfg, r = self.cfg, self.cfg.run
-        self.out.mkdir(parents=True, exist_ok=True)
-        (self.out / "config.yaml").write_text(cfg.to_yaml())
+        main = self.is_main
+        if main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "config.yaml").write_text(cfg.to_yaml())
+        self._barrier()
         start, elapsed = 0, 0.0
         if resume:
             folder = latest_checkpoint(self.out)
@@ -272,10 +378,15 @@ class Trainer:
                 meta = load_training_checkpoint(folder, self.model, self.optimizers)
                 start, elapsed = int(meta["step"]), float(meta.get("elapsed_s", 0.0))
                 log.info("resumed from %s (step %d, %.0f s trained)", folder, start, elapsed)
-        train_f, train_log = self._csv("train.csv", TRAIN_COLUMNS, start)
-        val_f, val_log = self._csv("val.csv", VAL_COLUMNS, start)
+        if main:
+            train_f, train_log = self._csv("train.csv", TRAIN_COLUMNS, start)
+            val_f, val_log = self._csv("val.csv", VAL_COLUMNS, start)
+        else:  # other ranks write nothing
+            train_f = val_f = open(os.devnull, "w")
+            train_log = csv.DictWriter(train_f, fieldnames=TRAIN_COLUMNS, extrasaction="ignore")
+            val_log = csv.DictWriter(val_f, fieldnames=VAL_COLUMNS, extrasaction="ignore")
         tb = None
-        if r.tensorboard:
+        if r.tensorboard and main:
             try:
                 from torch.utils.tensorboard import SummaryWriter
                 tb = SummaryWriter(str(self.out / "tensorboard"))
@@ -283,17 +394,20 @@ class Trainer:
                 log.warning("run.tensorboard: the tensorboard package is not installed; CSV only")
         validation: list[dict[str, float]] = []
         if r.val_every and start == 0 and self.val_set is not None:
-            v = self.validate()
-            validation.append({"step": 0, **v})
-            val_log.writerow({"step": 0, "elapsed_s": 0.0, **v}); val_f.flush()
-        loader = torch.utils.data.DataLoader(self.train_set, batch_size=r.batch_size,
-                                             sampler=_Indices(start * r.batch_size, r.steps * r.batch_size),
+            if main:
+                v = self.validate()
+                validation.append({"step": 0, **v})
+                val_log.writerow({"step": 0, "elapsed_s": 0.0, **v}); val_f.flush()
+            self._barrier()
+        rank, world = (0, 1) if self.dist is None else (self.dist.rank, self.dist.world_size)
+        loader = torch.utils.data.DataLoader(self.train_set, batch_size=r.batch_size // world,
+                                             sampler=_Indices(rank_indices(start, r.steps, r.batch_size, rank, world)),
                                              collate_fn=collate, num_workers=cfg.data.workers,
                                              worker_init_fn=_worker_init if cfg.data.workers else None,
                                              prefetch_factor=4 if cfg.data.workers else None)
         from tqdm import tqdm  # type: ignore[import-untyped]
         bar = tqdm(total=r.steps, initial=start, desc=cfg.name, unit="step", dynamic_ncols=True,
-                   disable={"auto": None, "on": False, "off": True}[r.progress])
+                   disable=True if not main else {"auto": None, "on": False, "off": True}[r.progress])
         sums: dict[str, float] = {}
         count, window_start, last = 0, time.perf_counter(), {}
         t_last = time.perf_counter()
@@ -322,18 +436,20 @@ class Trainer:
                             tb.add_scalar(f"train/{k}", value, done)
                     sums, count, window_start = {}, 0, now
                 if r.val_every and self.val_set is not None and (done % r.val_every == 0 or done == r.steps):
-                    v = self.validate()
-                    validation.append({"step": done, **v})
-                    val_log.writerow({"step": done, "elapsed_s": f"{elapsed:.2f}", **v}); val_f.flush()
-                    log.info("step %d: val joint L1 %.1f mm, MPJPE@500 %.1f mm, AP@25 %.3f", done,
-                             v["val_joint_l1_mm"], v["mpjpe@500"], v["ap@25"])
-                    if tb is not None:
-                        for k in VAL_COLUMNS[2:]:
-                            if k in v and math.isfinite(v[k]):
-                                tb.add_scalar(f"val/{k}", v[k], done)
+                    if main:  # rank 0 validates; the other ranks wait for it
+                        v = self.validate()
+                        validation.append({"step": done, **v})
+                        val_log.writerow({"step": done, "elapsed_s": f"{elapsed:.2f}", **v}); val_f.flush()
+                        log.info("step %d: val joint L1 %.1f mm, MPJPE@500 %.1f mm, AP@25 %.3f", done,
+                                 v["val_joint_l1_mm"], v["mpjpe@500"], v["ap@25"])
+                        if tb is not None:
+                            for k in VAL_COLUMNS[2:]:
+                                if k in v and math.isfinite(v[k]):
+                                    tb.add_scalar(f"val/{k}", v[k], done)
+                    self._barrier()
                     t_last = time.perf_counter()  # validation time is not training time
-                out_of_time = bool(r.time_limit_s) and elapsed >= r.time_limit_s and done < r.steps
-                if done % r.checkpoint_every == 0 or done == r.steps or out_of_time:
+                out_of_time = bool(r.time_limit_s) and done < r.steps and self._any(elapsed >= r.time_limit_s)
+                if (done % r.checkpoint_every == 0 or done == r.steps or out_of_time) and main:
                     self.model.config = self.model_config
                     save_training_checkpoint(self.out, done, self.model, self.optimizers, self._meta(elapsed, last),
                                              keep=r.keep_checkpoints)
@@ -350,7 +466,9 @@ class Trainer:
         final = self.out / "final.safetensors"
         tmp = self.out / "final.safetensors.tmp"
         trained = step + 1 if r.steps > start else start
-        save_checkpoint(self.model, tmp, extra={"step": trained, **self._meta(elapsed, last)})
-        tmp.replace(final)
-        log.info("trained %d steps in %.0f s; weights in %s", trained, elapsed, final)
+        if main:
+            save_checkpoint(self.model, tmp, extra={"step": trained, **self._meta(elapsed, last)})
+            tmp.replace(final)
+            log.info("trained %d steps in %.0f s; weights in %s", trained, elapsed, final)
+        self._barrier()
         return TrainResult(trained, elapsed, final, last, validation)
