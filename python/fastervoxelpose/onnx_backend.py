@@ -153,7 +153,7 @@ class OnnxModel:
     """
 
     def __init__(self, folder: str | Path, threads: int = 0, providers: Sequence[str] | None = None) -> None:
-        import onnxruntime as ort
+        import onnxruntime as ort  # type: ignore[import-untyped]
 
         self.folder = Path(folder)
         cfg_path = self.folder / "config.json"
@@ -264,7 +264,9 @@ class OnnxModel:
         plane_weights = np.zeros((batch, k, 3, j), np.float32)
         confidence = np.zeros((batch, k), np.float32)
         bounds = np.ascontiguousarray(space.bounds_mm) if cfg.clip_cubes_to_space else None
-        planes, origins, owners = [], [], []
+        planes: list[np.ndarray] = []
+        origins: list[np.ndarray] = []
+        owners: list[tuple[int, int]] = []
         plane_spacing = 0.0
         for b in range(batch):
             idx = np.flatnonzero(valid[b])

@@ -66,7 +66,7 @@ def adapt_to(model: FasterVoxelPose, space: Space, geometry: HeatmapGeometry | N
     training. Returns ``model``."""
     from .training.data import regrid_space
 
-    new = regrid_space(space, model.config.space.spacing_mm)
+    new = regrid_space(space, [float(v) for v in model.config.space.spacing_mm])
     changes: dict[str, Any] = {"space": new}
     if geometry is not None:
         changes["heatmap_geometry"] = geometry

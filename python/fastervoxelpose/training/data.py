@@ -166,8 +166,10 @@ def regrid_space(space: Space, spacing_mm: Sequence[float], size_mm: Sequence[fl
     if spacing.shape != (3,) or np.any(spacing <= 0):
         raise ValueError(f"spacing_mm: expected three spacings > 0 mm, got {list(spacing_mm)}")
     counts = np.maximum(4, 4 * np.round((size / spacing + 1) / 4)).astype(int)
-    centre = space.center_mm if center_mm is None else tuple(float(c) for c in center_mm)
-    return Space(tuple((counts - 1) * spacing), centre, tuple(int(c) for c in counts))
+    c = np.asarray(space.center_mm if center_mm is None else center_mm, dtype=np.float64)
+    sizes = (counts - 1) * spacing
+    return Space((float(sizes[0]), float(sizes[1]), float(sizes[2])), (float(c[0]), float(c[1]), float(c[2])),
+                 (int(counts[0]), int(counts[1]), int(counts[2])))
 
 
 def _look_at(centre: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
@@ -188,12 +190,15 @@ def _look_at(centre: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
 def random_rig(spec: RandomRigs, base: Space, rng: np.random.Generator, key: tuple[int, int] = (0, 0)) -> RigSetup:
     """One random rig and space (see :class:`~fastervoxelpose.training.config.RandomRigs`) at
     the voxel spacing of ``base``."""
+    def draw(bounds: Sequence[float]) -> float:
+        return float(rng.uniform(float(bounds[0]), float(bounds[1])))
+
     spacing = base.spacing_mm
     lo, hi = (int(v) // 4 for v in spec.space_voxels_xy)
     nx, ny = (4 * int(rng.integers(lo, hi + 1)) for _ in range(2))
     nz = int(base.voxels[2])
     centre = np.array([*rng.uniform(-spec.space_center_jitter_mm, spec.space_center_jitter_mm, 2),
-                       rng.uniform(*spec.space_center_z_mm)])
+                       draw(spec.space_center_z_mm)])
     space = Space(((nx - 1) * spacing[0], (ny - 1) * spacing[1], (nz - 1) * spacing[2]), tuple(centre), (nx, ny, nz))
     image = tuple(int(v) for v in spec.image_sizes[int(rng.integers(len(spec.image_sizes)))])
     hm = tuple(int(v) for v in spec.heatmap_sizes[int(rng.integers(len(spec.heatmap_sizes)))])
@@ -205,21 +210,21 @@ def random_rig(spec: RandomRigs, base: Space, rng: np.random.Generator, key: tup
     w, h = image
     cameras = []
     for k in range(n):
-        r = rng.uniform(*spec.radius) * half
+        r = draw(spec.radius) * half
         pos = centre[:2] + r * np.array([np.cos(azimuths[k]), np.sin(azimuths[k])])
-        cam_centre = np.array([pos[0], pos[1], rng.uniform(*spec.height_mm)])
+        cam_centre = np.array([pos[0], pos[1], draw(spec.height_mm)])
         jitter = rng.uniform(-1, 1, 2) * spec.look_at_jitter * np.array(space.size_mm[:2]) / 2
-        target = np.array([centre[0] + jitter[0], centre[1] + jitter[1], rng.uniform(*spec.look_at_height_mm)])
+        target = np.array([centre[0] + jitter[0], centre[1] + jitter[1], draw(spec.look_at_height_mm)])
         if np.linalg.norm(target[:2] - cam_centre[:2]) < 300.0:  # nearly overhead: look at the centre
             target[:2] = centre[:2]
         R = _look_at(cam_centre, target, np.radians(rng.normal(0, spec.roll_deg)))
-        fx = (w / 2) / np.tan(np.radians(rng.uniform(*spec.fov_deg)) / 2)
+        fx = (w / 2) / np.tan(np.radians(draw(spec.fov_deg)) / 2)
         fy = fx * (1 + rng.normal(0, 0.003))
         cx, cy = w / 2 + rng.normal(0, 0.01 * w), h / 2 + rng.normal(0, 0.01 * h)
-        dist = [rng.uniform(*spec.k1), rng.uniform(*spec.k2), rng.normal(0, 5e-4), rng.normal(0, 5e-4), 0.0]
+        dist = [draw(spec.k1), draw(spec.k2), rng.normal(0, 5e-4), rng.normal(0, 5e-4), 0.0]
         cameras.append(Camera(R=R, centre=cam_centre, fx=fx, fy=fy, cx=cx, cy=cy, dist=np.asarray(dist),
                               image_size=(w, h), name=f"cam{k}"))
-    return RigSetup(CameraRig(cameras), space, geometry, key)
+    return RigSetup(CameraRig(tuple(cameras)), space, geometry, key)
 
 
 class RandomRigDataset(torch.utils.data.Dataset):

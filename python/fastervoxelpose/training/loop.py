@@ -277,7 +277,7 @@ class Trainer:
         return PoseTargets(batch["poses"].to(self.device), batch["num_people"].to(self.device),
                            batch["visibility"].to(self.device))
 
-    def _step(self, step: int, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+    def _step(self, step: int, batch: dict[str, Any]) -> dict[str, float]:
         cfg = self.cfg
         lr = learning_rate(step, cfg)
         for opt in self.optimizers.values():
