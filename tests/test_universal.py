@@ -17,7 +17,7 @@ from fastervoxelpose.training import Trainer, config_from_dict
 from fastervoxelpose.training.config import DataSection, ModelSection, RandomRigs, build_model_config
 from fastervoxelpose.training.data import (RandomRigDataset, collate, random_rig, regrid_space, resolve_rig,
                                            standing_coco17)
-from fastervoxelpose.zoo import adapt_to
+from fastervoxelpose.zoo import adapt_to, available_models
 
 TINY_RANDOM = {
     "name": "tiny_universal",
@@ -142,3 +142,19 @@ def test_adapt_to_another_space_and_geometry_runs_the_same_weights():
     np.testing.assert_allclose(model.config.space.spacing_mm, cfg.space.spacing_mm)
     out = model(torch.rand(1, len(campus), 17, 32, 40), campus)
     assert out.bev_heatmap.shape == (1, 24, 24)
+
+
+@pytest.mark.skipif("universal" not in available_models(), reason="the shipped 'universal' model is not installed")
+def test_shipped_universal_model_runs_on_a_rig_and_space_it_never_saw():
+    from fastervoxelpose.zoo import load_universal, model_info
+
+    campus = resolve_rig("builtin:campus")
+    model = load_universal(campus, Space((12000.0, 12000.0, 2000.0), (3000.0, 4500.0, 1000.0), (80, 80, 20)),
+                           heatmap_size=(200, 160))
+    assert model.config.space.voxels == (120, 120, 20) and model.config.heatmap_geometry.image_size == (360, 288)
+    with torch.no_grad():
+        out = model(np.zeros((1, 3, 160, 200, 17), np.float32), campus)
+    assert out.bev_heatmap.shape == (1, 120, 120) and not out.valid.any()
+    extra = model_info("universal")["extra"]
+    assert extra["training_config"]["data"]["random_rigs"]["cameras"] == [3, 12]
+    assert "rig_results" in extra

@@ -153,6 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--metrics", help="JSON written by 'fastervoxelpose eval --json'")
     parser.add_argument("--hardware", default="", help="where it was trained, e.g. '1 core of a Xeon (AMX)'")
     parser.add_argument("--command", default="", help="the training command, recorded verbatim")
+    parser.add_argument("--rig-metrics", action="append", default=[], metavar="RIG=JSON",
+                        help="'fastervoxelpose eval --json' results on another rig, stored under extra.rig_results.RIG "
+                             "(repeatable; for the 'universal' model)")
     parser.add_argument("--out-dir", default=str(WEIGHTS_DIR))
     args = parser.parse_args(argv)
     run_dir = Path(args.run_dir)
@@ -167,6 +170,13 @@ def main(argv: list[str] | None = None) -> int:
         doc = json.loads(Path(args.metrics).read_text())
         extra["metrics"] = {"data": doc.get("data"), "scenes": doc.get("scenes"), "seed": doc.get("seed"),
                             "clean": doc.get("clean"), **next(iter(doc["results"].values()))}
+    for item in args.rig_metrics:
+        rig, sep, file = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--rig-metrics: expected RIG=JSON, got {item!r}")
+        doc = json.loads(Path(file).read_text())
+        extra.setdefault("rig_results", {})[rig] = {"scenes": doc.get("scenes"), "seed": doc.get("seed"),
+                                                    "results": doc["results"]}
     path = export_model(final, args.name, extra, args.out_dir)
     print(f"{path} ({path.stat().st_size / 1e6:.1f} MB)")
     return 0
