@@ -46,7 +46,7 @@ __all__ = ["STAGES", "Sections", "FrameResult", "FrameRunner", "panoptic_model",
            "gt_mpjpe_mm", "run_pipelined"]
 
 #: The per-module breakdown, in pipeline order (the paper's modules plus the host/device copies).
-STAGES = ("bird's-eye map", "HDN 2D", "proposals", "columns + HDN 1D", "person planes", "JLN", "fusion", "transfers")
+STAGES = ("prepare heatmaps", "bird's-eye map", "HDN 2D", "proposals", "columns + HDN 1D", "person planes", "JLN", "fusion", "transfers")
 
 GeometryBackend = Literal["rust", "torch"]
 
@@ -165,6 +165,9 @@ class FrameRunner:
                 hm = heatmaps.permute(0, 2, 3, 1).contiguous().cpu().numpy()
             else:
                 hm = heatmaps
+        if hasattr(builder, "prepare"):
+            with sec("prepare heatmaps"):  # checked and converted once for the frame's three kernels
+                hm = builder.prepare(hm)
         with sec("bird's-eye map"):
             bev = builder.bev(hm)
         with sec("transfers"):

@@ -34,7 +34,7 @@ from .end_to_end import STAGES, FrameRunner, Sections, panoptic_model
 
 __all__ = ["count_macs", "Case", "run_case", "scaling_benchmark", "HDN_STAGES", "JLN_STAGES"]
 
-HDN_STAGES = ("bird's-eye map", "HDN 2D", "proposals", "columns + HDN 1D")
+HDN_STAGES = ("prepare heatmaps", "bird's-eye map", "HDN 2D", "proposals", "columns + HDN 1D")
 JLN_STAGES = ("person planes", "JLN", "fusion")
 
 
