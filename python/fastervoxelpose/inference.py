@@ -30,6 +30,7 @@ import dataclasses
 import io
 import json
 import logging
+import os
 import re
 import time
 from dataclasses import dataclass, field
@@ -110,23 +111,33 @@ class InferenceStats:
 
 
 class JsonlWriter:
-    """Writes one JSON object per line; each line goes out in one ``write`` and is flushed, so a
-    reader (or a crash) only ever sees whole lines. Use as a context manager."""
+    """Writes one JSON object per line, unbuffered, each line in one ``write`` call, so a reader
+    sees whole lines. A write that fails part-way (disk full, file size limit) cuts the file back
+    to its last whole line before the error propagates. A process killed (SIGKILL) inside a write
+    of more than a page may leave a torn last line: :func:`read_jsonl` drops it. Use as a context
+    manager."""
 
     def __init__(self, path: str | Path, fsync: bool = False):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: io.TextIOWrapper | None = open(self.path, "w", encoding="utf-8")
+        self._file: io.FileIO | None = open(self.path, "wb", buffering=0)
+        self._size = 0  # bytes of whole lines written
         self._fsync = fsync
 
     def write(self, doc: dict[str, Any]) -> None:
         if self._file is None:
             raise ValueError(f"{self.path}: writer is closed")
-        self._file.write(json.dumps(doc, separators=(",", ":"), allow_nan=False) + "\n")
-        self._file.flush()
-        if self._fsync:
-            import os
-            os.fsync(self._file.fileno())
+        line = memoryview((json.dumps(doc, separators=(",", ":"), allow_nan=False) + "\n").encode("utf-8"))
+        try:
+            while line:
+                line = line[self._file.write(line) or 0:]
+            if self._fsync:
+                os.fsync(self._file.fileno())
+        except OSError:
+            os.ftruncate(self._file.fileno(), self._size)
+            self._file.seek(self._size)
+            raise
+        self._size = self._file.tell()
 
     def close(self) -> None:
         if self._file is not None:
@@ -141,9 +152,19 @@ class JsonlWriter:
 
 
 def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
-    """The frames of a poses JSONL file (one dict per line)."""
+    """The frames of a poses JSONL file (one dict per line). A last line without its newline that
+    is not valid JSON is the torn tail of a writer killed mid-line (the kernel may stop a write at
+    a page boundary on SIGKILL): it is dropped with a warning."""
     out = []
-    for i, line in enumerate(Path(path).read_text().splitlines()):
+    text = Path(path).read_text()
+    lines = text.splitlines()
+    if lines and not text.endswith("\n"):
+        try:
+            json.loads(lines[-1])
+        except json.JSONDecodeError:
+            log.warning("%s: dropping the unterminated last line (%d bytes), torn by a crash", path, len(lines[-1]))
+            lines.pop()
+    for i, line in enumerate(lines):
         if line.strip():
             try:
                 out.append(json.loads(line))
