@@ -5,7 +5,7 @@
 //! measures the same kernels on the real Panoptic HD cameras.
 
 use fastervoxelpose::camera::Camera;
-use fastervoxelpose::heatmaps::Heatmaps;
+use fastervoxelpose::heatmaps::{Heatmaps, Layout};
 use fastervoxelpose::person::{Cube, Proposal};
 use fastervoxelpose::sampling::Aggregation;
 use fastervoxelpose::space::Space;
@@ -61,13 +61,21 @@ impl Setting {
         }
     }
 
-    pub fn heatmaps(&self) -> Heatmaps<'_> {
-        Heatmaps::new(
+    /// The heatmaps prepared from the channel-last values (once per frame in real use).
+    pub fn heatmaps(&self) -> Heatmaps {
+        Heatmaps::prepare(
             &self.data,
-            [self.rig.num_views(), HEATMAP[1], HEATMAP[0], JOINTS],
+            self.heatmap_shape(),
+            Layout::ChannelLast,
             &self.rig,
+            LIMIT,
         )
         .unwrap()
+    }
+
+    /// `(V, H, W, J)` of `data`.
+    pub fn heatmap_shape(&self) -> [usize; 4] {
+        [self.rig.num_views(), HEATMAP[1], HEATMAP[0], JOINTS]
     }
 }
 

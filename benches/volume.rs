@@ -4,6 +4,7 @@ mod setting;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use fastervoxelpose::backproject::{bev, columns};
+use fastervoxelpose::heatmaps::{Heatmaps, Layout};
 use fastervoxelpose::person::person_planes;
 use fastervoxelpose::sampling::Aggregation;
 use fastervoxelpose::table::SamplingTable;
@@ -12,6 +13,18 @@ use std::hint::black_box;
 fn benches(c: &mut Criterion) {
     let s = setting::Setting::panoptic_like(4);
     let heatmaps = s.heatmaps();
+    c.bench_function("prepare_heatmaps_5x128x240x15", |b| {
+        b.iter(|| {
+            Heatmaps::prepare(
+                black_box(&s.data),
+                s.heatmap_shape(),
+                Layout::ChannelLast,
+                &s.rig,
+                setting::LIMIT,
+            )
+            .unwrap()
+        })
+    });
     c.bench_function("table_build_80x80x20_5views", |b| {
         b.iter(|| SamplingTable::build(&s.rig, s.space, Aggregation::Mean, setting::LIMIT).unwrap())
     });

@@ -8,6 +8,7 @@
 mod setting;
 
 use fastervoxelpose::backproject::bev;
+use fastervoxelpose::heatmaps::{Heatmaps, Layout};
 use fastervoxelpose::person::person_planes;
 use fastervoxelpose::sampling::Aggregation;
 use fastervoxelpose::table::SamplingTable;
@@ -24,8 +25,18 @@ fn main() {
     }
 }
 
-fn run(kernel: &str, s: &setting::Setting, heatmaps: &fastervoxelpose::heatmaps::Heatmaps) {
+fn run(kernel: &str, s: &setting::Setting, heatmaps: &Heatmaps) {
     match kernel {
+        "prepare" => {
+            Heatmaps::prepare(
+                &s.data,
+                s.heatmap_shape(),
+                Layout::ChannelLast,
+                &s.rig,
+                setting::LIMIT,
+            )
+            .unwrap();
+        }
         "table" => {
             SamplingTable::build(&s.rig, s.space, Aggregation::Mean, setting::LIMIT).unwrap();
         }
@@ -44,6 +55,6 @@ fn run(kernel: &str, s: &setting::Setting, heatmaps: &fastervoxelpose::heatmaps:
             )
             .unwrap();
         }
-        other => panic!("unknown kernel {other}: expected table, bev or planes"),
+        other => panic!("unknown kernel {other}: expected prepare, table, bev or planes"),
     }
 }

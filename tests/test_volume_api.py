@@ -145,16 +145,19 @@ def test_the_core_raises_instead_of_panicking_on_raw_bad_input():
     ]
     rig = _core.Rig(good_camera[None], sizes, affines, (64, 48))
     table = _core.SamplingTable(rig, (1000, 1000, 1000), (0, 0, 0), (4, 4, 4), "mean", 1 << 30)
-    heatmaps = np.zeros((1, 48, 64, 3), np.float32)
+    heatmaps = _core.Heatmaps(rig, np.zeros((1, 48, 64, 3), np.float32), True, 1 << 30)
     bad_calls += [
+        lambda: _core.Heatmaps(rig, np.zeros((2, 48, 64, 3), np.float32), True, 1 << 30),
+        lambda: _core.Heatmaps(rig, np.zeros((1, 48, 64, 0), np.float32), True, 1 << 30),
+        lambda: _core.Heatmaps(rig, np.zeros((1, 64, 48, 3), np.float32), True, 1 << 30),
+        lambda: _core.Heatmaps(rig, np.zeros((1, 48, 64, 3), np.float32), False, 1 << 30),
+        lambda: _core.Heatmaps(rig, np.zeros((1, 48, 64, 6), np.float32)[..., ::2], True, 1 << 30),
+        lambda: _core.Heatmaps(rig, np.full((1, 48, 64, 3), np.nan, np.float32), True, 1 << 30),
+        lambda: _core.Heatmaps(rig, np.zeros((1, 48, 64, 3), np.float32), True, 100),
         lambda: _core.SamplingTable(rig, (1000, 1000, -1), (0, 0, 0), (4, 4, 4), "mean", 1 << 30),
         lambda: _core.SamplingTable(rig, (1000, 1000, 1000), (0, 0, 0), (4, 4, 1), "mean", 1 << 30),
         lambda: _core.SamplingTable(rig, (1000, 1000, 1000), (0, 0, 0), (4, 4, 4), "median", 1 << 30),
         lambda: _core.SamplingTable(rig, (1000, 1000, 1000), (0, 0, 0), (4, 4, 4), "mean", 10),
-        lambda: table.bev(np.zeros((2, 48, 64, 3), np.float32)),
-        lambda: table.bev(np.zeros((1, 48, 64, 0), np.float32)),
-        lambda: table.bev(np.zeros((1, 64, 48, 3), np.float32)),
-        lambda: table.bev(np.zeros((1, 48, 64, 6), np.float32)[..., ::2]),
         lambda: table.columns(heatmaps, np.array([[4, 0]], np.int64)),
         lambda: table.columns(heatmaps, np.array([[-1, 0]], np.int64)),
         lambda: _core.person_planes(rig, heatmaps, np.zeros((1, 3)), np.zeros((1, 2)), 0.0, 8, "mean", None, 1 << 30),

@@ -6,7 +6,15 @@ from typing import final
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["PACKED_CAMERA_LEN", "Rig", "SamplingTable", "person_planes", "project_points", "required_table_bytes"]
+__all__ = [
+    "PACKED_CAMERA_LEN",
+    "Heatmaps",
+    "Rig",
+    "SamplingTable",
+    "person_planes",
+    "project_points",
+    "required_table_bytes",
+]
 
 PACKED_CAMERA_LEN: int
 
@@ -28,6 +36,24 @@ class Rig:
     def heatmap_size(self) -> tuple[int, int]: ...
 
 @final
+class Heatmaps:
+    """One frame's heatmaps prepared for the kernels: ``(V, H, W, J)`` if ``channel_last`` else
+    ``(V, J, H, W)`` float32, C-contiguous; padded, aligned, tiny values flushed, and checked
+    (finite, magnitude <= 1e30) once."""
+
+    def __new__(
+        cls,
+        rig: Rig,
+        heatmaps: npt.NDArray[np.float32],
+        channel_last: bool,
+        memory_limit_bytes: int,
+    ) -> Heatmaps: ...
+    @property
+    def joints(self) -> int: ...
+    @property
+    def nbytes(self) -> int: ...
+
+@final
 class SamplingTable:
     """Per-(rig, space, aggregation) bilinear taps of every voxel in every view."""
 
@@ -44,16 +70,16 @@ class SamplingTable:
     def nbytes(self) -> int: ...
     @property
     def occupancy(self) -> float: ...
-    def volume(self, heatmaps: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
-    def bev(self, heatmaps: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
-    def columns(self, heatmaps: npt.NDArray[np.float32], cells: npt.NDArray[np.int64]) -> npt.NDArray[np.float32]: ...
+    def volume(self, heatmaps: Heatmaps) -> npt.NDArray[np.float32]: ...
+    def bev(self, heatmaps: Heatmaps) -> npt.NDArray[np.float32]: ...
+    def columns(self, heatmaps: Heatmaps, cells: npt.NDArray[np.int64]) -> npt.NDArray[np.float32]: ...
 
 def project_points(
     camera: npt.NDArray[np.float64], points: npt.NDArray[np.float64]
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]: ...
 def person_planes(
     rig: Rig,
-    heatmaps: npt.NDArray[np.float32],
+    heatmaps: Heatmaps,
     centres: npt.NDArray[np.float64],
     box_sizes: npt.NDArray[np.float64],
     cube_size_mm: float,

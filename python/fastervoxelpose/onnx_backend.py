@@ -242,10 +242,12 @@ class OnnxModel:
         origin = np.asarray(space.origin_mm, np.float32)
         spacing = np.asarray(space.spacing_mm, np.float32)
 
-        bev = np.stack([table.bev(hm[b]) for b in range(batch)])
+        # Each frame's heatmaps are checked and prepared once, for all three kernels.
+        frames = [_core.Heatmaps(core_rig, hm[b], True, _MEMORY_LIMIT) for b in range(batch)]
+        bev = np.stack([table.bev(frame) for frame in frames])
         heat, size, offset = self._run("birds_eye", bev)
         cells, values, is_peak = top_k_peaks(heat, k)
-        columns = np.stack([table.columns(hm[b], np.ascontiguousarray(cells[b])) for b in range(batch)])
+        columns = np.stack([table.columns(frames[b], np.ascontiguousarray(cells[b])) for b in range(batch)])
         height_maps = self._run("height", columns.reshape(batch * k, j, -1))[0].reshape(batch, k, -1)
         z_bin, z_peak = height_from_heatmap(height_maps.reshape(batch * k, -1), cfg.height_refinement)
         xy_bin = cells.astype(np.float32)
@@ -273,7 +275,7 @@ class OnnxModel:
             if len(idx) == 0:
                 continue
             p, o, plane_spacing = _core.person_planes(
-                core_rig, hm[b], np.ascontiguousarray(roots[b, idx], np.float64),
+                core_rig, frames[b], np.ascontiguousarray(roots[b, idx], np.float64),
                 np.ascontiguousarray(boxes_mm[b, idx], np.float64), float(cfg.cube_size_mm), int(cfg.cube_voxels),
                 cfg.aggregation, bounds, _MEMORY_LIMIT)
             planes.append(p)

@@ -2,12 +2,13 @@
 //! bird's-eye map (max over z; the volume is never stored) and height columns at given cells.
 //!
 //! Each kernel splits its output into disjoint chunks (an x row, a column) that rayon workers
-//! own, so no synchronisation is needed; every worker reports whether all values were finite.
+//! own, so no synchronisation is needed. The heatmaps were checked when they were prepared
+//! (finite, bounded), so every output is finite.
 
 use rayon::prelude::*;
 
 use crate::error::{CoreError, Result};
-use crate::heatmaps::{clamp_unit, non_finite_error, Heatmaps};
+use crate::heatmaps::{clamp_to_unit, Heatmaps};
 use crate::sampling::{accumulate_tap, fast_max};
 use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::SamplingTable;
@@ -35,15 +36,14 @@ fn voxel_values<C: Channels>(
     heatmaps: &Heatmaps,
     voxel: usize,
     out: &mut [f32],
-    finite: &mut bool,
 ) {
     let out = &mut out[..c.lanes()];
     out.fill(0.0);
-    let stride = heatmaps.row_stride();
+    let (values, row_stride) = (heatmaps.values(), heatmaps.row_stride());
     for tap in table.taps_of(voxel) {
-        accumulate_tap(out, heatmaps.data, tap, c, stride);
+        accumulate_tap(out, values, row_stride, tap, c);
     }
-    *finite &= clamp_unit(out, c.count());
+    clamp_to_unit(out);
 }
 
 /// `(positions, lanes)` with `channels <= lanes` used -> `(channels, positions)`.
@@ -64,7 +64,7 @@ pub fn channels_first_into(data: &[f32], lanes: usize, out: &mut [f32]) {
     }
 }
 
-/// Fills one z column of the lane-strided volume; returns whether all values were finite.
+/// Fills one z column of the lane-strided volume.
 #[inline(always)]
 fn volume_column<C: Channels>(
     c: C,
@@ -72,24 +72,22 @@ fn volume_column<C: Channels>(
     heatmaps: &Heatmaps,
     column: usize,
     out: &mut [f32],
-) -> bool {
+) {
     let nz = table.space.voxels[2];
-    let mut finite = true;
     for (iz, values) in out.chunks_exact_mut(c.lanes()).enumerate() {
-        voxel_values(c, table, heatmaps, column * nz + iz, values, &mut finite);
+        voxel_values(c, table, heatmaps, column * nz + iz, values);
     }
-    finite
 }
 isa_variants!(volume_column => volume_column_avx512, volume_column_avx2;
-    (table: &SamplingTable, heatmaps: &Heatmaps, column: usize, out: &mut [f32]) -> bool);
+    (table: &SamplingTable, heatmaps: &Heatmaps, column: usize, out: &mut [f32]) -> ());
 
-fn volume_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
+fn volume_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) -> Vec<f32> {
     let lanes = c.lanes();
     let mut lane_strided = vec![0.0f32; table.space.num_voxels() * lanes];
-    let finite = lane_strided
+    lane_strided
         .par_chunks_mut(lanes * table.space.voxels[2])
         .enumerate()
-        .map(|(column, out)| {
+        .for_each(|(column, out)| {
             call_best!(
                 volume_column,
                 volume_column_avx512,
@@ -97,18 +95,17 @@ fn volume_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) ->
                 c,
                 (table, heatmaps, column, out)
             )
-        })
-        .reduce(|| true, |a, b| a && b);
-    if !finite {
-        return Err(non_finite_error());
-    }
-    Ok(channels_first(&lane_strided, lanes, c.count()))
+        });
+    channels_first(&lane_strided, lanes, c.count())
 }
 
 /// The full volume `(J, X, Y, Z)`.
 pub fn volume(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
     check_matches(table, heatmaps)?;
-    with_channels!(heatmaps.joints, volume_with(table, heatmaps))
+    Ok(with_channels!(
+        heatmaps.joints,
+        volume_with(table, heatmaps)
+    ))
 }
 
 /// One x row of the lane-strided bird's-eye map: `row` is `(Y, lanes)`.
@@ -119,33 +116,31 @@ fn bev_row<C: Channels>(
     heatmaps: &Heatmaps,
     ix: usize,
     row: &mut [f32],
-) -> bool {
+) {
     let [_, ny, nz] = table.space.voxels;
     let lanes = c.lanes();
     let mut values = vec![0.0f32; lanes];
-    let mut finite = true;
     for (iy, column_max) in row.chunks_exact_mut(lanes).enumerate() {
         let first_voxel = (ix * ny + iy) * nz;
         for voxel in first_voxel..first_voxel + nz {
-            voxel_values(c, table, heatmaps, voxel, &mut values, &mut finite);
+            voxel_values(c, table, heatmaps, voxel, &mut values);
             for (m, &v) in column_max.iter_mut().zip(values.iter()) {
                 *m = fast_max(*m, v);
             }
         }
     }
-    finite
 }
 isa_variants!(bev_row => bev_row_avx512, bev_row_avx2;
-    (table: &SamplingTable, heatmaps: &Heatmaps, ix: usize, row: &mut [f32]) -> bool);
+    (table: &SamplingTable, heatmaps: &Heatmaps, ix: usize, row: &mut [f32]) -> ());
 
-fn bev_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
+fn bev_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) -> Vec<f32> {
     let lanes = c.lanes();
     let [nx, ny, _] = table.space.voxels;
     let mut lane_strided = vec![0.0f32; nx * ny * lanes];
-    let finite = lane_strided
+    lane_strided
         .par_chunks_mut(ny * lanes)
         .enumerate()
-        .map(|(ix, row)| {
+        .for_each(|(ix, row)| {
             call_best!(
                 bev_row,
                 bev_row_avx512,
@@ -153,18 +148,14 @@ fn bev_with<C: Channels>(c: C, table: &SamplingTable, heatmaps: &Heatmaps) -> Re
                 c,
                 (table, heatmaps, ix, row)
             )
-        })
-        .reduce(|| true, |a, b| a && b);
-    if !finite {
-        return Err(non_finite_error());
-    }
-    Ok(channels_first(&lane_strided, lanes, c.count()))
+        });
+    channels_first(&lane_strided, lanes, c.count())
 }
 
 /// The bird's-eye map `(J, X, Y)`: the max over z of the volume, without storing the volume.
 pub fn bev(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<Vec<f32>> {
     check_matches(table, heatmaps)?;
-    with_channels!(heatmaps.joints, bev_with(table, heatmaps))
+    Ok(with_channels!(heatmaps.joints, bev_with(table, heatmaps)))
 }
 
 /// Height columns `(K, J, Z)` at the given `(ix, iy)` cells, without the volume.
@@ -183,38 +174,25 @@ pub fn columns(table: &SamplingTable, heatmaps: &Heatmaps, cells: &[[i64; 2]]) -
     let joints = heatmaps.joints;
     let c = crate::simd::Dynamic(joints);
     let mut out = vec![0.0f32; cells.len() * joints * nz];
-    let finite = out
-        .par_chunks_mut(joints * nz)
+    out.par_chunks_mut(joints * nz)
         .zip(cells.par_iter())
-        .map(|(column, &[ix, iy])| {
-            let mut values = vec![0.0f32; joints];
-            let mut finite = true;
+        .for_each(|(column, &[ix, iy])| {
+            let mut values = vec![0.0f32; c.lanes()];
             let first_voxel = (ix as usize * ny + iy as usize) * nz;
             for iz in 0..nz {
-                voxel_values(
-                    c,
-                    table,
-                    heatmaps,
-                    first_voxel + iz,
-                    &mut values,
-                    &mut finite,
-                );
-                for (j, &v) in values.iter().enumerate() {
+                voxel_values(c, table, heatmaps, first_voxel + iz, &mut values);
+                for (j, &v) in values[..joints].iter().enumerate() {
                     column[j * nz + iz] = v;
                 }
             }
-            finite
-        })
-        .reduce(|| true, |a, b| a && b);
-    if !finite {
-        return Err(non_finite_error());
-    }
+        });
     Ok(out)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::heatmaps::Layout::ChannelLast;
     use crate::sampling::Aggregation;
     use crate::space::Space;
     use crate::testing::{brute_force_sample, heatmap_values, ring_rig};
@@ -227,7 +205,8 @@ mod tests {
             Space::new([3000.0, 2600.0, 1800.0], [100.0, -50.0, 900.0], [11, 9, 6]).unwrap();
         let table = SamplingTable::build(&rig, space, aggregation, LIMIT).unwrap();
         let data = heatmap_values(&rig, joints);
-        let heatmaps = Heatmaps::new(&data, [views, 29, 37, joints], &rig).unwrap();
+        let heatmaps =
+            Heatmaps::prepare(&data, [views, 29, 37, joints], ChannelLast, &rig, LIMIT).unwrap();
         let volume = volume(&table, &heatmaps).unwrap();
         let bev = bev(&table, &heatmaps).unwrap();
         let cells = [[0, 0], [10, 8], [5, 3]];
@@ -284,18 +263,15 @@ mod tests {
         let table = SamplingTable::build(&rig, space, Aggregation::Mean, LIMIT).unwrap();
         let other = ring_rig(3, [36, 29]);
         let data = heatmap_values(&other, 2);
-        let heatmaps = Heatmaps::new(&data, [3, 29, 36, 2], &other).unwrap();
+        let heatmaps =
+            Heatmaps::prepare(&data, [3, 29, 36, 2], ChannelLast, &other, LIMIT).unwrap();
         assert_eq!(bev(&table, &heatmaps).unwrap_err().argument, "heatmaps");
         let data = heatmap_values(&rig, 2);
-        let heatmaps = Heatmaps::new(&data, [3, 29, 37, 2], &rig).unwrap();
+        let heatmaps = Heatmaps::prepare(&data, [3, 29, 37, 2], ChannelLast, &rig, LIMIT).unwrap();
         assert_eq!(
             columns(&table, &heatmaps, &[[4, 0]]).unwrap_err().argument,
             "cells[0]"
         );
-        let mut poisoned = data.clone();
-        poisoned.iter_mut().for_each(|v| *v = f32::NAN);
-        let heatmaps = Heatmaps::new(&poisoned, [3, 29, 37, 2], &rig).unwrap();
-        assert_eq!(bev(&table, &heatmaps).unwrap_err().argument, "heatmaps");
     }
 
     #[test]

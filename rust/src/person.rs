@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use crate::backproject::channels_first_into;
 use crate::camera::MIN_DEPTH_MM;
 use crate::error::{ensure_finite, CoreError, Result};
-use crate::heatmaps::{clamp_to_unit, non_finite_error, Heatmaps};
+use crate::heatmaps::{clamp_to_unit, Heatmaps};
 use crate::sampling::{accumulate_tap, fast_max, flush_tiny, Aggregation, Tap};
 use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::MAX_VIEWS;
@@ -98,7 +98,6 @@ struct ChannelLastPlanes {
     xz: Vec<f32>,
     yz: Vec<f32>,
     lanes: usize,
-    finite: bool,
 }
 
 impl ChannelLastPlanes {
@@ -109,7 +108,6 @@ impl ChannelLastPlanes {
             xz: vec![0.0; len],
             yz: vec![0.0; len],
             lanes,
-            finite: true,
         }
     }
 }
@@ -121,7 +119,6 @@ struct RowChunk<'a> {
     xy_rows: &'a mut [f32],
     xz_rows: &'a mut [f32],
     yz_block: Vec<f32>,
-    finite: bool,
 }
 
 /// Per view, camera coordinates of voxel (0, 0, 0) and the step per voxel index along x, y, z.
@@ -200,6 +197,15 @@ fn axis_taps_branchless(coord: f64, size: usize) -> (f64, f64, f64) {
     (first, w0, w1)
 }
 
+/// `value as u32` for an integer-valued `0 <= value < 2^32` (a pixel index, below 2^32 by the
+/// check in `views.rs`), without the saturating conversion that the compiler does not vectorise:
+/// adding 2^52 puts the integer in the low mantissa bits.
+#[inline(always)]
+fn exact_u32(value: f64) -> u32 {
+    const TWO_POW_52: f64 = (1u64 << 52) as f64;
+    (value + TWO_POW_52).to_bits() as u32
+}
+
 /// Taps of the run `start + t * step`, `t = 0 .. len`, of camera-coordinate points in view `v`.
 /// Branch-free so that it vectorises over the run (SIMD over z).
 #[inline(always)]
@@ -251,7 +257,7 @@ fn run_taps(
         let (x0, wx0, wx1) = axis_taps_branchless(if inside { hx } else { 0.0 }, hw);
         let (y0, wy0, wy1) = axis_taps_branchless(if inside { hy } else { 0.0 }, hh);
         let pixel = ((v * hh) as f64 + y0) * hw as f64 + x0;
-        pixels[t] = pixel as u32;
+        pixels[t] = exact_u32(pixel);
         w00[t] = flush_tiny((wy0 * wx0) as f32);
         w01[t] = flush_tiny((wy0 * wx1) as f32);
         w10[t] = flush_tiny((wy1 * wx0) as f32);
@@ -265,7 +271,7 @@ fn run_taps(
 struct CubeJob<'a> {
     rig: &'a Rig,
     aggregation: Aggregation,
-    heatmaps: &'a Heatmaps<'a>,
+    heatmaps: &'a Heatmaps,
     projection: IncrementalProjection,
     /// Inclusive kept index ranges along x, y, z.
     ranges: [(usize, usize); 3],
@@ -275,10 +281,10 @@ struct CubeJob<'a> {
 /// Samples the kept voxels of the cube rows of `chunk` (all kept y and z) and max-reduces them.
 #[inline(always)]
 fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
-    let (joints, lanes) = (c.count(), c.lanes());
+    let lanes = c.lanes();
     let [_, (j0, j1), (k0, k1)] = job.ranges;
     let (n, run) = (job.voxels, k1 - k0 + 1);
-    let stride = job.heatmaps.row_stride();
+    let (heatmap_values, row_stride) = (job.heatmaps.values(), job.heatmaps.row_stride());
     let num_views = job.rig.num_views();
     let mut runs: Vec<RunTaps> = (0..num_views).map(|_| RunTaps::new(run)).collect();
     // One accumulator per voxel of the z run: views are gathered one after the other along the
@@ -286,7 +292,7 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
     let mut values = vec![0.0f32; run * lanes];
     let mut views_counted = vec![0u32; run];
     let mut column_max = vec![0.0f32; lanes];
-    let mut exponents = vec![0u32; lanes];
+    let count_views = job.aggregation == Aggregation::Visible;
     let rows = chunk.xy_rows.len() / (n * lanes);
     for row in 0..rows {
         let i = chunk.first_row + row;
@@ -306,8 +312,10 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
                     *sz,
                     r,
                 );
-                for (count, &counted) in views_counted.iter_mut().zip(&r.counted) {
-                    *count += counted as u32;
+                if count_views {
+                    for (count, &counted) in views_counted.iter_mut().zip(&r.counted) {
+                        *count += counted as u32;
+                    }
                 }
                 // Iterators rather than indices: no bounds checks in the hottest loop.
                 let [w0, w1, w2, w3] = &r.weights;
@@ -322,11 +330,11 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
                             pixel,
                             w: [w0, w1, w2, w3],
                         };
-                        accumulate_tap(acc, job.heatmaps.data, &tap, c, stride);
+                        accumulate_tap(acc, heatmap_values, row_stride, &tap, c);
                     }
                 }
             }
-            // Aggregate, check and clamp the whole run at once, then max-reduce it into the
+            // Aggregate and clamp the whole run at once, then max-reduce it into the
             // planes with long loops (short per-voxel loops were left scalar by the compiler).
             let run_values = &mut values[..run * lanes];
             for (voxel, &count) in run_values.chunks_exact_mut(lanes).zip(&views_counted) {
@@ -337,7 +345,6 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
                 let scale = 1.0 / denominator as f32;
                 voxel.iter_mut().for_each(|v| *v *= scale);
             }
-            chunk.finite &= run_is_finite(run_values, lanes, joints, &mut exponents);
             clamp_to_unit(run_values);
             let k_first = (row * n + k0) * lanes;
             max_into(
@@ -359,20 +366,6 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
             );
         }
     }
-}
-
-/// Whether the first `joints` lanes of every voxel of a run are finite: a vertical max of the
-/// exponent bits over the run (all ones only for NaN and Inf), then one check per joint.
-#[inline(always)]
-fn run_is_finite(run_values: &[f32], lanes: usize, joints: usize, exponents: &mut [u32]) -> bool {
-    const EXPONENT: u32 = 0x7f80_0000;
-    exponents.fill(0);
-    for voxel in run_values.chunks_exact(lanes) {
-        for (e, v) in exponents.iter_mut().zip(voxel) {
-            *e = (*e).max(v.to_bits() & EXPONENT);
-        }
-    }
-    exponents[..joints].iter().all(|&e| e != EXPONENT)
 }
 
 /// `plane[c] = max(plane[c], voxel[c])`; a function of its own so that the compiler knows the two
@@ -405,7 +398,6 @@ fn planes_with<C: Channels>(c: C, job: &CubeJob) -> ChannelLastPlanes {
                 xy_rows,
                 xz_rows,
                 yz_block: vec![0.0; block_len],
-                finite: true,
             };
             call_best!(
                 planes_rows,
@@ -418,9 +410,7 @@ fn planes_with<C: Channels>(c: C, job: &CubeJob) -> ChannelLastPlanes {
         })
         .collect();
     let run = k1 - k0 + 1;
-    let mut finite = true;
     for chunk in &chunks {
-        finite &= chunk.finite;
         for j in j0..=j1 {
             let block_row = &chunk.yz_block[(j - j0) * run * lanes..][..run * lanes];
             let plane_row = &mut planes.yz[(j * n + k0) * lanes..][..run * lanes];
@@ -429,7 +419,6 @@ fn planes_with<C: Channels>(c: C, job: &CubeJob) -> ChannelLastPlanes {
             }
         }
     }
-    planes.finite = finite;
     planes
 }
 
@@ -487,6 +476,21 @@ pub fn person_planes(
     memory_limit_bytes: usize,
 ) -> Result<PersonPlanes> {
     validate(proposals, &cube)?;
+    let expected = [rig.num_views(), rig.heatmap_size[1], rig.heatmap_size[0]];
+    if [heatmaps.views, heatmaps.height, heatmaps.width] != expected {
+        return Err(CoreError::new(
+            "heatmaps",
+            format!(
+                "expected heatmaps of (V={}, H={}, W={}) for this rig, got ({}, {}, {})",
+                expected[0],
+                expected[1],
+                expected[2],
+                heatmaps.views,
+                heatmaps.height,
+                heatmaps.width
+            ),
+        ));
+    }
     if rig.num_views() > MAX_VIEWS {
         return Err(CoreError::new(
             "rig",
@@ -510,9 +514,6 @@ pub fn person_planes(
         .par_iter()
         .map(|p| planes_of_one_proposal(rig, aggregation, heatmaps, p, &cube, bounds.as_ref()))
         .collect();
-    if per_proposal.iter().any(|p| !p.finite) {
-        return Err(non_finite_error());
-    }
     let plane_len = cube.voxels * cube.voxels * heatmaps.joints;
     let mut planes = vec![0.0f32; needed / std::mem::size_of::<f32>()];
     planes
@@ -556,6 +557,7 @@ mod tests {
 #[cfg(test)]
 mod kernel_tests {
     use super::*;
+    use crate::heatmaps::Layout::ChannelLast;
     use crate::testing::{brute_force_sample, heatmap_values, ring_rig};
 
     #[test]
@@ -563,7 +565,8 @@ mod kernel_tests {
         let rig = ring_rig(5, [41, 31]);
         let joints = 15;
         let data = heatmap_values(&rig, joints);
-        let heatmaps = Heatmaps::new(&data, [5, 31, 41, 15], &rig).unwrap();
+        let heatmaps =
+            Heatmaps::prepare(&data, [5, 31, 41, 15], ChannelLast, &rig, 1 << 30).unwrap();
         let cube = Cube {
             size_mm: 1800.0,
             voxels: 12,

@@ -10,7 +10,7 @@ use pyo3::prelude::*;
 use crate::backproject;
 use crate::camera::{Camera, PACKED_CAMERA_LEN};
 use crate::error::CoreError;
-use crate::heatmaps::Heatmaps;
+use crate::heatmaps::{self, Layout};
 use crate::person::{self, Bounds, Cube, Proposal};
 use crate::sampling::Aggregation;
 use crate::space::Space;
@@ -40,15 +40,6 @@ fn to_numpy<'py, T: numpy::Element>(
     let array = Array::from_shape_vec(IxDyn(shape), data)
         .map_err(|e| PyValueError::new_err(e.to_string()))?;
     Ok(array.into_pyarray(py))
-}
-
-fn heatmaps_view<'a>(
-    array: &'a PyReadonlyArray4<'_, f32>,
-    rig: &views::Rig,
-) -> PyResult<Heatmaps<'a>> {
-    let s = array.shape();
-    let data = contiguous(array, "heatmaps")?;
-    Heatmaps::new(data, [s[0], s[1], s[2], s[3]], rig).map_err(value_error)
 }
 
 /// Cameras, original image sizes and image->heatmap affines of every view.
@@ -99,6 +90,50 @@ impl Rig {
     }
 }
 
+/// One frame's heatmaps prepared for the kernels (padded, aligned, flushed and checked once):
+/// build one per frame and pass it to every kernel of that frame.
+#[pyclass(module = "fastervoxelpose._core", frozen)]
+pub struct Heatmaps {
+    inner: heatmaps::Heatmaps,
+}
+
+#[pymethods]
+impl Heatmaps {
+    #[new]
+    fn new(
+        py: Python<'_>,
+        rig: &Rig,
+        heatmaps: PyReadonlyArray4<'_, f32>,
+        channel_last: bool,
+        memory_limit_bytes: usize,
+    ) -> PyResult<Self> {
+        let s = heatmaps.shape();
+        let shape = [s[0], s[1], s[2], s[3]];
+        let data = contiguous(&heatmaps, "heatmaps")?;
+        let layout = match channel_last {
+            true => Layout::ChannelLast,
+            false => Layout::ChannelFirst,
+        };
+        let inner = py
+            .detach(|| {
+                heatmaps::Heatmaps::prepare(data, shape, layout, &rig.inner, memory_limit_bytes)
+            })
+            .map_err(value_error)?;
+        Ok(Self { inner })
+    }
+
+    #[getter]
+    fn joints(&self) -> usize {
+        self.inner.joints
+    }
+
+    /// Bytes held by the prepared copy.
+    #[getter]
+    fn nbytes(&self) -> usize {
+        self.inner.nbytes()
+    }
+}
+
 type ProjectionResult<'py> = (Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<bool>>);
 
 /// Projects `(N, 3)` world points through one packed camera: pixels `(N, 2)` (NaN where
@@ -141,7 +176,6 @@ fn project_points<'py>(
 /// The per-(rig, space, aggregation) sampling table and the kernels that use it.
 #[pyclass(module = "fastervoxelpose._core", frozen)]
 pub struct SamplingTable {
-    rig: views::Rig,
     table: table::SamplingTable,
 }
 
@@ -159,11 +193,11 @@ impl SamplingTable {
     ) -> PyResult<Self> {
         let space = Space::new(space_size, space_center, voxels).map_err(value_error)?;
         let aggregation = Aggregation::parse(aggregation).map_err(value_error)?;
-        let rig = rig.inner.clone();
+        let rig = &rig.inner;
         let table = py
-            .detach(|| table::SamplingTable::build(&rig, space, aggregation, memory_limit_bytes))
+            .detach(|| table::SamplingTable::build(rig, space, aggregation, memory_limit_bytes))
             .map_err(value_error)?;
-        Ok(Self { rig, table })
+        Ok(Self { table })
     }
 
     /// Bytes held by the table.
@@ -182,11 +216,11 @@ impl SamplingTable {
     fn volume<'py>(
         &self,
         py: Python<'py>,
-        heatmaps: PyReadonlyArray4<'py, f32>,
+        heatmaps: &Heatmaps,
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        let hm = heatmaps_view(&heatmaps, &self.rig)?;
+        let hm = &heatmaps.inner;
         let out = py
-            .detach(|| backproject::volume(&self.table, &hm))
+            .detach(|| backproject::volume(&self.table, hm))
             .map_err(value_error)?;
         let [x, y, z] = self.table.space.voxels;
         to_numpy(py, out, &[hm.joints, x, y, z])
@@ -196,11 +230,11 @@ impl SamplingTable {
     fn bev<'py>(
         &self,
         py: Python<'py>,
-        heatmaps: PyReadonlyArray4<'py, f32>,
+        heatmaps: &Heatmaps,
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        let hm = heatmaps_view(&heatmaps, &self.rig)?;
+        let hm = &heatmaps.inner;
         let out = py
-            .detach(|| backproject::bev(&self.table, &hm))
+            .detach(|| backproject::bev(&self.table, hm))
             .map_err(value_error)?;
         let [x, y, _] = self.table.space.voxels;
         to_numpy(py, out, &[hm.joints, x, y])
@@ -210,10 +244,10 @@ impl SamplingTable {
     fn columns<'py>(
         &self,
         py: Python<'py>,
-        heatmaps: PyReadonlyArray4<'py, f32>,
+        heatmaps: &Heatmaps,
         cells: PyReadonlyArray2<'py, i64>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        let hm = heatmaps_view(&heatmaps, &self.rig)?;
+        let hm = &heatmaps.inner;
         if cells.shape()[1] != 2 {
             return Err(PyValueError::new_err(format!(
                 "cells: expected shape (K, 2), got {:?}",
@@ -225,7 +259,7 @@ impl SamplingTable {
             .map(|c| [c[0], c[1]])
             .collect();
         let out = py
-            .detach(|| backproject::columns(&self.table, &hm, &cells))
+            .detach(|| backproject::columns(&self.table, hm, &cells))
             .map_err(value_error)?;
         to_numpy(
             py,
@@ -247,7 +281,7 @@ type PlanesResult<'py> = (
 fn person_planes<'py>(
     py: Python<'py>,
     rig: &Rig,
-    heatmaps: PyReadonlyArray4<'py, f32>,
+    heatmaps: &Heatmaps,
     centres: PyReadonlyArray2<'py, f64>,
     box_sizes: PyReadonlyArray2<'py, f64>,
     cube_size_mm: f64,
@@ -256,7 +290,7 @@ fn person_planes<'py>(
     bounds: Option<PyReadonlyArray2<'py, f64>>,
     memory_limit_bytes: usize,
 ) -> PyResult<PlanesResult<'py>> {
-    let hm = heatmaps_view(&heatmaps, &rig.inner)?;
+    let hm = &heatmaps.inner;
     let aggregation = Aggregation::parse(aggregation).map_err(value_error)?;
     if centres.shape()[1] != 3 || box_sizes.shape() != [centres.shape()[0], 2] {
         return Err(PyValueError::new_err(format!(
@@ -298,7 +332,7 @@ fn person_planes<'py>(
             person::person_planes(
                 &rig.inner,
                 aggregation,
-                &hm,
+                hm,
                 &proposals,
                 cube,
                 bounds,
@@ -325,6 +359,7 @@ fn required_table_bytes(voxels: [usize; 3], num_views: usize) -> PyResult<usize>
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Rig>()?;
     m.add_class::<SamplingTable>()?;
+    m.add_class::<Heatmaps>()?;
     m.add_function(wrap_pyfunction!(project_points, m)?)?;
     m.add_function(wrap_pyfunction!(person_planes, m)?)?;
     m.add_function(wrap_pyfunction!(required_table_bytes, m)?)?;

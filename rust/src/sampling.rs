@@ -79,7 +79,8 @@ pub fn bilinear_tap(
 /// tails are full of subnormal floats, and arithmetic on subnormals is ~100x slower on x86
 /// (it made the bird's-eye map 5x slower on real heatmaps). The test is on the exponent bits, so
 /// it is itself fast, and with both factors >= 2^-60 every product stays a normal float. NaN and
-/// Inf pass through (and are reported by the kernels). The change to any output is < 1e-17.
+/// Inf pass through (and are rejected when heatmaps are prepared). The change to any output is
+/// < 1e-17.
 const SMALLEST_KEPT_EXPONENT_BITS: u32 = (127 - 60) << 23;
 
 #[inline(always)]
@@ -101,60 +102,48 @@ pub fn fast_max(a: f32, b: f32) -> f32 {
     }
 }
 
-/// `acc[j] += sum of the four weighted taps of joint j`, for channel-last heatmaps with
-/// `channels.count()` joints and `row_stride = width * joints`. `acc` holds `channels.lanes()`
-/// values; lanes past the joint count receive the next pixel's channels (see [`Channels`]),
-/// except at the very end of the buffer where only the joints are read.
+/// `acc[j] += sum of the four weighted taps of lane j`, for the values of prepared heatmaps
+/// (`heatmaps.values()`, `row_stride = heatmaps.row_stride()`, passed in by the caller so that
+/// they are loaded once per loop, not once per tap). `acc` holds `channels.lanes()` values, the
+/// pixel stride of prepared heatmaps, whose lanes past the joints are zero. The taps are in
+/// bounds by construction (see [`Tap`]) and the values are already flushed and checked, so this is
+/// four multiply-adds per lane vector.
 #[inline(always)]
 pub fn accumulate_tap<C: Channels>(
     acc: &mut [f32],
-    heatmaps: &[f32],
+    values: &[f32],
+    row_stride: usize,
     tap: &Tap,
     channels: C,
-    row_stride: usize,
 ) {
-    let (joints, lanes) = (channels.count(), channels.lanes());
-    let base = tap.pixel as usize * joints;
-    if base + row_stride + joints + lanes <= heatmaps.len() {
-        accumulate_lanes(&mut acc[..lanes], heatmaps, base, joints, row_stride, tap.w);
-    } else {
-        accumulate_lanes(
-            &mut acc[..joints],
-            heatmaps,
-            base,
-            joints,
-            row_stride,
-            tap.w,
-        );
-    }
+    let lanes = channels.lanes();
+    let top = tap.pixel as usize * lanes;
+    let bottom = top + row_stride;
+    accumulate_lanes(
+        &mut acc[..lanes],
+        values,
+        [top, top + lanes, bottom, bottom + lanes],
+        tap.w,
+    );
 }
 
+/// `acc[j] += sum over taps t of w[t] * values[first[t] + j]`. A function of its own, with the
+/// two slices as arguments, so that the compiler knows they do not alias and vectorises it.
 #[inline(always)]
-fn accumulate_lanes(
-    acc: &mut [f32],
-    heatmaps: &[f32],
-    base: usize,
-    joints: usize,
-    row_stride: usize,
-    w: [f32; 4],
-) {
+fn accumulate_lanes(acc: &mut [f32], values: &[f32], first: [usize; 4], w: [f32; 4]) {
     let n = acc.len();
-    let top_left = &heatmaps[base..base + n];
-    let top_right = &heatmaps[base + joints..base + joints + n];
-    let bottom_left = &heatmaps[base + row_stride..base + row_stride + n];
-    let bottom_right = &heatmaps[base + row_stride + joints..base + row_stride + joints + n];
+    let [tl, tr, bl, br] = first.map(|f| &values[f..f + n]);
     let [w0, w1, w2, w3] = w;
     for j in 0..n {
-        acc[j] += w0 * flush_tiny(top_left[j])
-            + w1 * flush_tiny(top_right[j])
-            + w2 * flush_tiny(bottom_left[j])
-            + w3 * flush_tiny(bottom_right[j]);
+        acc[j] += w0 * tl[j] + w1 * tr[j] + w2 * bl[j] + w3 * br[j];
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::heatmaps::{Heatmaps, Layout};
+    use crate::simd::Dynamic;
 
     /// Brute-force bilinear sample with zero padding.
     fn sample(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> f64 {
@@ -175,6 +164,9 @@ mod tests {
     fn taps_match_brute_force_bilinear_including_borders() {
         let (w, h) = (5, 4);
         let img: Vec<f32> = (0..w * h).map(|i| 1.0 + i as f32 * 0.37).collect();
+        let rig = crate::testing::ring_rig(1, [w, h]);
+        let shape = [1, h, w, 1];
+        let heatmaps = Heatmaps::prepare(&img, shape, Layout::ChannelLast, &rig, 1 << 20).unwrap();
         let coords = [
             -1.5, -1.0, -0.999, -0.25, 0.0, 0.5, 2.3, 3.0, 3.999, 4.0, 4.2, 4.99, 5.0, 6.0,
         ];
@@ -184,8 +176,14 @@ mod tests {
                 let got = match bilinear_tap(0, x, y, w, h, 1.0) {
                     None => 0.0,
                     Some(t) => {
-                        let mut acc = [0.0f32];
-                        accumulate_tap(&mut acc, &img, &t, crate::simd::Dynamic(1), w);
+                        let mut acc = [0.0f32; 8];
+                        accumulate_tap(
+                            &mut acc,
+                            heatmaps.values(),
+                            heatmaps.row_stride(),
+                            &t,
+                            Dynamic(1),
+                        );
                         acc[0] as f64
                     }
                 };

@@ -10,10 +10,10 @@ use std::sync::OnceLock;
 
 /// How many joint channels a heatmap pixel holds, and how many lanes the kernels process.
 ///
-/// With a compile-time count the kernels work on `lanes()` = the count rounded up to a multiple
-/// of 8, so that every per-joint loop is whole vectors with no scalar remainder (15 joints: 16
-/// lanes, one AVX-512 register). The extra lanes read the next pixel's first channels and are
-/// never written to an output or checked for finiteness.
+/// The kernels work on `lanes()` = the count rounded up to a multiple of 8, the pixel stride of
+/// prepared heatmaps (`heatmaps.rs`), so that every per-joint loop is whole vectors with no scalar
+/// remainder (15 joints: 16 lanes, one AVX-512 register). The extra lanes are zero and are never
+/// written to an output.
 pub trait Channels: Copy + Send + Sync {
     fn count(self) -> usize;
     fn lanes(self) -> usize;
@@ -30,7 +30,7 @@ impl<const J: usize> Channels for Fixed<J> {
     }
     #[inline(always)]
     fn lanes(self) -> usize {
-        J.div_ceil(8) * 8
+        crate::heatmaps::lanes_for(J)
     }
 }
 
@@ -45,7 +45,7 @@ impl Channels for Dynamic {
     }
     #[inline(always)]
     fn lanes(self) -> usize {
-        self.0
+        crate::heatmaps::lanes_for(self.0)
     }
 }
 

@@ -10,7 +10,7 @@
 
 use fastervoxelpose::backproject::{bev, columns, volume};
 use fastervoxelpose::camera::{Camera, PACKED_CAMERA_LEN};
-use fastervoxelpose::heatmaps::Heatmaps;
+use fastervoxelpose::heatmaps::{Heatmaps, Layout};
 use fastervoxelpose::person::{person_planes, Bounds, Cube, Proposal};
 use fastervoxelpose::sampling::Aggregation;
 use fastervoxelpose::space::Space;
@@ -148,6 +148,15 @@ fn small_space() -> impl Strategy<Value = Space> {
         .prop_map(|((sx, sy, sz), (cx, cy, cz), (nx, ny, nz))| {
             Space::new([sx, sy, sz], [cx, cy, cz], [nx, ny, nz]).unwrap()
         })
+}
+
+/// Channel-last heatmaps prepared for the kernels.
+fn prepare(
+    data: &[f32],
+    shape: [usize; 4],
+    rig: &Rig,
+) -> Result<Heatmaps, fastervoxelpose::error::CoreError> {
+    Heatmaps::prepare(data, shape, Layout::ChannelLast, rig, LIMIT)
 }
 
 /// `(V, H, W, J)` heatmap values in [0, 1.2], with an optional NaN or Inf at one index.
@@ -320,7 +329,16 @@ proptest! {
         let [w, h] = rig.heatmap_size;
         let shape = [rig.num_views(), h, w, joints];
         let data = heatmap_data(shape.iter().product(), seed, poison);
-        let hm = Heatmaps::new(&data, shape, &rig).unwrap();
+        // A NaN or Inf anywhere is rejected when the heatmaps are prepared, naming them.
+        let hm = match prepare(&data, shape, &rig) {
+            Ok(hm) => hm,
+            Err(e) => {
+                prop_assert!(poison.is_some(), "error without poison: {e}");
+                prop_assert_eq!(e.argument.as_str(), "heatmaps");
+                return Ok(());
+            }
+        };
+        prop_assert!(poison.is_none(), "poisoned heatmaps were accepted");
         let [nx, ny, nz] = space.voxels;
         let full = volume(&table, &hm);
         let top = bev(&table, &hm);
@@ -329,10 +347,7 @@ proptest! {
         let cols = columns(&table, &hm, &cells);
         let cells_ok = cells.iter().all(|&[x, y]| (0..nx as i64).contains(&x) && (0..ny as i64).contains(&y));
         match (&full, &cols) {
-            (Err(e), _) => {
-                prop_assert!(poison.is_some(), "error without poison: {e}");
-                prop_assert_eq!(e.argument.as_str(), "heatmaps");
-            }
+            (Err(e), _) => prop_assert!(false, "the volume failed on prepared heatmaps: {e}"),
             (Ok(full), _) => {
                 prop_assert_eq!(full.len(), joints * nx * ny * nz);
                 assert_unit(full)?;
@@ -364,7 +379,6 @@ proptest! {
         }
         match cols {
             Ok(cols) => {
-                // (with a poisoned pixel the columns may still succeed: they sample less)
                 prop_assert!(cells_ok);
                 prop_assert_eq!(cols.len(), cells.len() * joints * nz);
                 assert_unit(&cols)?;
@@ -377,12 +391,7 @@ proptest! {
                     }
                 }
             }
-            Err(e) => {
-                let named = if cells_ok { "heatmaps".to_string() } else { e.argument.clone() };
-                prop_assert!(e.argument == named && (cells_ok || named.starts_with("cells[")),
-                             "columns failed: {e}");
-                prop_assert!(!cells_ok || full.is_err(), "columns failed where the volume did not: {e}");
-            }
+            Err(e) => prop_assert!(!cells_ok && e.argument.starts_with("cells["), "columns failed: {e}"),
         }
     }
 
@@ -396,7 +405,7 @@ proptest! {
         let shape = [0, 1, 2, 3].map(|i| (good[i] + delta[i]).max(0) as usize);
         let data = vec![0.5f32; shape.iter().product::<usize>() + extra];
         let ok = shape[..3] == [rig.num_views(), h, w] && shape[3] > 0 && extra == 0;
-        match Heatmaps::new(&data, shape, &rig) {
+        match prepare(&data, shape, &rig) {
             Ok(_) => prop_assert!(ok),
             Err(e) => { prop_assert!(!ok); prop_assert_eq!(e.argument.as_str(), "heatmaps"); }
         }
@@ -419,7 +428,7 @@ proptest! {
         let [w, h] = rig.heatmap_size;
         let shape = [rig.num_views(), h, w, joints];
         let data = heatmap_data(shape.iter().product(), seed, None);
-        let hm = Heatmaps::new(&data, shape, &rig).unwrap();
+        let hm = prepare(&data, shape, &rig).unwrap();
         let proposals: Vec<Proposal> = proposals.into_iter()
             .map(|(centre, box_size)| Proposal { centre, box_size }).collect();
         let cube = Cube { size_mm: size, voxels };
@@ -493,7 +502,7 @@ proptest! {
         let [w, h] = rig.heatmap_size;
         let shape = [rig.num_views(), h, w, 2];
         let data = vec![0.5f32; shape.iter().product()];
-        let hm = Heatmaps::new(&data, shape, &rig).unwrap();
+        let hm = prepare(&data, shape, &rig).unwrap();
         let cube = Cube { size_mm: 2000.0, voxels: cube_voxels };
         let needed = proposals * 3 * 2 * cube_voxels * cube_voxels * 4;
         let ps = vec![Proposal { centre: [0.0, 0.0, 900.0], box_size: [800.0, 800.0] }; proposals];
@@ -530,7 +539,7 @@ fn a_space_behind_every_camera_gets_no_evidence() {
     .unwrap();
     let space = Space::new([2000.0, 2000.0, 2000.0], [0.0, 0.0, 1000.0], [8, 8, 8]).unwrap();
     let data = vec![1.0f32; 4 * 48 * 64 * 3];
-    let hm = Heatmaps::new(&data, [4, 48, 64, 3], &rig).unwrap();
+    let hm = prepare(&data, [4, 48, 64, 3], &rig).unwrap();
     for aggregation in [Aggregation::Mean, Aggregation::Visible] {
         let table = SamplingTable::build(&rig, space, aggregation, LIMIT).unwrap();
         assert_eq!(table.occupancy(), 0.0);

@@ -15,13 +15,17 @@ from .._validation import as_float_array, check_shape, positive_int
 from ..cameras import CameraRig
 from ..geometry import HeatmapGeometry
 from ..space import Space
-from ._inputs import HeatmapInput, Layout, as_channel_first_tensor, as_channel_last_float32, resolve_heatmaps
+from ._inputs import Layout, as_channel_first_tensor, as_float32_numpy, resolve_heatmaps
 from .torch_backend import TorchBackend
 
-__all__ = ["VolumeBuilder", "PersonPlanes", "DEFAULT_MEMORY_LIMIT_BYTES"]
+__all__ = ["VolumeBuilder", "PersonPlanes", "PreparedHeatmaps", "DEFAULT_MEMORY_LIMIT_BYTES", "MAX_ABS_HEATMAP_VALUE"]
 
 #: Default cap on one sampling table or one kernel output (2 GiB).
 DEFAULT_MEMORY_LIMIT_BYTES = 2 << 30
+
+#: Largest accepted heatmap magnitude: with it, no sum over taps and views can overflow, so
+#: finite heatmaps always give finite evidence (heatmaps are normally within [0, 1]).
+MAX_ABS_HEATMAP_VALUE = 1e30
 
 #: Bytes of one bilinear tap in the Rust table (a u32 pixel index and four f32 weights).
 _TAP_BYTES = 20
@@ -44,6 +48,27 @@ class PersonPlanes:
     spacing_mm: float
 
 
+@dataclass(frozen=True)
+class PreparedHeatmaps:
+    """One frame's heatmaps, checked and converted once for a :class:`VolumeBuilder`'s backend
+    (:meth:`VolumeBuilder.prepare`); pass it to every kernel of that frame instead of the array.
+
+    For the Rust backend this is a padded, cache-line-aligned channel-last copy with tiny values
+    flushed (``nbytes`` of it); for the torch backend, the channel-first tensor."""
+
+    data: Any  # _core.Heatmaps (rust) or a channel-first torch.Tensor (torch)
+    joints: int
+    is_torch: bool
+    backend: Backend
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the prepared copy."""
+        if isinstance(self.data, torch.Tensor):
+            return self.data.element_size() * self.data.numel()
+        return int(self.data.nbytes)
+
+
 class VolumeBuilder:
     """Builds voxel evidence from one frame of multi-view heatmaps.
 
@@ -58,9 +83,12 @@ class VolumeBuilder:
         memory_limit_bytes: requests whose table or output would exceed this fail with a
             ``ValueError`` before allocating.
 
-    Heatmaps may be numpy arrays or torch tensors, ``(V, H, W, J)`` (channel-last, the fast layout
-    for the Rust core) or ``(V, J, H, W)``; outputs are of the input's kind (torch in, torch out, on
-    the input's device for the torch backend). Thread-safe: the table is read-only once built.
+    Heatmaps may be numpy arrays or torch tensors, ``(V, H, W, J)`` or ``(V, J, H, W)``, with
+    values finite and of magnitude <= ``MAX_ABS_HEATMAP_VALUE``; outputs are of the input's kind
+    (torch in, torch out, on the input's device for the torch backend). Every kernel also takes
+    the :class:`PreparedHeatmaps` of :meth:`prepare`: a frame used by several kernels (bird's-eye
+    map, columns, planes) is then checked and converted once. Thread-safe: the table and prepared
+    heatmaps are read-only once built.
     """
 
     def __init__(self, rig: CameraRig, space: Space, geometry: HeatmapGeometry | Sequence[HeatmapGeometry], *,
@@ -98,24 +126,41 @@ class VolumeBuilder:
         return self._table.nbytes if self.backend == "rust" else 0
 
     # --- kernels --------------------------------------------------------------------------------
-    def volume(self, heatmaps: Array, *, layout: Layout = "auto") -> Array:
+    def prepare(self, heatmaps: Array, *, layout: Layout = "auto") -> PreparedHeatmaps:
+        """Checks one frame's heatmaps and converts them for this builder's backend, once."""
+        if isinstance(heatmaps, PreparedHeatmaps):
+            if heatmaps.backend != self.backend:
+                raise ValueError(f"heatmaps: prepared for the {heatmaps.backend} backend, this builder uses "
+                                 f"{self.backend}")
+            return heatmaps
+        hm = resolve_heatmaps(heatmaps, len(self.rig), self.heatmap_size, layout)
+        if self.backend == "rust":
+            prepared = _core.Heatmaps(self._core_rig, as_float32_numpy(hm), hm.channel_last, self.memory_limit_bytes)
+        else:
+            prepared = as_channel_first_tensor(hm, None)
+            if not bool((prepared.abs() <= MAX_ABS_HEATMAP_VALUE).all()):  # NaN fails the comparison too
+                raise ValueError(f"heatmaps: expected finite values of magnitude <= {MAX_ABS_HEATMAP_VALUE:g}, "
+                                 "got NaN, Inf or larger values")
+        return PreparedHeatmaps(prepared, hm.joints, hm.is_torch, self.backend)
+
+    def volume(self, heatmaps: Array | PreparedHeatmaps, *, layout: Layout = "auto") -> Array:
         """The full volume ``(J, X, Y, Z)`` (parity/debug path: the fast paths never store it)."""
-        hm = self._heatmaps(heatmaps, layout)
+        hm = self.prepare(heatmaps, layout=layout)
         self._check_memory(hm.joints * self.space.num_voxels * 4, "the volume")
         if self.backend == "rust":
-            return _like(hm, self._table.volume(as_channel_last_float32(hm)))
-        return _like(hm, self._torch.volume(self._torch_input(hm)))
+            return _like(hm, self._table.volume(hm.data))
+        return _like(hm, self._torch.volume(hm.data))
 
-    def bev(self, heatmaps: Array, *, layout: Layout = "auto") -> Array:
+    def bev(self, heatmaps: Array | PreparedHeatmaps, *, layout: Layout = "auto") -> Array:
         """The bird's-eye map ``(J, X, Y)``: max over z of the volume, which is never stored."""
-        hm = self._heatmaps(heatmaps, layout)
+        hm = self.prepare(heatmaps, layout=layout)
         if self.backend == "rust":
-            return _like(hm, self._table.bev(as_channel_last_float32(hm)))
-        return _like(hm, self._torch.bev(self._torch_input(hm)))
+            return _like(hm, self._table.bev(hm.data))
+        return _like(hm, self._torch.bev(hm.data))
 
-    def columns(self, heatmaps: Array, cells: Any, *, layout: Layout = "auto") -> Array:
+    def columns(self, heatmaps: Array | PreparedHeatmaps, cells: Any, *, layout: Layout = "auto") -> Array:
         """Height columns ``(K, J, Z)`` of the volume at ``(K, 2)`` integer cells ``(ix, iy)``."""
-        hm = self._heatmaps(heatmaps, layout)
+        hm = self.prepare(heatmaps, layout=layout)
         cells_array = np.asarray(cells.cpu() if isinstance(cells, torch.Tensor) else cells)
         if cells_array.size == 0:
             cells_array = cells_array.reshape(0, 2)
@@ -129,10 +174,10 @@ class VolumeBuilder:
             raise ValueError(f"cells[{k}]: expected 0 <= ix < {nx} and 0 <= iy < {ny}, got {tuple(int(v) for v in cells_array[k])}")
         cells_array = np.ascontiguousarray(cells_array, dtype=np.int64)
         if self.backend == "rust":
-            return _like(hm, self._table.columns(as_channel_last_float32(hm), cells_array))
-        return _like(hm, self._torch.columns(self._torch_input(hm), cells_array))
+            return _like(hm, self._table.columns(hm.data, cells_array))
+        return _like(hm, self._torch.columns(hm.data, cells_array))
 
-    def person_planes(self, heatmaps: Array, centres: Any, box_sizes: Any, *, cube_size_mm: float = 2000.0,
+    def person_planes(self, heatmaps: Array | PreparedHeatmaps, centres: Any, box_sizes: Any, *, cube_size_mm: float = 2000.0,
                       cube_voxels: int = 64, clip_to_space: bool = False, layout: Layout = "auto") -> PersonPlanes:
         """Planes of each proposal's cube (``PersonPlanes``).
 
@@ -143,7 +188,7 @@ class VolumeBuilder:
             cube_size_mm, cube_voxels: the cube's edge and voxels per axis (centres include edges).
             clip_to_space: also zero the voxels outside ``space`` (the reference does this).
         """
-        hm = self._heatmaps(heatmaps, layout)
+        hm = self.prepare(heatmaps, layout=layout)
         centres_array = _proposal_array(centres, "centres", 3)
         boxes = _proposal_array(box_sizes, "box_sizes", 2)
         if len(boxes) != len(centres_array):
@@ -160,23 +205,14 @@ class VolumeBuilder:
         bounds = self.space.bounds_mm if clip_to_space else None
         if self.backend == "rust":
             planes, origins, spacing = _core.person_planes(
-                self._core_rig, as_channel_last_float32(hm), centres_array, boxes, size, n, self.aggregation,
+                self._core_rig, hm.data, centres_array, boxes, size, n, self.aggregation,
                 None if bounds is None else np.ascontiguousarray(bounds), self.memory_limit_bytes)
             return PersonPlanes(_like(hm, planes), origins, spacing)
-        planes, origins, spacing = self._torch.person_planes(self._torch_input(hm), centres_array, boxes, size, n,
+        planes, origins, spacing = self._torch.person_planes(hm.data, centres_array, boxes, size, n,
                                                              bounds)
         return PersonPlanes(_like(hm, planes), origins, spacing)
 
     # --- helpers --------------------------------------------------------------------------------
-    def _heatmaps(self, heatmaps: Array, layout: Layout) -> HeatmapInput:
-        hm = resolve_heatmaps(heatmaps, len(self.rig), self.heatmap_size, layout)
-        if self.backend == "torch" and not bool(torch.isfinite(torch.as_tensor(hm.data)).all()):
-            raise ValueError("heatmaps: expected finite values, got NaN or Inf")
-        return hm
-
-    def _torch_input(self, hm: HeatmapInput) -> torch.Tensor:
-        return as_channel_first_tensor(hm, None)
-
     def _check_memory(self, nbytes: int, what: str) -> None:
         if nbytes > self.memory_limit_bytes:
             raise ValueError(f"memory_limit_bytes: {what} needs {nbytes / 2**20:.1f} MiB, over the limit of "
@@ -207,7 +243,7 @@ def _proposal_array(value: Any, name: str, width: int) -> np.ndarray:
     return np.ascontiguousarray(as_float_array(array, name, (None, width)))
 
 
-def _like(hm: HeatmapInput, result: np.ndarray | torch.Tensor) -> Array:
+def _like(hm: PreparedHeatmaps, result: np.ndarray | torch.Tensor) -> Array:
     """Returns ``result`` as the caller's kind: numpy in -> numpy out, torch in -> torch out."""
     if hm.is_torch:
         return torch.from_numpy(result) if isinstance(result, np.ndarray) else result

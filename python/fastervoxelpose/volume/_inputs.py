@@ -59,15 +59,14 @@ def resolve_heatmaps(heatmaps: Any, num_views: int, heatmap_size: tuple[int, int
     return HeatmapInput(heatmaps, channel_last, is_torch)
 
 
-def as_channel_last_float32(hm: HeatmapInput) -> np.ndarray:
-    """C-contiguous ``(V, H, W, J)`` float32 numpy array (a copy only when layout, dtype or device
-    differ: a channel-first input costs one transpose)."""
+def as_float32_numpy(hm: HeatmapInput) -> np.ndarray:
+    """The heatmaps as a C-contiguous float32 numpy array in the caller's layout (no copy for a
+    contiguous float32 array or CPU tensor; the Rust core transposes a channel-first one itself
+    while preparing it)."""
     if hm.data.dtype not in (np.float32, torch.float32):
         raise ValueError(f"heatmaps: the rust backend takes float32, got {hm.data.dtype}; convert with "
                          ".astype(np.float32) / .float()")
     data = hm.data.detach().cpu().numpy() if isinstance(hm.data, torch.Tensor) else hm.data
-    if not hm.channel_last:
-        data = data.transpose(0, 2, 3, 1)
     return np.ascontiguousarray(data)
 
 
