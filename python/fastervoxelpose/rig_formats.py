@@ -25,7 +25,7 @@ from typing import Any, Sequence
 
 import cv2
 import numpy as np
-import yaml
+import yaml  # type: ignore[import-untyped]
 
 from ._validation import names_the_file
 from .cameras import Camera, CameraRig
