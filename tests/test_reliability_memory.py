@@ -104,3 +104,10 @@ def test_the_model_fails_before_allocating_a_table_over_the_default_limit(rig, m
 
     needed, grown = measured(forward)  # 128M voxels x (4 views x 20 B + 5 B) = 10 GiB > the 2 GiB default
     assert needed == pytest.approx(800 * 800 * 200 * 85 / MiB, rel=1e-3) and grown < 16 * MiB
+
+
+def test_the_python_table_bytes_match_the_cores():
+    """VolumeBuilder's exact-integer pre-check uses the core's formula (kept in step here)."""
+    from fastervoxelpose.volume import _TAP_BYTES
+    for voxels, views in (((80, 80, 20), 5), ((7, 9, 3), 1), ((200, 100, 50), 31)):
+        assert _core.required_table_bytes(voxels, views) == voxels[0] * voxels[1] * voxels[2] * (views * _TAP_BYTES + 5)
