@@ -206,14 +206,16 @@ fn exact_u32(value: f64) -> u32 {
     (value + TWO_POW_52).to_bits() as u32
 }
 
-/// Taps of the run `start + t * step`, `t = 0 .. len`, of camera-coordinate points in view `v`.
-/// Branch-free so that it vectorises over the run (SIMD over z).
+/// Taps of the run `start + t * step`, `t = 0 .. len`, of camera-coordinate points in view `v`,
+/// with weights multiplied by `weight_scale`. Branch-free so that it vectorises over the run
+/// (SIMD over z).
 #[inline(always)]
 fn run_taps(
     view: &View,
     v: usize,
     heatmap_size: [usize; 2],
     aggregation: Aggregation,
+    weight_scale: f64,
     start: Vector3<f64>,
     step: Vector3<f64>,
     out: &mut RunTaps,
@@ -258,6 +260,7 @@ fn run_taps(
         let (y0, wy0, wy1) = axis_taps_branchless(if inside { hy } else { 0.0 }, hh);
         let pixel = ((v * hh) as f64 + y0) * hw as f64 + x0;
         pixels[t] = exact_u32(pixel);
+        let (wy0, wy1) = (wy0 * weight_scale, wy1 * weight_scale);
         w00[t] = flush_tiny((wy0 * wx0) as f32);
         w01[t] = flush_tiny((wy0 * wx1) as f32);
         w10[t] = flush_tiny((wy1 * wx0) as f32);
@@ -292,7 +295,13 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
     let mut values = vec![0.0f32; run * lanes];
     let mut views_counted = vec![0u32; run];
     let mut column_max = vec![0.0f32; lanes];
+    // The mean over all views is folded into the tap weights; the mean over the views that see
+    // a voxel needs their count first.
     let count_views = job.aggregation == Aggregation::Visible;
+    let weight_scale = match job.aggregation {
+        Aggregation::Mean => 1.0 / num_views as f64,
+        Aggregation::Visible => 1.0,
+    };
     let rows = chunk.xy_rows.len() / (n * lanes);
     for row in 0..rows {
         let i = chunk.first_row + row;
@@ -308,6 +317,7 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
                     v,
                     job.rig.heatmap_size,
                     job.aggregation,
+                    weight_scale,
                     start,
                     *sz,
                     r,
@@ -337,13 +347,11 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
             // Aggregate and clamp the whole run at once, then max-reduce it into the
             // planes with long loops (short per-voxel loops were left scalar by the compiler).
             let run_values = &mut values[..run * lanes];
-            for (voxel, &count) in run_values.chunks_exact_mut(lanes).zip(&views_counted) {
-                let denominator = match job.aggregation {
-                    Aggregation::Mean => num_views as u32,
-                    Aggregation::Visible => count.max(1),
-                };
-                let scale = 1.0 / denominator as f32;
-                voxel.iter_mut().for_each(|v| *v *= scale);
+            if count_views {
+                for (voxel, &count) in run_values.chunks_exact_mut(lanes).zip(&views_counted) {
+                    let scale = 1.0 / count.max(1) as f32;
+                    voxel.iter_mut().for_each(|v| *v *= scale);
+                }
             }
             clamp_to_unit(run_values);
             let k_first = (row * n + k0) * lanes;

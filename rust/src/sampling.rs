@@ -119,20 +119,17 @@ pub fn accumulate_tap<C: Channels>(
     let lanes = channels.lanes();
     let top = tap.pixel as usize * lanes;
     let bottom = top + row_stride;
-    accumulate_lanes(
-        &mut acc[..lanes],
-        values,
-        [top, top + lanes, bottom, bottom + lanes],
-        tap.w,
-    );
+    accumulate_lanes(&mut acc[..lanes], values, top, bottom, tap.w);
 }
 
-/// `acc[j] += sum over taps t of w[t] * values[first[t] + j]`. A function of its own, with the
-/// two slices as arguments, so that the compiler knows they do not alias and vectorises it.
+/// `acc[j] += sum over taps t of w[t] * values[first[t] + j]` for the two neighbouring pixels at
+/// `top` and at `bottom`. A function of its own, with the two slices as arguments, so that the
+/// compiler knows they do not alias and vectorises it; one bounds check per pixel pair.
 #[inline(always)]
-fn accumulate_lanes(acc: &mut [f32], values: &[f32], first: [usize; 4], w: [f32; 4]) {
+fn accumulate_lanes(acc: &mut [f32], values: &[f32], top: usize, bottom: usize, w: [f32; 4]) {
     let n = acc.len();
-    let [tl, tr, bl, br] = first.map(|f| &values[f..f + n]);
+    let (tl, tr) = values[top..top + 2 * n].split_at(n);
+    let (bl, br) = values[bottom..bottom + 2 * n].split_at(n);
     let [w0, w1, w2, w3] = w;
     for j in 0..n {
         acc[j] += w0 * tl[j] + w1 * tr[j] + w2 * bl[j] + w3 * br[j];
