@@ -13,7 +13,7 @@ use crate::heatmaps::{clamp_to_unit, Heatmaps};
 use crate::sampling::{accumulate_tap, fast_max, flush_tiny, Aggregation, Tap};
 use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::MAX_VIEWS;
-use crate::views::{Rig, View};
+use crate::views::Rig;
 
 /// A person proposal: cube centre in world mm and the box width (x) and depth (y) in mm.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -207,19 +207,13 @@ fn exact_u32(value: f64) -> u32 {
 }
 
 /// Taps of the run `start + t * step`, `t = 0 .. len`, of camera-coordinate points in view `v`,
-/// with weights multiplied by `weight_scale`. Branch-free so that it vectorises over the run
+/// with weights multiplied by `job.weight_scale`. Branch-free so that it vectorises over the run
 /// (SIMD over z).
 #[inline(always)]
-fn run_taps(
-    view: &View,
-    v: usize,
-    heatmap_size: [usize; 2],
-    aggregation: Aggregation,
-    weight_scale: f64,
-    start: Vector3<f64>,
-    step: Vector3<f64>,
-    out: &mut RunTaps,
-) {
+fn run_taps(job: &CubeJob, v: usize, start: Vector3<f64>, step: Vector3<f64>, out: &mut RunTaps) {
+    let (view, heatmap_size, aggregation) =
+        (&job.rig.views[v], job.rig.heatmap_size, job.aggregation);
+    let weight_scale = job.weight_scale;
     let cam = &view.camera;
     let [k1, k2, p1, p2, k3] = cam.dist;
     let a = view.image_to_heatmap;
@@ -278,6 +272,9 @@ struct CubeJob<'a> {
     projection: IncrementalProjection,
     /// Inclusive kept index ranges along x, y, z.
     ranges: [(usize, usize); 3],
+    /// Factor of every tap weight: the mean over all views is folded into the weights; the mean
+    /// over the views that see a voxel needs their count first (1 here, divided later).
+    weight_scale: f64,
     voxels: usize,
 }
 
@@ -289,39 +286,24 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
     let (n, run) = (job.voxels, k1 - k0 + 1);
     let (heatmap_values, row_stride) = (job.heatmaps.values(), job.heatmaps.row_stride());
     let num_views = job.rig.num_views();
-    let mut runs: Vec<RunTaps> = (0..num_views).map(|_| RunTaps::new(run)).collect();
+    let mut taps = RunTaps::new(run);
     // One accumulator per voxel of the z run: views are gathered one after the other along the
     // run, so consecutive gathers read neighbouring heatmap pixels of the same view.
     let mut values = vec![0.0f32; run * lanes];
     let mut views_counted = vec![0u32; run];
     let mut column_max = vec![0.0f32; lanes];
-    // The mean over all views is folded into the tap weights; the mean over the views that see
-    // a voxel needs their count first.
     let count_views = job.aggregation == Aggregation::Visible;
-    let weight_scale = match job.aggregation {
-        Aggregation::Mean => 1.0 / num_views as f64,
-        Aggregation::Visible => 1.0,
-    };
     let rows = chunk.xy_rows.len() / (n * lanes);
     for row in 0..rows {
         let i = chunk.first_row + row;
         for j in j0..=j1 {
             values.fill(0.0);
             views_counted.fill(0);
-            for (v, view) in job.rig.views.iter().enumerate() {
+            for v in 0..num_views {
                 let [sx, sy, sz] = &job.projection.steps[v];
                 let start = job.projection.base[v] + sx * i as f64 + sy * j as f64 + sz * k0 as f64;
-                let r = &mut runs[v];
-                run_taps(
-                    view,
-                    v,
-                    job.rig.heatmap_size,
-                    job.aggregation,
-                    weight_scale,
-                    start,
-                    *sz,
-                    r,
-                );
+                let r = &mut taps;
+                run_taps(job, v, start, *sz, r);
                 if count_views {
                     for (count, &counted) in views_counted.iter_mut().zip(&r.counted) {
                         *count += counted as u32;
@@ -463,6 +445,10 @@ fn planes_of_one_proposal(
         heatmaps,
         projection: IncrementalProjection::new(rig, origin, spacing),
         ranges,
+        weight_scale: match aggregation {
+            Aggregation::Mean => 1.0 / rig.num_views() as f64,
+            Aggregation::Visible => 1.0,
+        },
         voxels: n,
     };
     with_channels!(joints, planes_with(&job))
