@@ -5,6 +5,7 @@
 # people from the CMU mocap prior (trial 131_03 held out). Starts from the shipped shelf weights
 # (same networks). Validation: held-out scenes on the Shelf rig, which training never sees.
 #   fastervoxelpose train --config configs/universal.yaml
+# The shipped model: 800 steps, 54 CPU-minutes on 1 thread (docs/MODEL_ZOO.md, "universal").
 name: universal
 seed: 0
 model:
@@ -27,7 +28,7 @@ optim:
   warmup_steps: 20
   ground_truth_proposal_steps: 0
 run:
-  steps: 3200
+  steps: 800
   batch_size: 2
   device: auto
   precision: auto
@@ -35,7 +36,7 @@ run:
   checkpoint_every: 25
   keep_checkpoints: 2
   log_every: 5
-  val_every: 250
+  val_every: 200
   val_scenes: 8
   output_dir: ../out/train/universal
   time_limit_s: 5100

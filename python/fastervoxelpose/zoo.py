@@ -51,7 +51,9 @@ def _path(name: str) -> Path:
 
 
 def load_model(name: str, device: str | torch.device = "cpu") -> FasterVoxelPose:
-    """The shipped model ``name`` (``"shelf"``, ``"campus"``, ``"panoptic"``) in eval mode."""
+    """The shipped model ``name`` (``"shelf"``, ``"campus"``, ``"panoptic"``, ``"universal"``) in
+    eval mode. ``universal`` comes set up for the Shelf rig; :func:`load_universal` sets it up for
+    another rig and space."""
     path = _path(name)
     model = load_checkpoint(path, map_location=device)
     setattr(model, "zoo_path", path)
