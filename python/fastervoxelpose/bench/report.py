@@ -127,8 +127,7 @@ def plot_reports(reports: dict[str, dict[str, Any]], images: Path) -> list[Path]
             ax.bar([v["name"] for v in variants], values, bottom=bottom, label=stage)
             bottom = [b + v for b, v in zip(bottom, values)]
         ax.axhline(1e3 / 30, color="k", ls="--", lw=1, label="30 frames/s")
-        ax.set_ylabel("ms per frame (median per module)")
-        ax.set_yscale("log")
+        ax.set_ylabel("ms per frame (median per module, stacked)")
         ax.set_title(f"End to end, Panoptic setting, {reports['e2e']['setting']['people']} people")
         ax.legend(fontsize=7, ncol=2)
         ax.tick_params(axis="x", labelsize=7)
