@@ -159,6 +159,7 @@ class FrameRunner:
         sec = sections if sections is not None else Sections(enabled=False)
         cfg, dev, model, builder = self.config, self.device, self.model, self.builder
         k, j = cfg.max_people, cfg.num_joints
+        hm: Any
         with sec("transfers"):
             if self.geometry == "rust" and isinstance(heatmaps, torch.Tensor):
                 # GPU backbone -> CPU geometry: channel-last on the device, then one copy
