@@ -36,10 +36,10 @@ def scene():
 def test_bench_volume_runs_and_reports_every_kernel(tmp_path, capsys):
     assert main(["bench", "volume", "--repeats", "1", "--people", "2", "--json", str(tmp_path / "b.json")]) == 0
     out = capsys.readouterr().out
-    for kernel in ("table build", "bird's-eye map", "columns at 10 cells", "person planes, 2 people", "per person"):
+    for kernel in ("table build", "prepare heatmaps", "bird's-eye map", "columns at 10 cells", "person planes, 2 people", "per person"):
         assert kernel in out
     rows = json.loads((tmp_path / "b.json").read_text())["rows"]
-    assert len(rows) == 5 and all(r["rust_ms"] > 0 and r["torch_ms"] > 0 and r["ratio"] > 0 for r in rows)
+    assert len(rows) == 6 and all(r["rust_ms"] > 0 and r["torch_ms"] > 0 and r["ratio"] > 0 for r in rows)
 
 
 def test_scene_heatmaps_peak_where_the_joints_project():

@@ -82,13 +82,12 @@ def test_voxel_counts_that_overflow_64_bits_fail_the_memory_check(rig, measured,
     assert needed > 2 ** 44 and grown < 16 * MiB
 
 
-@pytest.mark.xfail(strict=True, reason="known bug in rust/src/table.rs: SamplingTable::required_bytes multiplies "
-                                       "usize without overflow checks, so 2^32 x 2^32 x 2 voxels 'need' 0 bytes and "
-                                       "the raw core builds an empty table (VolumeBuilder checks first in Python)")
 def test_the_raw_core_rejects_overflowing_voxel_counts(rig):
     core_rig = VolumeBuilder(rig, Space((1000, 1000, 1000), (0, 0, 0), (2, 2, 2)), GEOMETRY)._core_rig
-    with pytest.raises(ValueError, match="memory limit"):
+    with pytest.raises(ValueError, match=r"space.voxels: expected at most 2\^32 voxels"):
         _core.SamplingTable(core_rig, (1000.0, 1000.0, 1000.0), (0.0, 0.0, 0.0), (2 ** 32, 2 ** 32, 2), "mean", 1 << 30)
+    with pytest.raises(ValueError, match="memory limit"):
+        _core.SamplingTable(core_rig, (1000.0, 1000.0, 1000.0), (0.0, 0.0, 0.0), (2 ** 15, 2 ** 15, 4), "mean", 1 << 30)
 
 
 def test_the_model_fails_before_allocating_a_table_over_the_default_limit(rig, measured):

@@ -455,8 +455,17 @@ fn planes_of_one_proposal(
 }
 
 /// Bytes of the `(K, 3, J, N, N)` output.
+/// Saturating, so that absurd requests fail the memory check instead of wrapping.
 pub fn required_bytes(num_proposals: usize, joints: usize, cube: &Cube) -> usize {
-    num_proposals * 3 * joints * cube.voxels * cube.voxels * std::mem::size_of::<f32>()
+    [
+        3,
+        joints,
+        cube.voxels,
+        cube.voxels,
+        std::mem::size_of::<f32>(),
+    ]
+    .iter()
+    .fold(num_proposals, |a, &b| a.saturating_mul(b))
 }
 
 /// The xy, xz and yz planes of every proposal's box-masked cube.

@@ -2,6 +2,9 @@
 
 use crate::error::{ensure_finite, CoreError, Result};
 
+/// Most voxels a space may have (2^32).
+pub const MAX_VOXELS: usize = 1 << 32;
+
 /// Voxel centres include both edges of the box, as the reference implementation places them:
 /// along each axis, `centre - size/2 + i * size/(n - 1)` for `i` in `0..n`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -25,6 +28,15 @@ impl Space {
             return Err(CoreError::new(
                 "space.voxels",
                 format!("expected at least 2 voxels per axis (centres include both edges), got {voxels:?}"),
+            ));
+        }
+        // Bounded so that voxel counts and every table size derived from them fit a usize (and
+        // (voxel, view) indices a u32): a larger grid could never be tabulated anyway.
+        let total = voxels.iter().try_fold(1usize, |a, &n| a.checked_mul(n));
+        if total.is_none_or(|t| t > MAX_VOXELS) {
+            return Err(CoreError::new(
+                "space.voxels",
+                format!("expected at most 2^32 voxels in all, got {voxels:?}"),
             ));
         }
         Ok(Self {

@@ -559,12 +559,9 @@ fn a_space_behind_every_camera_gets_no_evidence() {
     assert!(planes.planes.iter().all(|&v| v == 0.0));
 }
 
-/// Voxel counts whose byte count overflows `usize` must fail the memory check, not wrap past
-/// it. Known failure (reported to the lead, not fixed here): `SamplingTable::required_bytes`
-/// multiplies without overflow checks, so 2^32 x 2^32 x 2 voxels "need" 0 bytes and the build
-/// succeeds with an empty table for a space it does not describe.
+/// Voxel counts whose byte count would overflow `usize` are rejected when the space is made,
+/// and the largest allowed grid fails the table's memory check instead of wrapping past it.
 #[test]
-#[ignore = "known bug: SamplingTable::required_bytes wraps on overflow (rust/src/table.rs)"]
 fn overflowing_voxel_counts_fail_the_memory_check() {
     let rig = Rig::from_packed(
         &look_at(
@@ -579,6 +576,10 @@ fn overflowing_voxel_counts_fail_the_memory_check() {
         [64, 48],
     )
     .unwrap();
-    let space = Space::new([1000.0; 3], [0.0; 3], [1 << 32, 1 << 32, 2]).unwrap();
-    assert!(SamplingTable::build(&rig, space, Aggregation::Mean, 1 << 30).is_err());
+    let e = Space::new([1000.0; 3], [0.0; 3], [1 << 32, 1 << 32, 2]).unwrap_err();
+    assert_eq!(e.argument, "space.voxels");
+    assert!(Space::new([1000.0; 3], [0.0; 3], [usize::MAX, 2, 2]).is_err());
+    let largest = Space::new([1000.0; 3], [0.0; 3], [1 << 15, 1 << 15, 4]).unwrap();
+    let e = SamplingTable::build(&rig, largest, Aggregation::Mean, 1 << 30).unwrap_err();
+    assert!(e.message.contains("over the memory limit"), "{e}");
 }

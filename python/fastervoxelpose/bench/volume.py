@@ -58,13 +58,18 @@ def volume_benchmark(repeats: int = 30, people: int = 4, box_mm: float = 800.0) 
     torch_builder.bev(heatmaps_torch)  # build and cache the grid
 
     rows = [Row("table build (per rig, once)", rust_table_ms, torch_grid_ms, "<= 100 ms")]
-    bev_rust = median_ms(lambda: rust.bev(heatmaps), repeats)
-    bev_torch = median_ms(lambda: torch_builder.bev(heatmaps_torch), repeats)
+    # A frame's heatmaps are checked and converted once (VolumeBuilder.prepare) and shared by
+    # the bird's-eye map, the columns and the planes of that frame, as the model does.
+    rows.append(Row("prepare heatmaps (per frame, shared)", median_ms(lambda: rust.prepare(heatmaps), repeats),
+                    median_ms(lambda: torch_builder.prepare(heatmaps_torch), repeats), ""))
+    frame, frame_torch = rust.prepare(heatmaps), torch_builder.prepare(heatmaps_torch)
+    bev_rust = median_ms(lambda: rust.bev(frame), repeats)
+    bev_torch = median_ms(lambda: torch_builder.bev(frame_torch), repeats)
     rows.append(Row("bird's-eye map (J, 80, 80)", bev_rust, bev_torch, "<= 3 ms, >= 10x"))
-    rows.append(Row("columns at 10 cells (10, J, 20)", median_ms(lambda: rust.columns(heatmaps, cells), repeats),
-                    median_ms(lambda: torch_builder.columns(heatmaps_torch, cells), repeats), ""))
-    planes_rust = median_ms(lambda: rust.person_planes(heatmaps, centres, boxes), repeats)
-    planes_torch = median_ms(lambda: torch_builder.person_planes(heatmaps_torch, centres, boxes), max(3, repeats // 5))
+    rows.append(Row("columns at 10 cells (10, J, 20)", median_ms(lambda: rust.columns(frame, cells), repeats),
+                    median_ms(lambda: torch_builder.columns(frame_torch, cells), repeats), ""))
+    planes_rust = median_ms(lambda: rust.person_planes(frame, centres, boxes), repeats)
+    planes_torch = median_ms(lambda: torch_builder.person_planes(frame_torch, centres, boxes), max(3, repeats // 5))
     rows.append(Row(f"person planes, {people} people, 64^3, {box_mm / 1000:.1f} m box", planes_rust, planes_torch,
                     f"<= {1.5 * people:.1f} ms (1.5 ms/person)"))
     rows.append(Row("  per person", planes_rust / people, planes_torch / people, "<= 1.5 ms"))
