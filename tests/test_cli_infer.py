@@ -66,7 +66,7 @@ def test_infer_pose2sim_openpose_folders(tmp_path, model_path, capsys):
     out, npz = tmp_path / "poses.jsonl", tmp_path / "poses.npz"
     rc = main(["infer", "--rig", str(data_path(*P2S_CALIB)), "--keypoints", str(data_path(*P2S_POSE)),
                "--skeleton", "body25b", "--model", str(model_path), "--out", str(out), "--npz", str(npz),
-               "--first", "40", "--max-frames", "3", "--min-score", "-1", "--no-progress"])
+               "--first", "40", "--max-frames", "3", "--min-score", "-1", "--no-progress", "--track-min-hits", "1"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "4 cameras ['cam_01', 'cam_02', 'cam_03', 'cam_04']" in text and "frames/s" in text

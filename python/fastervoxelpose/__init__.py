@@ -16,11 +16,12 @@ from .geometry import HeatmapGeometry
 from .space import Space
 
 __all__ = ["Camera", "CameraRig", "HeatmapGeometry", "Space", "VolumeBuilder", "PersonPlanes", "FasterVoxelPose",
-           "ModelConfig", "PoseOutput", "PoseTargets"]
+           "ModelConfig", "PoseOutput", "PoseTargets", "Pipeline", "PipelineResult", "PoseTracker", "TrackerConfig"]
 __version__ = "0.1.0"
 
 _LAZY = {"FasterVoxelPose": ".models", "PoseOutput": ".models", "PoseTargets": ".models",
-         "VolumeBuilder": ".volume", "PersonPlanes": ".volume"}
+         "VolumeBuilder": ".volume", "PersonPlanes": ".volume", "Pipeline": ".pipeline", "PipelineResult": ".pipeline",
+         "PoseTracker": ".tracking", "TrackerConfig": ".tracking"}
 
 
 def __getattr__(name: str) -> Any:

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calib": ("fastervoxelpose.calib_cli", "check a camera rig (coverage, convention warnings) or convert its format"),
     "export": ("fastervoxelpose.export_cli", "export a checkpoint as fp16 safetensors and/or its CNNs as TorchScript"),
     "infer": ("fastervoxelpose.infer_cli", "3D poses from a rig and 2D keypoints/heatmaps per frame, streamed to JSONL"),
+    "track-eval": ("fastervoxelpose.tracking_eval", "id switches and MOTA of the tracker on synthetic mocap crossings"),
 }
 
 

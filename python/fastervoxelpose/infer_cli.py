@@ -13,6 +13,7 @@ FILE.pkl`` (VoxelPose/mmpose 2D predictions) or ``--heatmaps FILE.npz``. See
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 from pathlib import Path
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .inference import (KEYPOINT_SKELETONS, JsonlWriter, PoseArrays, adapt_model, coco_frames, image_frames, load_model,
+from .inference import (KEYPOINT_SKELETONS, STREAM_TRACKING, JsonlWriter, PoseArrays, adapt_model, coco_frames, image_frames, load_model,
                         npz_frames, openpose_frames, rig_geometry, run_inference, voxelpose_frames)
 from .space import Space
 
@@ -96,6 +97,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--last", type=int, help="last frame number")
     parser.add_argument("--max-frames", type=int, help="at most this many frames")
     parser.add_argument("--no-track", action="store_true", help="write id null instead of track ids")
+    parser.add_argument("--track-min-hits", type=int, default=STREAM_TRACKING.min_hits,
+                        help="frames that confirm a track; its id is null before (default: %(default)s; 1: ids "
+                             "at once, also for one-off false positives)")
+    parser.add_argument("--track-max-misses", type=int, default=STREAM_TRACKING.max_misses,
+                        help="missed frames that end a track (default: %(default)s)")
     parser.add_argument("--threads", type=int, help="torch intra-op threads")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -202,6 +208,10 @@ def run(args: argparse.Namespace) -> int:
     def picture_wanted(i: int) -> bool:
         return pictures is not None and (i == 0 if args.picture_every <= 0 else i % args.picture_every == 0)
 
+    if args.track_min_hits < 1 or args.track_max_misses < 0:
+        raise ValueError(f"--track-min-hits / --track-max-misses: expected >= 1 / >= 0, got {args.track_min_hits} / "
+                         f"{args.track_max_misses}")
+    tracking = dataclasses.replace(STREAM_TRACKING, min_hits=args.track_min_hits, max_misses=args.track_max_misses)
     progress = None
     if not args.no_progress and sys.stderr.isatty():
         from tqdm import tqdm  # type: ignore[import-untyped]
@@ -223,7 +233,8 @@ def run(args: argparse.Namespace) -> int:
             index[0] += 1
             result.output = None
 
-        stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress)
+        stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress,
+                              tracker_config=tracking)
     if progress is not None:
         progress.close()
     if arrays is not None:

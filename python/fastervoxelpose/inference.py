@@ -20,8 +20,9 @@ in the model's skeleton. :func:`run_inference` runs the model frame by frame and
 
     {"frame": 300, "people": [{"id": 0, "score": 0.93, "skeleton": "coco17", "joints": [[x, y, z], ...]}]}
 
-in world millimetres. ``id`` is a track id from a greedy nearest-root tracker
-(:class:`RootTracker`), or ``null`` with ``track=False``.
+in world millimetres. ``id`` is a track id from :class:`fastervoxelpose.tracking.PoseTracker`
+(:data:`STREAM_TRACKING`; ``null`` while a track is tentative, its first ``min_hits - 1`` frames,
+and with ``track=False``).
 """
 
 from __future__ import annotations
@@ -47,12 +48,18 @@ from .keypoints import (OpenPoseFolders, frame_number, heatmaps_from_keypoints, 
 from .models import FasterVoxelPose
 from .skeletons import get_skeleton
 from .space import Space
+from .tracking import PoseTracker, TrackerConfig, model_skeleton
 
 __all__ = ["FrameInput", "Person", "FrameResult", "InferenceStats", "JsonlWriter", "RootTracker",
            "load_model", "adapt_model", "match_folders", "openpose_frames", "coco_frames", "voxelpose_frames",
            "npz_frames", "image_frames", "run_inference", "read_jsonl"]
 
 log = logging.getLogger(__name__)
+
+#: The tracker settings of inference and :class:`~fastervoxelpose.pipeline.Pipeline`: the tracker's
+#: defaults (``min_hits=3``: one-off false positives take no ids, a track's first two frames have
+#: ``null`` ids; ``min_hits=1`` gives ids at once but more id switches, docs/TRACKING.md).
+STREAM_TRACKING = TrackerConfig()
 
 #: Source skeleton names accepted for keypoints (OpenPose / COCO).
 KEYPOINT_SKELETONS = ("body25", "body25b", "coco17")
@@ -175,7 +182,8 @@ def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
 
 class RootTracker:
     """Greedy nearest-root identities across frames: a person keeps the id of the closest root of
-    the previous frame within ``radius_mm``; others get new ids."""
+    the previous frame within ``radius_mm``; others get new ids. The baseline of
+    :mod:`fastervoxelpose.tracking_eval`; inference uses :class:`~fastervoxelpose.tracking.PoseTracker`."""
 
     def __init__(self, radius_mm: float = 500.0):
         self.radius_mm = radius_mm
@@ -464,23 +472,36 @@ def image_frames(root: str | Path, rig: CameraRig, model: FasterVoxelPose, backb
 
 
 # --- the loop ------------------------------------------------------------------------------------
-def frame_people(model: FasterVoxelPose, out: Any, tracker: RootTracker | None) -> list[Person]:
+def frame_people(model: FasterVoxelPose, out: Any, tracker: PoseTracker | RootTracker | None,
+                 frame: int | None = None) -> list[Person]:
+    """The valid people of a batch-of-one output, best first, with the tracker's ids."""
     valid = out.valid[0].cpu().numpy()
     scores = out.scores[0].float().cpu().numpy()
     poses = out.poses[0].float().cpu().numpy()
     roots = out.roots[0].float().cpu().numpy()
     keep = [k for k in np.argsort(-scores) if valid[k]]
-    ids: list[int | None] = list(tracker.assign(roots[keep])) if tracker is not None else [None] * len(keep)
+    ids: list[int | None]
+    if isinstance(tracker, PoseTracker):
+        ids = tracker.update(poses[keep].reshape(len(keep), poses.shape[-2], 3),
+                             roots[keep].reshape(len(keep), 3), scores[keep], frame=frame)
+    elif tracker is not None:
+        ids = list(tracker.assign(roots[keep]))
+    else:
+        ids = [None] * len(keep)
     return [Person(ids[i], float(scores[k]), model.config.skeleton, poses[k]) for i, k in enumerate(keep)]
 
 
 def run_inference(model: FasterVoxelPose, rig: CameraRig, frames: Iterable[FrameInput],
                   on_result: Callable[[FrameResult, FrameInput], None] | None = None,
-                  track: bool = True, progress: Any = None) -> InferenceStats:
+                  track: bool = True, progress: Any = None,
+                  tracker_config: TrackerConfig | None = None) -> InferenceStats:
     """Runs ``model`` on each frame as it arrives and calls ``on_result(result, frame_input)``
-    (which may keep ``result.output`` for pictures). Returns the timing statistics."""
+    (which may keep ``result.output`` for pictures). ``track`` gives ids with a
+    :class:`~fastervoxelpose.tracking.PoseTracker` (``tracker_config``, default
+    :data:`STREAM_TRACKING`); frame numbers must then increase. Returns the timing statistics."""
     stats = InferenceStats()
-    tracker = RootTracker() if track else None
+    tracker = PoseTracker(model_skeleton(model.config.skeleton, model.config.num_joints),
+                          tracker_config or STREAM_TRACKING) if track else None
     start = time.perf_counter()
     it = iter(frames)
     model.eval()
@@ -496,7 +517,7 @@ def run_inference(model: FasterVoxelPose, rig: CameraRig, frames: Iterable[Frame
         t2 = time.perf_counter()
         stats.input_s += t1 - t0
         stats.model_s += t2 - t1
-        result = FrameResult(item.frame, frame_people(model, out, tracker), out)
+        result = FrameResult(item.frame, frame_people(model, out, tracker, item.frame), out)
         stats.frames += 1
         stats.people += len(result.people)
         if on_result is not None:

@@ -42,7 +42,7 @@ from .proposals import height_from_heatmap, top_k_peaks
 from .training import (PoseTargets, bev_target, box_targets, gather_cells, height_target, joint_losses,
                        masked_l1, match_proposals, root_positions, substitute_boxes)
 
-__all__ = ["FasterVoxelPose", "PoseOutput"]
+__all__ = ["FasterVoxelPose", "PoseOutput", "PreparedInput"]
 
 logger = logging.getLogger(__name__)
 
@@ -90,6 +90,20 @@ class PoseOutput:
         if not self.losses:
             raise ValueError("loss: this output has no losses (call the model with targets)")
         return sum(self.losses.values())  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class PreparedInput:
+    """One batch after :meth:`FasterVoxelPose.prepare`: the checked heatmaps on the volume
+    device, their layout, the rig's volume builder, the bird's-eye maps ``(B, J, X, Y)``, and
+    the model config and rig they were made for."""
+
+    volume_input: torch.Tensor
+    layout: ResolvedLayout
+    builder: VolumeBuilder
+    bev: torch.Tensor
+    config: ModelConfig
+    key: tuple
 
 
 @dataclass
@@ -153,7 +167,8 @@ class FasterVoxelPose(nn.Module):
 
         Args:
             heatmaps: ``(B, V, J, H, W)`` or ``(B, V, H, W, J)`` float heatmaps in [0, 1], numpy
-                or torch, on any device (moved to the model's device as needed).
+                or torch, on any device (moved to the model's device as needed); or a
+                :class:`PreparedInput` from :meth:`prepare` for this rig.
             rig: the V cameras, in the order of the view axis, shared by the batch.
             targets: ground truth; given, the model runs its training path: proposals are
                 matched to ground truth, the joint network runs on the matched proposals (with
@@ -165,15 +180,22 @@ class FasterVoxelPose(nn.Module):
         """
         cfg = self.config
         device = self._device()
-        hm, resolved = self._check_heatmaps(heatmaps, rig, layout)
-        builder = self._builder(rig, device)
-        batch, k = hm.shape[0], cfg.max_people
-        volume_input = hm.detach().to(self._volume_device(builder, device), torch.float32)
+        if isinstance(heatmaps, PreparedInput):
+            if not isinstance(rig, CameraRig):
+                raise ValueError(f"rig: expected a CameraRig, got {type(rig).__name__}")
+            prepared = heatmaps
+            if prepared.config is not self.config or prepared.key != self._prepare_key(rig, device):
+                raise ValueError("heatmaps: this PreparedInput was made for another rig, device or model config; "
+                                 "call prepare() again")
+        else:
+            prepared = self.prepare(heatmaps, rig, layout=layout)
+        builder, resolved, volume_input = prepared.builder, prepared.layout, prepared.volume_input
+        batch, k = volume_input.shape[0], cfg.max_people
         if targets is not None:
             targets = targets.checked(batch, cfg.num_joints, device)
 
         # HDN: bird's-eye detection, height, proposals.
-        bev = torch.stack([builder.bev(volume_input[b], layout=resolved) for b in range(batch)]).to(device)
+        bev = prepared.bev.to(device)
         det = self._run(self.birds_eye, bev)
         peaks = top_k_peaks(det.heatmap.detach().float(), k)
         columns = torch.stack([builder.columns(volume_input[b], peaks.cells[b].cpu(), layout=resolved)
@@ -228,6 +250,23 @@ class FasterVoxelPose(nn.Module):
                           plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
                           bev_heatmap=det.heatmap.float(), height_heatmaps=height_maps, matched=matched,
                           losses=losses)
+
+    def prepare(self, heatmaps: Any, rig: CameraRig, *, layout: Layout = "auto") -> "PreparedInput":
+        """The first geometry stage of :meth:`forward` alone: checks the heatmaps and builds the
+        bird's-eye maps (the volume core; the Rust backend releases the GIL). ``model(prepared,
+        rig)`` then runs the rest and returns exactly what ``model(heatmaps, rig)`` returns, so a
+        thread can prepare frame t+1 while the networks run on frame t (:class:`fastervoxelpose.
+        pipeline.Pipeline`)."""
+        device = self._device()
+        hm, resolved = self._check_heatmaps(heatmaps, rig, layout)
+        builder = self._builder(rig, device)
+        volume_input = hm.detach().to(self._volume_device(builder, device), torch.float32)
+        bev = torch.stack([builder.bev(volume_input[b], layout=resolved) for b in range(volume_input.shape[0])])
+        return PreparedInput(volume_input, resolved, builder, bev, self.config, self._prepare_key(rig, device))
+
+    @staticmethod
+    def _prepare_key(rig: CameraRig, device: torch.device) -> tuple:
+        return (rig.packed().tobytes(), tuple(rig.image_sizes), str(device))
 
     # --- stages -----------------------------------------------------------------------------
     def _joints(self, volume_input: torch.Tensor, builder: VolumeBuilder, layout: ResolvedLayout, centres: torch.Tensor,
