@@ -145,6 +145,20 @@ def test_leaving_early_and_close_stop_the_worker(model, rig, frames):
         pipe.process(frames[0])
 
 
+def test_leaving_early_while_the_source_waits_does_not_hang(model, rig, frames):
+    feed = FrameFeed()
+    feed.put(frames[0])  # one frame, then the camera goes quiet (no close)
+    with Pipeline(model, rig, stop_timeout_s=0.3) as pipe:
+        it = pipe.run(feed)
+        assert next(it).frame == frames[0].frame
+        start = time.perf_counter()
+        it.close()  # leaving the loop while the worker waits in the source
+        assert time.perf_counter() - start < 2.0
+        assert len(list(pipe.run(frames[1:3]))) == 2  # the pipeline is free again
+    feed.put(frames[1])  # the worker takes it, sees the stop and ends
+    feed.close()
+
+
 def test_frame_feed_push_source(model, rig, frames):
     feed = FrameFeed(maxsize=2)
 
@@ -168,6 +182,8 @@ def test_one_run_at_a_time_and_argument_errors(model, rig, frames):
         next(it)
         with pytest.raises(RuntimeError, match="in progress"):
             pipe.run(frames)
+        with pytest.raises(RuntimeError, match="in progress"):
+            pipe.process(frames[0])
         it.close()
     with pytest.raises(ValueError, match="queue_size"):
         Pipeline(model, rig, queue_size=0)

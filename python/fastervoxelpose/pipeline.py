@@ -171,11 +171,12 @@ class Pipeline:
             thread, frame by frame, for comparison).
         queue_size: prepared frames that may wait for the networks (memory bound).
         warm_up: run one empty frame at construction (builds the sampling tables).
+        stop_timeout_s: how long stopping a run waits for a worker blocked in the source.
     """
 
     def __init__(self, model: FasterVoxelPose, rig: CameraRig, *, track: bool = True,
                  tracker_config: TrackerConfig | None = None, overlap: bool = True, queue_size: int = 2,
-                 warm_up: bool = True):
+                 warm_up: bool = True, stop_timeout_s: float = 5.0):
         if not isinstance(model, FasterVoxelPose):
             raise ValueError(f"model: expected a FasterVoxelPose, got {type(model).__name__}")
         if not isinstance(rig, CameraRig):
@@ -186,6 +187,7 @@ class Pipeline:
         self.rig = rig
         self.overlap = bool(overlap)
         self.queue_size = queue_size
+        self.stop_timeout_s = float(stop_timeout_s)
         self.tracker = PoseTracker(model_skeleton(model.config.skeleton, model.config.num_joints),
                                    tracker_config or STREAM_TRACKING) if track else None
         self.stats = PipelineStats(0, 0.0)
@@ -202,6 +204,8 @@ class Pipeline:
         """Runs one frame (a :class:`~fastervoxelpose.inference.FrameInput`, or heatmaps ``(V, J, H,
         W)`` / ``(V, H, W, J)``, numpy or torch) now, in this thread."""
         self._check_open()
+        if self._run is not None:
+            raise RuntimeError("Pipeline.process: a run of this pipeline is in progress (its tracker is in use)")
         arrival = time.perf_counter()
         number = self._frame_number(frame, index)
         prepared = self._prepare(frame)
@@ -310,9 +314,12 @@ class Pipeline:
             index += 1
 
     def _stop(self, state: _Run) -> None:
+        """Stops the worker; one blocked inside the source (waiting for a frame that does not come)
+        is left behind after ``stop_timeout_s`` (a daemon thread: it ends at its next frame)."""
         state.stop.set()
         if state.thread is not None:
-            while state.thread.is_alive():
+            deadline = time.perf_counter() + self.stop_timeout_s
+            while state.thread.is_alive() and time.perf_counter() < deadline:
                 try:  # unblock a worker waiting on the full queue
                     while True:
                         state.out.get_nowait()
