@@ -232,3 +232,16 @@ def test_zero_id_switches_at_half_a_metre_on_noisy_mocap_sequences(trials):
     assert pose.id_switches == 0
     assert pose.mota > 0.85 and pose.motp_mm < 100
     assert greedy.id_switches > 0
+
+
+def test_track_eval_command(trials, capsys):
+    from fastervoxelpose.cli import main
+
+    assert main(["track-eval", "--sequences", "1", "--separations", "0.5", "--frames", "40", "--no-baselines",
+                 "--tracker", "measurement_mm=60", "min_hits=2"]) == 0
+    out = capsys.readouterr().out
+    assert "| 0.50 m | PoseTracker, measurement_mm=60, min_hits=2 |" in out and "1 sequences x 4 people" in out
+    assert main(["track-eval", "--tracker", "nope=1"]) == 2
+    assert "--tracker" in capsys.readouterr().err
+    assert main(["track-eval", "--miss", "1.5"]) == 2
+    assert "--miss" in capsys.readouterr().err

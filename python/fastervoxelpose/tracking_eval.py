@@ -29,7 +29,7 @@ import argparse
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
@@ -416,6 +416,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--roots-from-joints", action="store_true",
                         help="detection roots are the noisy poses' mid-hips (default: apart from the joints, "
                              "like the model's proposal centres)")
+    parser.add_argument("--tracker", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="TrackerConfig fields for the PoseTracker rows, e.g. measurement_mm=80 bone_sigma_mm=70")
     parser.add_argument("--no-baselines", action="store_true",
                         help="only the full tracker (not also its position-only variant and the greedy nearest-root one)")
     parser.add_argument("--mocap", default=str(DEFAULT_MOCAP), help="folder of CMU mocap trials (BVH, ASF/AMC)")
@@ -427,11 +429,14 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--{name}: expected a positive integer, got {getattr(args, name)}")
     if any(s < 0 for s in args.separations):
         raise ValueError(f"--separations: expected distances >= 0 m, got {args.separations}")
-    trackers: dict[str, Callable[[], Tracker]] = {"PoseTracker": pose_tracker()}
+    fields = _tracker_fields(args.tracker)
+    suffix = "".join(f", {k}={v:g}" for k, v in fields.items())
+    trackers: dict[str, Callable[[], Tracker]] = {f"PoseTracker{suffix}": pose_tracker(TrackerConfig(**fields))}
     if not args.no_baselines:
-        trackers["PoseTracker, min_hits=1"] = pose_tracker(TrackerConfig(min_hits=1))
-        trackers["PoseTracker, position only"] = pose_tracker(TrackerConfig(
-            bone_weight=0.0, bone_gate=float("inf"), shape_weight=0.0, shape_gate_mm=float("inf")))
+        trackers[f"PoseTracker{suffix}, min_hits=1"] = pose_tracker(TrackerConfig(**{**fields, "min_hits": 1}))
+        trackers[f"PoseTracker{suffix}, position only"] = pose_tracker(TrackerConfig(**{
+            **fields, "bone_weight": 0.0, "bone_gate": float("inf"), "shape_weight": 0.0,
+            "shape_gate_mm": float("inf")}))
         trackers["greedy nearest root"] = greedy_root_tracker()
     if args.miss_burst < 1:
         raise ValueError(f"--miss-burst: expected a mean run length >= 1 frame, got {args.miss_burst}")
@@ -451,6 +456,24 @@ def run(args: argparse.Namespace) -> int:
           f"{'from the joints' if noise.roots_from_joints else 'apart from the joints'}; "
           f"match threshold 500 mm; {time.perf_counter() - start:.1f} s")
     return 0
+
+
+def _tracker_fields(items: Sequence[str]) -> dict[str, Any]:
+    """``["measurement_mm=80", ...]`` -> TrackerConfig keyword arguments (ints stay ints)."""
+    import dataclasses
+
+    known = {f.name: f.type for f in dataclasses.fields(TrackerConfig)}
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or name not in known:
+            raise ValueError(f"--tracker: expected FIELD=VALUE with FIELD one of {sorted(known)}, got {item!r}")
+        try:
+            out[name] = int(value) if known[name] in ("int", int) else float(value)
+        except ValueError:
+            raise ValueError(f"--tracker: {name}: expected a number, got {value!r}") from None
+    TrackerConfig(**out)  # checks the values, naming the field
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
