@@ -27,7 +27,7 @@ import contextlib
 import logging
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, Sequence
 
 import numpy as np
 import torch
@@ -35,7 +35,7 @@ from torch import nn
 
 from ..cameras import CameraRig
 from ..config import ModelConfig
-from ..volume import VolumeBuilder
+from ..volume import PreparedHeatmaps, VolumeBuilder
 from .networks import BirdsEyeNet, BirdsEyeOutput, HeightNet, PlaneNet, WeightNet
 from .ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from .proposals import height_from_heatmap, top_k_peaks
@@ -94,11 +94,12 @@ class PoseOutput:
 
 @dataclass(frozen=True)
 class PreparedInput:
-    """One batch after :meth:`FasterVoxelPose.prepare`: the checked heatmaps on the volume
-    device, their layout, the rig's volume builder, the bird's-eye maps ``(B, J, X, Y)``, and
-    the model config and rig they were made for."""
+    """One batch after :meth:`FasterVoxelPose.prepare`: each frame's heatmaps, checked and
+    prepared once for the volume core (:meth:`VolumeBuilder.prepare`), their layout, the rig's
+    volume builder, the bird's-eye maps ``(B, J, X, Y)``, and the model config and rig they were
+    made for."""
 
-    volume_input: torch.Tensor
+    frames: list[PreparedHeatmaps]
     layout: ResolvedLayout
     builder: VolumeBuilder
     bev: torch.Tensor
@@ -189,8 +190,8 @@ class FasterVoxelPose(nn.Module):
                                  "call prepare() again")
         else:
             prepared = self.prepare(heatmaps, rig, layout=layout)
-        builder, resolved, volume_input = prepared.builder, prepared.layout, prepared.volume_input
-        batch, k = volume_input.shape[0], cfg.max_people
+        builder, resolved, frames = prepared.builder, prepared.layout, prepared.frames
+        batch, k = len(frames), cfg.max_people
         if targets is not None:
             targets = targets.checked(batch, cfg.num_joints, device)
 
@@ -198,7 +199,7 @@ class FasterVoxelPose(nn.Module):
         bev = prepared.bev.to(device)
         det = self._run(self.birds_eye, bev)
         peaks = top_k_peaks(det.heatmap.detach().float(), k)
-        columns = torch.stack([builder.columns(volume_input[b], peaks.cells[b].cpu(), layout=resolved)
+        columns = torch.stack([builder.columns(frames[b], peaks.cells[b].cpu(), layout=resolved)
                                for b in range(batch)]).to(device)  # (B, K, J, Z)
         height_maps = self._run(self.height, columns.flatten(0, 1)).float().reshape(batch, k, -1)
         z_bin, z_peak = height_from_heatmap(height_maps.detach().flatten(0, 1), cfg.height_refinement)
@@ -225,14 +226,14 @@ class FasterVoxelPose(nn.Module):
             if valid.any():
                 boxes = torch.where(valid[..., None], substitute_boxes(boxes, truth_boxes, cfg.box_tolerance), boxes)
             losses.update(self._detection_losses(det, height_maps, matched, gt_roots, gt_boxes, targets.mask,
-                                                 volume_input, builder, resolved))
+                                                 frames, builder, resolved))
 
         # JLN on the slots that carry a person.
         boxes_mm = boxes * cfg.cube_size_mm
         # In 'ground_truth' training the joint network runs on the ground-truth roots instead
         # (in _joint_losses), so the per-slot poses stay zero.
         run_slots = targets is None or cfg.train_proposals == "matched"
-        joints = self._joints(volume_input, builder, resolved, roots, boxes_mm, valid) if run_slots else None
+        joints = self._joints(frames, builder, resolved, roots, boxes_mm, valid) if run_slots else None
         j = cfg.num_joints
         poses = roots.new_zeros((batch, k, j, 3))
         plane_poses = roots.new_zeros((batch, k, 3, j, 2))
@@ -245,7 +246,7 @@ class FasterVoxelPose(nn.Module):
             confidence = confidence.masked_scatter(valid, joints.confidence.detach())
 
         if targets is not None and matched is not None:  # matched is set whenever targets are
-            losses.update(self._joint_losses(joints, matched, valid, targets, volume_input, builder, resolved))
+            losses.update(self._joint_losses(joints, matched, valid, targets, frames, builder, resolved))
         return PoseOutput(poses=poses, scores=scores, valid=valid, roots=roots, boxes=boxes_mm,
                           plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
                           bev_heatmap=det.heatmap.float(), height_heatmaps=height_maps, matched=matched,
@@ -260,16 +261,18 @@ class FasterVoxelPose(nn.Module):
         device = self._device()
         hm, resolved = self._check_heatmaps(heatmaps, rig, layout)
         builder = self._builder(rig, device)
-        volume_input = hm.detach().to(self._volume_device(builder, device), torch.float32)
-        bev = torch.stack([builder.bev(volume_input[b], layout=resolved) for b in range(volume_input.shape[0])])
-        return PreparedInput(volume_input, resolved, builder, bev, self.config, self._prepare_key(rig, device))
+        batch = hm.detach().to(self._volume_device(builder, device), torch.float32)
+        # Each frame is checked and converted for the volume core once, for all of its kernels.
+        frames = [builder.prepare(batch[b], layout=resolved) for b in range(batch.shape[0])]
+        bev = torch.stack([builder.bev(frame) for frame in frames])
+        return PreparedInput(frames, resolved, builder, bev, self.config, self._prepare_key(rig, device))
 
     @staticmethod
     def _prepare_key(rig: CameraRig, device: torch.device) -> tuple:
         return (rig.packed().tobytes(), tuple(rig.image_sizes), str(device))
 
     # --- stages -----------------------------------------------------------------------------
-    def _joints(self, volume_input: torch.Tensor, builder: VolumeBuilder, layout: ResolvedLayout, centres: torch.Tensor,
+    def _joints(self, frames: Sequence[PreparedHeatmaps], builder: VolumeBuilder, layout: ResolvedLayout, centres: torch.Tensor,
                 boxes_mm: torch.Tensor, select: torch.Tensor) -> _Joints | None:
         """The joint network on the selected proposals (``select`` (B, K)), in batch order."""
         cfg = self.config
@@ -278,7 +281,7 @@ class FasterVoxelPose(nn.Module):
             idx = torch.nonzero(select[b]).flatten()
             if len(idx) == 0:
                 continue
-            result = builder.person_planes(volume_input[b], centres[b, idx].detach().cpu().double(),
+            result = builder.person_planes(frames[b], centres[b, idx].detach().cpu().double(),
                                            boxes_mm[b, idx].detach().cpu().double(),
                                            cube_size_mm=cfg.cube_size_mm, cube_voxels=cfg.cube_voxels,
                                            clip_to_space=cfg.clip_cubes_to_space, layout=layout)
@@ -300,7 +303,7 @@ class FasterVoxelPose(nn.Module):
         return _Joints(fuse_planes(coords, weights), coords, weights, peak.reshape(p, 3 * j).mean(-1))
 
     def _detection_losses(self, det: Any, height_maps: torch.Tensor, matched: torch.Tensor, gt_roots: torch.Tensor,
-                          gt_boxes: torch.Tensor, mask: torch.Tensor, volume_input: torch.Tensor,
+                          gt_boxes: torch.Tensor, mask: torch.Tensor, frames: Sequence[PreparedHeatmaps],
                           builder: VolumeBuilder, layout: ResolvedLayout) -> dict[str, torch.Tensor]:
         cfg, w, space = self.config, self.config.loss_weights, self.config.space
         losses = {"heatmap_2d": w.heatmap_2d * torch.mean(
@@ -322,7 +325,7 @@ class FasterVoxelPose(nn.Module):
             z = torch.gather(gt_roots[..., 2], 1, matched.clamp(min=0))[sel]
         else:
             sel = inside
-            gt_columns = torch.cat([builder.columns(volume_input[b], cells[b][sel[b]].cpu(), layout=layout)
+            gt_columns = torch.cat([builder.columns(frames[b], cells[b][sel[b]].cpu(), layout=layout)
                                     for b in range(len(cells))]).to(height_maps.device)
             pred = self._run(self.height, gt_columns).float() if len(gt_columns) else height_maps[:0].flatten(0, 1)
             z = gt_roots[..., 2][sel]
@@ -333,14 +336,14 @@ class FasterVoxelPose(nn.Module):
         return losses
 
     def _joint_losses(self, joints: _Joints | None, matched: torch.Tensor, valid: torch.Tensor, targets: PoseTargets,
-                      volume_input: torch.Tensor, builder: VolumeBuilder, layout: ResolvedLayout) -> dict[str, torch.Tensor]:
+                      frames: Sequence[PreparedHeatmaps], builder: VolumeBuilder, layout: ResolvedLayout) -> dict[str, torch.Tensor]:
         cfg, w = self.config, self.config.loss_weights
         if cfg.train_proposals == "ground_truth":
             mask = targets.mask
             gt_roots = root_positions(targets.poses, cfg.root_joints)
             gt_boxes = box_targets(targets.poses, gt_roots, targets.weights, cfg.box_margin_mm,
                                    cfg.cube_size_mm, cfg.visibility_threshold)
-            joints = self._joints(volume_input, builder, layout, gt_roots, gt_boxes * cfg.cube_size_mm, mask)
+            joints = self._joints(frames, builder, layout, gt_roots, gt_boxes * cfg.cube_size_mm, mask)
             truth, vis = targets.poses[mask], targets.weights[mask]
         else:
             b_idx, k_idx = torch.nonzero(valid, as_tuple=True)
