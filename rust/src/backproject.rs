@@ -42,6 +42,10 @@ fn voxel_values<C: Channels>(
     let (values, row_stride) = (heatmaps.values(), heatmaps.row_stride());
     for tap in table.taps_of(voxel) {
         accumulate_tap(out, values, row_stride, tap, c);
+        // Keeps the accumulator in memory between taps. Left free, the compiler holds it in
+        // registers split into a shuffled mix of vector widths, and the bird's-eye map ran 1.8x
+        // slower (`kernel_once bev 100`: 1.50 s -> 0.82 s of CPU with this line).
+        std::hint::black_box(&mut *out);
     }
     clamp_to_unit(out);
 }
