@@ -97,7 +97,7 @@ impl Heatmaps {
             ));
         }
         let mut prepared = Self {
-            lines: vec![CacheLine([0.0; 16]); (pixels * lanes).div_ceil(16)],
+            lines: bytemuck::zeroed_vec((pixels * lanes).div_ceil(16)),
             views,
             height,
             width,
@@ -156,17 +156,15 @@ fn is_valid(v: f32) -> bool {
     v.abs() <= MAX_ABS_VALUE
 }
 
-/// One heatmap row, channel-last in and out; returns whether every value was valid.
+/// One heatmap row, channel-last in and out; returns whether every value was valid. In flat
+/// passes over the row (check, copy, flush), which vectorise whatever the joint count.
 #[inline(always)]
 fn prepare_channel_last_row(input: &[f32], joints: usize, lanes: usize, out: &mut [f32]) -> bool {
-    let mut valid = true;
     for (pixel, values) in out.chunks_exact_mut(lanes).zip(input.chunks_exact(joints)) {
-        for (o, &v) in pixel.iter_mut().zip(values) {
-            valid &= is_valid(v);
-            *o = flush_tiny(v);
-        }
+        pixel[..joints].copy_from_slice(values);
     }
-    valid
+    flush_tiny_in_place(out);
+    all_valid(input)
 }
 
 /// One heatmap row from `joints` channel-first rows (`input(j)`), transposed.
@@ -179,12 +177,26 @@ fn prepare_channel_first_row<'a>(
 ) -> bool {
     let mut valid = true;
     for j in 0..joints {
-        for (pixel, &v) in out.chunks_exact_mut(lanes).zip(input(j)) {
-            valid &= is_valid(v);
-            pixel[j] = flush_tiny(v);
+        let row = input(j);
+        valid &= all_valid(row);
+        for (pixel, &v) in out.chunks_exact_mut(lanes).zip(row) {
+            pixel[j] = v;
         }
     }
+    flush_tiny_in_place(out);
     valid
+}
+
+#[inline(always)]
+fn all_valid(values: &[f32]) -> bool {
+    values.iter().fold(true, |ok, &v| ok & is_valid(v))
+}
+
+#[inline(always)]
+fn flush_tiny_in_place(values: &mut [f32]) {
+    for v in values.iter_mut() {
+        *v = flush_tiny(*v);
+    }
 }
 
 /// The error for the first invalid value of `data` (the slow path, only taken on bad input).
