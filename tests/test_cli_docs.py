@@ -65,6 +65,8 @@ def test_doc_python_examples_run(tmp_path, monkeypatch, capsys):
     torch.set_num_threads(1)
     try:
         monkeypatch.chdir(tmp_path)
+        # The ONNX example loads what the documented 'export onnx' command writes: run it first.
+        assert main(["export", "onnx", "--model", "shelf", "--out", "shelf_onnx"]) == 0
         for i, block in enumerate(re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)):
             exec(compile(block, f"docs/cli.md python example {i}", "exec"), {})
         assert "[0, 5, 10]" in capsys.readouterr().out
