@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from dataclasses import asdict, dataclass
 from typing import Sequence
 
@@ -96,6 +97,9 @@ def run(args: argparse.Namespace) -> int:
     print("Volume core, Panoptic setting: 5 real HD cameras (CMU Panoptic 160906), 240x128 heatmaps, 15 joints,")
     print(f"80x80x20 voxels, 64^3 cubes; median of {args.repeats} calls. Machine: {machine_summary()}")
     print(format_rows(rows))
+    if "OMP_WAIT_POLICY" not in os.environ:
+        print("note: OMP_WAIT_POLICY is unset: while anything else runs, torch's spin-waiting OpenMP threads can "
+              "slow the torch column 2-20x (run with OMP_WAIT_POLICY=PASSIVE; the Rust column is unaffected)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"machine": machine_summary(), "rows": [asdict(r) | {"ratio": r.ratio} for r in rows]}, f,
