@@ -65,22 +65,14 @@ def scene_heatmaps(rig: CameraRig, geometry: HeatmapGeometry, poses: np.ndarray)
 
 
 def median_ms(call: Callable[[], object], repeats: int, warmup: int = 3) -> float:
-    for _ in range(warmup):
-        call()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    return 1e3 * statistics.median(times)
+    """Median wall-clock milliseconds of ``repeats`` calls after ``warmup`` untimed ones."""
+    return time_calls(call, repeats, warmup).median_ms
 
 
 def machine_summary() -> str:
     return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical cores, "
             f"torch {torch.__version__} with {torch.get_num_threads()} threads, "
             f"rayon threads {os.environ.get('RAYON_NUM_THREADS', 'all')}")
-
-
 
 
 @dataclass
