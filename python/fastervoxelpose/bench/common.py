@@ -69,6 +69,14 @@ def median_ms(call: Callable[[], object], repeats: int, warmup: int = 3) -> floa
     return time_calls(call, repeats, warmup).median_ms
 
 
+def check_run_arguments(repeats: int, people: int | None = None) -> None:
+    """The benchmarks' common command-line checks: ``--repeats`` >= 1 and ``--people`` in 1..10."""
+    if repeats < 1:
+        raise ValueError(f"--repeats: expected at least 1, got {repeats}")
+    if people is not None and not 1 <= people <= 10:
+        raise ValueError(f"--people: expected 1..10, got {people}")
+
+
 def machine_summary() -> str:
     return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical cores, "
             f"torch {torch.__version__} with {torch.get_num_threads()} threads, "

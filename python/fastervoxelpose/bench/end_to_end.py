@@ -40,7 +40,7 @@ from ..models.ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from ..models.proposals import height_from_heatmap, top_k_peaks
 from ..models.training import gather_cells
 from ..volume import VolumeBuilder
-from .common import hardware, load_average, panoptic_rig, scene_heatmaps, scene_poses
+from .common import check_run_arguments, hardware, load_average, panoptic_rig, scene_heatmaps, scene_poses
 
 __all__ = ["STAGES", "Sections", "FrameResult", "FrameRunner", "panoptic_model", "benchmark_model", "e2e_benchmark", "pose_difference_mm",
            "gt_mpjpe_mm", "run_pipelined"]
@@ -406,10 +406,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.repeats < 1:
-        raise ValueError(f"--repeats: expected at least 1, got {args.repeats}")
-    if not 1 <= args.people <= 10:
-        raise ValueError(f"--people: expected 1..10, got {args.people}")
+    check_run_arguments(args.repeats, args.people)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device: {args.device} asked for, but torch sees no CUDA device")
     if "OMP_WAIT_POLICY" not in os.environ:

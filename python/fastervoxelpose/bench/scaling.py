@@ -28,8 +28,8 @@ import torch
 from torch import nn
 
 from ..space import Space
-from .common import hardware, load_average, panoptic_rig, peak_rss_mb, ring_rig, scattered_people, scene_heatmaps, \
-    scene_poses
+from .common import (check_run_arguments, hardware, load_average, panoptic_rig, peak_rss_mb, ring_rig, scattered_people,
+                     scene_heatmaps, scene_poses)
 from .end_to_end import STAGES, FrameRunner, Sections, panoptic_model
 
 __all__ = ["count_macs", "Case", "run_case", "scaling_benchmark", "HDN_STAGES", "JLN_STAGES"]
@@ -238,8 +238,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.repeats < 1:
-        raise ValueError(f"--repeats: expected at least 1, got {args.repeats}")
+    check_run_arguments(args.repeats)
     if args.case:
         print(json.dumps(run_case(Case.parse(args.case), args.repeats)))
         return 0

@@ -32,7 +32,7 @@ from ..cameras import CameraRig
 from ..config import ModelConfig
 from ..space import Space
 from ..volume import VolumeBuilder
-from .common import hardware, load_average, panoptic_rig, scene_heatmaps, scene_poses
+from .common import check_run_arguments, hardware, load_average, panoptic_rig, scene_heatmaps, scene_poses
 from .end_to_end import FrameRunner, panoptic_model
 
 __all__ = ["V2VNet", "VoxelPoseBaseline", "voxelpose_benchmark"]
@@ -247,10 +247,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.repeats < 1:
-        raise ValueError(f"--repeats: expected at least 1, got {args.repeats}")
-    if not 1 <= args.people <= 10:
-        raise ValueError(f"--people: expected 1..10, got {args.people}")
+    check_run_arguments(args.repeats, args.people)
     report = voxelpose_benchmark(args.repeats, args.people, args.faster_repeats, tuple(args.precision), args.cube_voxels)
     print(f"VoxelPose (untrained V2V root + pose nets) vs Faster VoxelPose (Rust geometry), {args.people} people, "
           f"{args.cube_voxels}^3 cubes, load average {report['load_average_before'][0]:.2f} -> "
