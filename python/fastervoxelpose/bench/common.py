@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import resource
@@ -75,6 +76,13 @@ def check_run_arguments(repeats: int, people: int | None = None) -> None:
         raise ValueError(f"--repeats: expected at least 1, got {repeats}")
     if people is not None and not 1 <= people <= 10:
         raise ValueError(f"--people: expected 1..10, got {people}")
+
+
+def write_json(report: Any, path: str | None) -> None:
+    """Writes a benchmark's report as JSON to ``path`` (the ``--json`` option), if given."""
+    if path:
+        with open(path, "w") as f:
+            json.dump(report, f, indent=1)
 
 
 def machine_summary() -> str:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
-import json
 import os
 import statistics
 import threading
@@ -40,7 +39,7 @@ from ..models.ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from ..models.proposals import height_from_heatmap, top_k_peaks
 from ..models.training import gather_cells
 from ..volume import VolumeBuilder
-from .common import check_run_arguments, hardware, load_average, panoptic_rig, scene_heatmaps, scene_poses
+from .common import check_run_arguments, hardware, load_average, panoptic_rig, scene_heatmaps, scene_poses, write_json
 
 __all__ = ["STAGES", "Sections", "FrameResult", "FrameRunner", "panoptic_model", "benchmark_model", "e2e_benchmark", "pose_difference_mm",
            "gt_mpjpe_mm", "run_pipelined"]
@@ -420,7 +419,5 @@ def run(args: argparse.Namespace) -> int:
           f"OMP_WAIT_POLICY={hw['omp_wait_policy']}, load average {report['load_average_before'][0]:.2f} -> "
           f"{report['load_average_after'][0]:.2f}")
     print(format_e2e(report))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=1)
+    write_json(report, args.json)
     return 0

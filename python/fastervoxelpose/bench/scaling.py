@@ -29,7 +29,7 @@ from torch import nn
 
 from ..space import Space
 from .common import (check_run_arguments, hardware, load_average, panoptic_rig, peak_rss_mb, ring_rig, scattered_people,
-                     scene_heatmaps, scene_poses)
+                     scene_heatmaps, scene_poses, write_json)
 from .end_to_end import STAGES, FrameRunner, Sections, panoptic_model
 
 __all__ = ["count_macs", "Case", "run_case", "scaling_benchmark", "HDN_STAGES", "JLN_STAGES"]
@@ -250,7 +250,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"Scaling, Rust geometry, median of {args.repeats} frames per case, load average "
           f"{report['load_average_before'][0]:.2f} -> {report['load_average_after'][0]:.2f}")
     print(format_scaling(report))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=1)
+    write_json(report, args.json)
     return 0

@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from .common import hardware, load_average
+from .common import hardware, load_average, write_json
 
 __all__ = ["Setting", "SETTINGS", "threads_benchmark"]
 
@@ -132,7 +132,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"Thread settings, Rust geometry + bf16 CNNs, {args.people} people, {args.frames} frames per setting, "
           f"load average {report['load_average_before'][0]:.2f} -> {report['load_average_after'][0]:.2f}")
     print(format_threads(report))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=1)
+    write_json(report, args.json)
     return 0

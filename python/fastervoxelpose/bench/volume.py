@@ -8,7 +8,6 @@ Timings are medians over repeated calls after a warm-up.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from dataclasses import asdict, dataclass
 from typing import Sequence
@@ -19,7 +18,7 @@ import torch
 from ..geometry import HeatmapGeometry
 from ..space import Space
 from ..volume import VolumeBuilder
-from .common import PEOPLE, machine_summary, median_ms, panoptic_rig, scene_heatmaps, scene_poses
+from .common import PEOPLE, machine_summary, median_ms, panoptic_rig, scene_heatmaps, scene_poses, write_json
 
 
 @dataclass
@@ -100,8 +99,5 @@ def run(args: argparse.Namespace) -> int:
     if "OMP_WAIT_POLICY" not in os.environ:
         print("note: OMP_WAIT_POLICY is unset: while anything else runs, torch's spin-waiting OpenMP threads can "
               "slow the torch column 2-20x (run with OMP_WAIT_POLICY=PASSIVE; the Rust column is unaffected)")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"machine": machine_summary(), "rows": [asdict(r) | {"ratio": r.ratio} for r in rows]}, f,
-                      indent=1)
+    write_json({"machine": machine_summary(), "rows": [asdict(r) | {"ratio": r.ratio} for r in rows]}, args.json)
     return 0

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import statistics
 import time
 from dataclasses import dataclass
@@ -32,7 +31,7 @@ from ..cameras import CameraRig
 from ..config import ModelConfig
 from ..space import Space
 from ..volume import VolumeBuilder
-from .common import check_run_arguments, hardware, load_average, panoptic_rig, scene_heatmaps, scene_poses
+from .common import check_run_arguments, hardware, load_average, panoptic_rig, scene_heatmaps, scene_poses, write_json
 from .end_to_end import FrameRunner, panoptic_model
 
 __all__ = ["V2VNet", "VoxelPoseBaseline", "voxelpose_benchmark"]
@@ -253,7 +252,5 @@ def run(args: argparse.Namespace) -> int:
           f"{args.cube_voxels}^3 cubes, load average {report['load_average_before'][0]:.2f} -> "
           f"{report['load_average_after'][0]:.2f}")
     print(format_voxelpose(report))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=1)
+    write_json(report, args.json)
     return 0
