@@ -46,13 +46,15 @@ from .geometry import HeatmapGeometry
 from .keypoints import (OpenPoseFolders, frame_number, heatmaps_from_keypoints, read_coco_keypoints,
                         read_voxelpose_predictions)
 from .models import FasterVoxelPose
+from .onnx_backend import OnnxModel
 from .skeletons import get_skeleton
 from .space import Space
 from .tracking import PoseTracker, TrackerConfig, model_skeleton
 
 __all__ = ["FrameInput", "Person", "FrameResult", "InferenceStats", "JsonlWriter", "RootTracker",
-           "load_model", "adapt_model", "match_folders", "openpose_frames", "coco_frames", "voxelpose_frames",
-           "npz_frames", "image_frames", "run_inference", "read_jsonl"]
+           "InferenceModel", "checkpoint_path", "load_model", "ONNX_FILES", "onnx_providers", "load_onnx_model",
+           "adapt_model", "match_folders", "openpose_frames", "coco_frames", "voxelpose_frames",
+           "npz_frames", "image_frames", "output_array", "run_inference", "read_jsonl"]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +62,10 @@ log = logging.getLogger(__name__)
 #: defaults (``min_hits=3``: one-off false positives take no ids, a track's first two frames have
 #: ``null`` ids; ``min_hits=1`` gives ids at once but more id switches, docs/TRACKING.md).
 STREAM_TRACKING = TrackerConfig()
+
+#: What :func:`run_inference` and the sources take: the torch model, or the exported networks in
+#: onnxruntime (:class:`~fastervoxelpose.onnx_backend.OnnxModel`); the sources use only ``config``.
+InferenceModel = FasterVoxelPose | OnnxModel
 
 #: Source skeleton names accepted for keypoints (OpenPose / COCO).
 KEYPOINT_SKELETONS = ("body25", "body25b", "coco17")
@@ -93,7 +99,7 @@ class Person:
 class FrameResult:
     frame: int
     people: list[Person]
-    output: Any = None  # the PoseOutput (batch of one) for pictures; None once consumed
+    output: Any = None  # the PoseOutput / OnnxOutput (batch of one) for pictures; None once consumed
 
     def to_json(self) -> dict[str, Any]:
         return {"frame": int(self.frame), "people": [p.to_json() for p in self.people]}
@@ -210,25 +216,108 @@ class RootTracker:
 
 
 # --- the model ------------------------------------------------------------------------------------
-def load_model(spec: str, device: str = "cpu") -> tuple[FasterVoxelPose, str]:
-    """``spec`` is a shipped model name (``fastervoxelpose.zoo``) or a checkpoint path; returns the
-    model in eval mode and a description of where it came from."""
-    from .checkpoints import load_checkpoint
-    from .zoo import MODELS, available_models
-    from .zoo import load_model as zoo_load
+def checkpoint_path(spec: str) -> tuple[Path, str]:
+    """The checkpoint file of ``spec`` (a shipped model name or a checkpoint path) and a
+    description of where it came from."""
+    from .zoo import MODELS, WEIGHTS_DIR, available_models
 
     if spec in MODELS:
         if spec not in available_models():
             raise FileNotFoundError(f"--model: the shipped model {spec!r} is not installed "
                                     f"(installed: {available_models() or 'none'}); pass a checkpoint path")
-        return zoo_load(spec, device).eval(), f"shipped model {spec!r}"
+        return WEIGHTS_DIR / f"{spec}.safetensors", f"shipped model {spec!r}"
     path = Path(spec)
     if not path.exists():
         raise FileNotFoundError(f"--model: {spec!r} is neither a shipped model name ({sorted(MODELS)}) nor a file")
-    return load_checkpoint(path, map_location=device).eval(), f"checkpoint {path}"
+    return path, f"checkpoint {path}"
 
 
-def rig_geometry(model: FasterVoxelPose, rig: CameraRig) -> HeatmapGeometry:
+def load_model(spec: str, device: str = "cpu") -> tuple[FasterVoxelPose, str]:
+    """``spec`` is a shipped model name (``fastervoxelpose.zoo``) or a checkpoint path; returns the
+    model in eval mode and a description of where it came from."""
+    from .checkpoints import load_checkpoint
+    from .zoo import MODELS
+    from .zoo import load_model as zoo_load
+
+    path, origin = checkpoint_path(spec)
+    if spec in MODELS:
+        return zoo_load(spec, device).eval(), origin
+    return load_checkpoint(path, map_location=device).eval(), origin
+
+
+#: The files of a ``fastervoxelpose export onnx`` folder.
+ONNX_FILES = ("config.json", "birds_eye.onnx", "height.onnx", "plane.onnx", "weight.onnx")
+
+
+def onnx_providers(device: str) -> list[Any]:
+    """onnxruntime execution providers for a torch-style ``device`` (``cpu``, ``cuda``, ``cuda:N``);
+    a ValueError when onnxruntime is not installed or lacks the device's provider."""
+    import importlib.util
+
+    if importlib.util.find_spec("onnxruntime") is None:
+        raise ValueError("--backend onnx: needs onnxruntime, which is not installed (pip install onnxruntime, "
+                         "or pip install 'fastervoxelpose[onnx]'; onnxruntime-gpu for --device cuda)")
+    import onnxruntime as ort  # type: ignore[import-untyped]
+
+    if device == "cpu":
+        return ["CPUExecutionProvider"]
+    m = re.fullmatch(r"cuda(?::(\d+))?", device)
+    if m is None:
+        raise ValueError(f"--device: with --backend onnx expected cpu, cuda or cuda:N, got {device!r}")
+    available = ort.get_available_providers()
+    if "CUDAExecutionProvider" not in available:
+        raise ValueError(f"--device: {device} with --backend onnx needs onnxruntime's CUDAExecutionProvider "
+                         f"(pip install onnxruntime-gpu in place of onnxruntime); this onnxruntime "
+                         f"{ort.__version__} has {available}")
+    return [("CUDAExecutionProvider", {"device_id": int(m.group(1) or 0)}), "CPUExecutionProvider"]
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def load_onnx_model(folder: str | Path, model: str | None = None, device: str = "cpu",
+                    threads: int = 0) -> tuple[OnnxModel, str]:
+    """The networks of a ``fastervoxelpose export onnx`` ``folder`` in onnxruntime, on ``device``
+    (see :func:`onnx_providers`) with ``threads`` intra-op threads (0: onnxruntime's default).
+    With ``model`` (a shipped name or checkpoint), the export's :class:`ModelConfig` must equal
+    that checkpoint's (read from its metadata, no weights loaded). Returns the model and a
+    description of where it came from."""
+    from .checkpoints import read_checkpoint_metadata
+    from .config import ModelConfig
+
+    providers = onnx_providers(device)  # first: onnxruntime installed, the device usable
+    import onnxruntime as ort
+
+    root = Path(folder)
+    if not root.is_dir():
+        raise ValueError(f"--onnx: expected a folder written by 'fastervoxelpose export onnx', got {str(root)!r}, "
+                         f"which {'is not a folder' if root.exists() else 'does not exist'}")
+    missing = [name for name in ONNX_FILES if not (root / name).is_file()]
+    if missing:
+        raise ValueError(f"--onnx: {root} is not a 'fastervoxelpose export onnx' folder: expected {list(ONNX_FILES)}, "
+                         f"it lacks {missing} (write one with: fastervoxelpose export onnx --model NAME --out DIR)")
+    try:
+        exported = ModelConfig.from_dict(json.loads((root / "config.json").read_text()))
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"--onnx: {root / 'config.json'} does not describe a model ({type(exc).__name__}: {exc})"
+                         ) from exc
+    if model is not None:
+        path, origin = checkpoint_path(model)
+        expected = ModelConfig.from_dict(read_checkpoint_metadata(path)["config"])
+        if expected != exported:
+            a, b = expected.to_dict(), exported.to_dict()
+            keys = sorted((k for k in a if a[k] != b.get(k)), key=lambda k: k not in ("num_joints", "skeleton"))
+            diff = ", ".join(f"{k} {_short(a[k])} (--model) vs {_short(b.get(k))} (--onnx)" for k in keys[:4])
+            more = f" and {len(keys) - 4} more fields" if len(keys) > 4 else ""
+            raise ValueError(f"--onnx: {root} was exported from another model than --model {model!r} ({origin}): "
+                             f"{diff}{more}")
+    onnx_model = OnnxModel(root, threads=threads, providers=providers)
+    return onnx_model, f"ONNX export {root} (onnxruntime {ort.__version__}, {device})"
+
+
+def rig_geometry(model: InferenceModel, rig: CameraRig) -> HeatmapGeometry:
     """The model's heatmap geometry for ``rig``'s image size: the image letterboxed into the
     model's input (heatmap size x the model's stride), keeping the model's heatmap size."""
     g = model.config.heatmap_geometry
@@ -246,10 +335,10 @@ def rig_geometry(model: FasterVoxelPose, rig: CameraRig) -> HeatmapGeometry:
     return HeatmapGeometry.letterbox(size, (w * stride, h * stride), (w, h))
 
 
-def adapt_model(model: FasterVoxelPose, geometry: HeatmapGeometry | None = None, space: Space | None = None,
-                min_score: float | None = None) -> FasterVoxelPose:
-    """Points the model at another heatmap geometry / capture space / score threshold (the
-    networks are fully convolutional; voxel counts must stay divisible by 4)."""
+def adapt_model(model: InferenceModel, geometry: HeatmapGeometry | None = None, space: Space | None = None,
+                min_score: float | None = None) -> InferenceModel:
+    """Points the model (torch or :class:`OnnxModel`) at another heatmap geometry / capture space
+    / score threshold (the networks are fully convolutional; voxel counts must stay divisible by 4)."""
     changes: dict[str, Any] = {}
     if geometry is not None:
         if tuple(geometry.heatmap_size) != tuple(model.config.heatmap_geometry.heatmap_size):
@@ -260,7 +349,9 @@ def adapt_model(model: FasterVoxelPose, geometry: HeatmapGeometry | None = None,
         changes["space"] = space
     if min_score is not None:
         changes["min_score"] = float(min_score)
-    if changes:
+    if isinstance(model, OnnxModel):
+        model.adapt(space=space, geometry=geometry, min_score=min_score)
+    elif changes:
         model.config = dataclasses.replace(model.config, **changes)
         model._builders.clear()  # cached sampling tables belong to the old geometry/space
     return model
@@ -300,13 +391,13 @@ def _select(frames: Sequence[int], first: int | None, last: int | None, limit: i
     return out[:limit] if limit is not None else out
 
 
-def _render(model: FasterVoxelPose, views: list[np.ndarray], geometry: HeatmapGeometry, source: str,
+def _render(model: InferenceModel, views: list[np.ndarray], geometry: HeatmapGeometry, source: str,
             sigma: float, min_score: float) -> np.ndarray:
     return heatmaps_from_keypoints(views, [geometry] * len(views), source, model.config.skeleton,
                                    sigma=sigma, min_score=min_score).astype(np.float32, copy=False)
 
 
-def openpose_frames(root: str | Path, rig: CameraRig, model: FasterVoxelPose, skeleton: str = "body25",
+def openpose_frames(root: str | Path, rig: CameraRig, model: InferenceModel, skeleton: str = "body25",
                     geometry: HeatmapGeometry | None = None, sigma: float = 3.0, min_score: float = 0.1,
                     first: int | None = None, last: int | None = None,
                     limit: int | None = None) -> tuple[int, Iterator[FrameInput]]:
@@ -351,7 +442,7 @@ def _coco_camera_frame(image: dict[str, Any], names: list[str], path: Path) -> t
     return index, int(frame)
 
 
-def coco_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, skeleton: str = "coco17",
+def coco_frames(path: str | Path, rig: CameraRig, model: InferenceModel, skeleton: str = "coco17",
                 geometry: HeatmapGeometry | None = None, sigma: float = 3.0, min_score: float = 0.1,
                 first: int | None = None, last: int | None = None,
                 limit: int | None = None) -> tuple[int, Iterator[FrameInput]]:
@@ -372,7 +463,7 @@ def coco_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, skelet
     return _table_frames(table, rig, model, sk.name, geometry, sigma, min_score, first, last, limit)
 
 
-def voxelpose_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, geometry: HeatmapGeometry | None = None,
+def voxelpose_frames(path: str | Path, rig: CameraRig, model: InferenceModel, geometry: HeatmapGeometry | None = None,
                      sigma: float = 3.0, min_score: float = 0.0, first: int | None = None, last: int | None = None,
                      limit: int | None = None) -> tuple[int, Iterator[FrameInput]]:
     """Frames from a VoxelPose / mmpose 2D prediction pickle (COCO-17, camera = rig index)."""
@@ -384,7 +475,7 @@ def voxelpose_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, g
     return _table_frames(table, rig, model, "coco17", geometry, sigma, min_score, first, last, limit)
 
 
-def _table_frames(table: dict[int, dict[int, np.ndarray]], rig: CameraRig, model: FasterVoxelPose, source: str,
+def _table_frames(table: dict[int, dict[int, np.ndarray]], rig: CameraRig, model: InferenceModel, source: str,
                   geometry: HeatmapGeometry | None, sigma: float, min_score: float, first: int | None,
                   last: int | None, limit: int | None) -> tuple[int, Iterator[FrameInput]]:
     J = get_skeleton(source).num_joints
@@ -398,7 +489,7 @@ def _table_frames(table: dict[int, dict[int, np.ndarray]], rig: CameraRig, model
     return len(frames), gen()
 
 
-def npz_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, first: int | None = None,
+def npz_frames(path: str | Path, rig: CameraRig, model: InferenceModel, first: int | None = None,
                last: int | None = None, limit: int | None = None
                ) -> tuple[int, HeatmapGeometry, Iterator[FrameInput]]:
     """(frame count, heatmap geometry, frames) from a heatmaps ``.npz`` (see module doc)."""
@@ -432,7 +523,7 @@ def npz_frames(path: str | Path, rig: CameraRig, model: FasterVoxelPose, first: 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
 
 
-def image_frames(root: str | Path, rig: CameraRig, model: FasterVoxelPose, backbone: Any,
+def image_frames(root: str | Path, rig: CameraRig, model: InferenceModel, backbone: Any,
                  first: int | None = None, last: int | None = None, limit: int | None = None
                  ) -> tuple[int, HeatmapGeometry, Iterator[FrameInput]]:
     """(frame count, heatmap geometry, frames) from images: one sub-folder per camera (matched as
@@ -472,13 +563,22 @@ def image_frames(root: str | Path, rig: CameraRig, model: FasterVoxelPose, backb
 
 
 # --- the loop ------------------------------------------------------------------------------------
-def frame_people(model: FasterVoxelPose, out: Any, tracker: PoseTracker | RootTracker | None,
+def output_array(x: Any) -> np.ndarray:
+    """A field of a model output as numpy: a torch tensor (any device; half precision as float32)
+    of :class:`~fastervoxelpose.models.PoseOutput`, or an array of :class:`~fastervoxelpose.onnx_backend.OnnxOutput`."""
+    if isinstance(x, np.ndarray):
+        return x
+    t = x.detach().cpu()
+    return (t.float() if t.is_floating_point() else t).numpy()
+
+
+def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | RootTracker | None,
                  frame: int | None = None) -> list[Person]:
     """The valid people of a batch-of-one output, best first, with the tracker's ids."""
-    valid = out.valid[0].cpu().numpy()
-    scores = out.scores[0].float().cpu().numpy()
-    poses = out.poses[0].float().cpu().numpy()
-    roots = out.roots[0].float().cpu().numpy()
+    valid = output_array(out.valid[0])
+    scores = output_array(out.scores[0])
+    poses = output_array(out.poses[0])
+    roots = output_array(out.roots[0])
     keep = [k for k in np.argsort(-scores) if valid[k]]
     ids: list[int | None]
     if isinstance(tracker, PoseTracker):
@@ -491,12 +591,13 @@ def frame_people(model: FasterVoxelPose, out: Any, tracker: PoseTracker | RootTr
     return [Person(ids[i], float(scores[k]), model.config.skeleton, poses[k]) for i, k in enumerate(keep)]
 
 
-def run_inference(model: FasterVoxelPose, rig: CameraRig, frames: Iterable[FrameInput],
+def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameInput],
                   on_result: Callable[[FrameResult, FrameInput], None] | None = None,
                   track: bool = True, progress: Any = None,
                   tracker_config: TrackerConfig | None = None) -> InferenceStats:
-    """Runs ``model`` on each frame as it arrives and calls ``on_result(result, frame_input)``
-    (which may keep ``result.output`` for pictures). ``track`` gives ids with a
+    """Runs ``model`` (torch, or the ONNX networks in an :class:`OnnxModel`) on each frame as it
+    arrives and calls ``on_result(result, frame_input)`` (which may keep ``result.output``, the
+    :class:`PoseOutput` or :class:`OnnxOutput`, for pictures). ``track`` gives ids with a
     :class:`~fastervoxelpose.tracking.PoseTracker` (``tracker_config``, default
     :data:`STREAM_TRACKING`); frame numbers must then increase. Returns the timing statistics."""
     stats = InferenceStats()
@@ -504,7 +605,8 @@ def run_inference(model: FasterVoxelPose, rig: CameraRig, frames: Iterable[Frame
                           tracker_config or STREAM_TRACKING) if track else None
     start = time.perf_counter()
     it = iter(frames)
-    model.eval()
+    if isinstance(model, FasterVoxelPose):
+        model.eval()
     while True:
         t0 = time.perf_counter()
         try:

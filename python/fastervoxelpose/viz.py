@@ -203,29 +203,31 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
                    images: Sequence[np.ndarray | None] | None = None, rerun: bool = False,
                    truth: np.ndarray | None = None) -> list[Path]:
     """Writes ``frame_<n>_bev.png``, ``_planes.png``, ``_3d.png`` and ``_views.png`` for one
-    inference result (``result.output`` is the model's :class:`PoseOutput`; ``truth`` optional
+    inference result (``result.output`` is the model's :class:`PoseOutput`, or the :class:`OnnxOutput`
+    of ``--backend onnx``; ``truth`` optional
     ground-truth poses for the 3D view). Returns the paths."""
     plt = _plt()
+    from .inference import output_array
     from .volume import VolumeBuilder
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     cfg = model.config
     out = result.output
-    valid = out.valid[0].cpu().numpy()
+    valid = output_array(out.valid[0])
     keep = np.flatnonzero(valid)
-    keep = keep[np.argsort(-out.scores[0].float().cpu().numpy()[keep])]
-    roots = out.roots[0].float().cpu().numpy()[keep]
-    boxes = out.boxes[0].float().cpu().numpy()[keep]
-    scores = out.scores[0].float().cpu().numpy()[keep]
-    poses = out.poses[0].float().cpu().numpy()[keep]
-    plane_poses = out.plane_poses[0].float().cpu().numpy()[keep]
+    keep = keep[np.argsort(-output_array(out.scores[0])[keep])]
+    roots = output_array(out.roots[0])[keep]
+    boxes = output_array(out.boxes[0])[keep]
+    scores = output_array(out.scores[0])[keep]
+    poses = output_array(out.poses[0])[keep]
+    plane_poses = output_array(out.plane_poses[0])[keep]
     stem = f"frame_{result.frame:06d}"
     paths = []
 
     fig, ax = plt.subplots(figsize=(5, 5))
     truth_roots = None if truth is None else np.asarray(truth)[:, list(cfg.root_joints)].mean(1)
-    plot_bev(out.bev_heatmap[0].float().cpu().numpy(), cfg.space, roots, boxes, scores, ax=ax,
+    plot_bev(output_array(out.bev_heatmap[0]), cfg.space, roots, boxes, scores, ax=ax,
              title=f"frame {result.frame}: bird's-eye root heatmap, {len(keep)} detected", truth_roots=truth_roots)
     fig.tight_layout()
     paths.append(out_dir / f"{stem}_bev.png")
