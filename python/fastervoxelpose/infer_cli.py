@@ -2,12 +2,17 @@
 
     fastervoxelpose infer --rig Calib.toml --keypoints pose/ --skeleton body25b --model shelf --out poses.jsonl
     fastervoxelpose infer --config infer.yaml [--out other.jsonl]
+    fastervoxelpose infer ... --backend onnx --onnx shelf_onnx/   # the networks in onnxruntime
 
+A ``--config`` YAML file
 A ``--config`` YAML file holds the same options by their long names (``rig: Calib.toml``,
 ``keypoints: pose/``, ``space-center: [0, 0, 1000]``); options on the command line win.
 One input: ``--keypoints DIR`` (OpenPose JSON folders), ``--coco FILE.json``, ``--predictions
 FILE.pkl`` (VoxelPose/mmpose 2D predictions) or ``--heatmaps FILE.npz``. See
-:mod:`fastervoxelpose.inference` for the formats.
+:mod:`fastervoxelpose.inference` for the formats. ``--backend onnx`` runs the four networks in
+onnxruntime (:class:`fastervoxelpose.onnx_backend.OnnxModel`, from a ``fastervoxelpose export
+onnx`` folder) instead of torch; the heatmaps, the geometry (the Rust core), the tracker and the
+JSONL are the same.
 """
 
 from __future__ import annotations
@@ -16,19 +21,24 @@ import argparse
 import dataclasses
 import logging
 import sys
+import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from .inference import (KEYPOINT_SKELETONS, STREAM_TRACKING, JsonlWriter, PoseArrays, adapt_model, coco_frames, image_frames, load_model,
-                        npz_frames, openpose_frames, rig_geometry, run_inference, voxelpose_frames)
+from .inference import (KEYPOINT_SKELETONS, STREAM_TRACKING, InferenceModel, JsonlWriter, PoseArrays, adapt_model,
+                        coco_frames, image_frames, load_model, load_onnx_model, npz_frames, onnx_providers,
+                        openpose_frames, rig_geometry, run_inference, voxelpose_frames)
 from .space import Space
 
 log = logging.getLogger(__name__)
 
 RIG_FORMATS = ("auto", "canonical", "panoptic", "voxelpose", "opencv", "pose2sim")
+BACKENDS = ("torch", "onnx")
+DEFAULT_MODEL = "shelf"
 
 
 def load_rig_arg(path: str, fmt: str = "auto", names: list[str] | None = None,
@@ -83,7 +93,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(without it: random weights, for testing only)")
     parser.add_argument("--skeleton", default="body25", choices=KEYPOINT_SKELETONS,
                         help="skeleton of the keypoints (OpenPose BODY_25 / BODY_25B, COCO-17)")
-    parser.add_argument("--model", default="shelf", help="shipped model name or checkpoint path (default: shelf)")
+    parser.add_argument("--model", help=f"shipped model name or checkpoint path (default: {DEFAULT_MODEL}; with "
+                        "--onnx: the export's model, checked against --model when given)")
+    parser.add_argument("--backend", default="torch", choices=BACKENDS,
+                        help="run the networks in torch (default) or onnxruntime (pip install onnxruntime); same "
+                             "JSONL. onnx without --onnx exports --model to a temporary folder for this run (about "
+                             "1 s, never stale, nothing left behind); to reuse an export, write it once with "
+                             "'fastervoxelpose export onnx --model NAME --out DIR' and pass --onnx DIR")
+    parser.add_argument("--onnx", metavar="DIR", help="with --backend onnx: a folder written by 'fastervoxelpose "
+                        "export onnx' (no torch model is loaded)")
     parser.add_argument("--out", help="poses JSONL, one line per frame (required)")
     parser.add_argument("--npz", help="also write poses/scores/ids/frames to this .npz")
     parser.add_argument("--pictures", metavar="DIR", help="write pictures of some frames to this folder")
@@ -102,8 +120,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "at once, also for one-off false positives)")
     parser.add_argument("--track-max-misses", type=int, default=STREAM_TRACKING.max_misses,
                         help="missed frames that end a track (default: %(default)s)")
-    parser.add_argument("--threads", type=int, help="torch intra-op threads")
-    parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    parser.add_argument("--threads", type=int, help="torch intra-op threads (and onnxruntime's, with --backend onnx)")
+    parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda); with --backend onnx the "
+                        "onnxruntime provider (cuda needs onnxruntime-gpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--rerun", action="store_true", help="also log the 3D poses to a Rerun viewer (rerun-sdk)")
 
@@ -148,6 +167,33 @@ def build_space(model: Any, centre: list[float] | None, size: list[float] | None
     return Space(tuple(size or s.size_mm), tuple(centre or s.center_mm), tuple(s.voxels))
 
 
+def load_backend(args: argparse.Namespace) -> tuple[InferenceModel, str]:
+    """The model of ``--backend``: the torch model of ``--model``, or its networks in onnxruntime
+    (from ``--onnx DIR``, or exported from ``--model`` to a temporary folder for this run)."""
+    if args.backend not in BACKENDS:
+        raise ValueError(f"--backend: expected one of {BACKENDS}, got {args.backend!r}")
+    if args.backend == "torch":
+        if args.onnx:
+            raise ValueError(f"--onnx: only read with --backend onnx, got --backend torch (add --backend onnx to run "
+                             f"{args.onnx})")
+        return load_model(args.model or DEFAULT_MODEL, args.device)
+    threads = args.threads or 0
+    if args.onnx:
+        return load_onnx_model(args.onnx, args.model, args.device, threads)
+    from .export_cli import export_onnx
+
+    onnx_providers(args.device)  # onnxruntime and the device checked before the export
+    spec = args.model or DEFAULT_MODEL
+    torch_model, origin = load_model(spec)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="fastervoxelpose-onnx-") as tmp:
+        export_onnx(torch_model, tmp)
+        model, _ = load_onnx_model(tmp, None, args.device, threads)  # the sessions hold the networks
+    print(f"onnx: exported {origin} to a temporary folder in {time.perf_counter() - t0:.1f} s (to reuse an "
+          f"export: fastervoxelpose export onnx --model {spec} --out DIR, then --onnx DIR)")
+    return model, f"{origin} in onnxruntime ({args.device})"
+
+
 def run(args: argparse.Namespace) -> int:
     if not _DEFAULTS:
         probe = argparse.ArgumentParser()
@@ -163,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
 
         from .cameras import CameraRig
         rig = CameraRig(tuple(replace(c, image_size=tuple(args.image_size)) for c in rig))
-    model, origin = load_model(args.model, args.device)
+    model, origin = load_backend(args)
     space = build_space(model, args.space_center, args.space_size)
     window = dict(first=args.first, last=args.last, limit=args.max_frames)
     if args.heatmaps:
