@@ -40,6 +40,8 @@ def test_bench_volume_runs_and_reports_every_kernel(tmp_path, capsys):
         assert kernel in out
     rows = json.loads((tmp_path / "b.json").read_text())["rows"]
     assert len(rows) == 6 and all(r["rust_ms"] > 0 and r["torch_ms"] > 0 and r["ratio"] > 0 for r in rows)
+    # The benchmark flushes subnormals for the torch reference and must give IEEE arithmetic back.
+    assert np.array([1e-310]) * 1.0 != 0.0
 
 
 def test_scene_heatmaps_peak_where_the_joints_project():

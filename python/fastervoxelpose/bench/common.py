@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -11,7 +12,7 @@ import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, TypeVar
 
 import numpy as np
 import torch
@@ -63,6 +64,26 @@ def scene_heatmaps(rig: CameraRig, geometry: HeatmapGeometry, poses: np.ndarray)
         pixels.append(px.reshape(poses.shape[0], poses.shape[1], 2))
     # render_heatmaps takes original-image pixels and applies the geometry itself
     return render_heatmaps(pixels, [geometry] * len(rig), sigma=3.0)
+
+
+_Benchmark = TypeVar("_Benchmark", bound=Callable[..., Any])
+
+
+def flushes_denormals(benchmark: _Benchmark) -> _Benchmark:
+    """Runs `benchmark` with torch flushing subnormal floats to zero, then restores IEEE behaviour.
+
+    Gaussian heatmap tails are full of subnormal floats and they slow the torch reference down
+    (the Rust core flushes values below 2^-60 itself). The flag is processor state of the calling
+    thread, so left set it would leak into the caller's numpy and tests.
+    """
+    @functools.wraps(benchmark)
+    def flushed(*args: Any, **kwargs: Any) -> Any:
+        torch.set_flush_denormal(True)
+        try:
+            return benchmark(*args, **kwargs)
+        finally:
+            torch.set_flush_denormal(False)
+    return flushed  # type: ignore[return-value]
 
 
 def median_ms(call: Callable[[], object], repeats: int, warmup: int = 3) -> float:

@@ -39,7 +39,8 @@ from ..models.ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from ..models.proposals import height_from_heatmap, top_k_peaks
 from ..models.training import gather_cells
 from ..volume import VolumeBuilder
-from .common import check_run_arguments, hardware, load_average, panoptic_rig, scene_heatmaps, scene_poses, write_json
+from .common import (check_run_arguments, flushes_denormals, hardware, load_average, panoptic_rig, scene_heatmaps,
+                     scene_poses, write_json)
 
 __all__ = ["STAGES", "Sections", "FrameResult", "FrameRunner", "panoptic_model", "benchmark_model", "e2e_benchmark", "pose_difference_mm",
            "gt_mpjpe_mm", "run_pipelined"]
@@ -325,10 +326,10 @@ def run_pipelined(runner: FrameRunner, inputs: Sequence[Any], in_flight: int = 2
     return 1e3 * (time.perf_counter() - start) / len(inputs), results
 
 
+@flushes_denormals
 def e2e_benchmark(repeats: int = 40, people: int = 4, rounds: int = 4, torch_repeats: int | None = None,
                   device: str = "cpu", pipelined_frames: int = 0, cube_voxels: int = 64) -> dict[str, Any]:
     """The Panoptic-setting end-to-end benchmark; returns the JSON-ready report."""
-    torch.set_flush_denormal(True)
     load_before = load_average()
     model, what = panoptic_model(cube_voxels)
     rig = panoptic_rig()

@@ -28,8 +28,8 @@ import torch
 from torch import nn
 
 from ..space import Space
-from .common import (check_run_arguments, hardware, load_average, panoptic_rig, peak_rss_mb, ring_rig, scattered_people,
-                     scene_heatmaps, scene_poses, write_json)
+from .common import (check_run_arguments, flushes_denormals, hardware, load_average, panoptic_rig, peak_rss_mb,
+                     ring_rig, scattered_people, scene_heatmaps, scene_poses, write_json)
 from .end_to_end import STAGES, FrameRunner, Sections, panoptic_model
 
 __all__ = ["count_macs", "Case", "run_case", "scaling_benchmark", "HDN_STAGES", "JLN_STAGES"]
@@ -117,9 +117,9 @@ class Case:
                              f"got {text!r}") from exc
 
 
+@flushes_denormals
 def run_case(case: Case, repeats: int, warmup: int = 2) -> dict[str, Any]:
     """Times one case in this process: total and per-stage medians (ms), table bytes, build time."""
-    torch.set_flush_denormal(True)
     model, what = panoptic_model(case.cube_voxels)
     cfg = model.config
     if case.rig == "panoptic":

@@ -18,7 +18,8 @@ import torch
 from ..geometry import HeatmapGeometry
 from ..space import Space
 from ..volume import VolumeBuilder
-from .common import PEOPLE, machine_summary, median_ms, panoptic_rig, scene_heatmaps, scene_poses, write_json
+from .common import (PEOPLE, flushes_denormals, machine_summary, median_ms, panoptic_rig, scene_heatmaps,
+                     scene_poses, write_json)
 
 
 @dataclass
@@ -33,10 +34,8 @@ class Row:
         return self.torch_ms / self.rust_ms
 
 
+@flushes_denormals
 def volume_benchmark(repeats: int = 30, people: int = 4, box_mm: float = 800.0) -> list[Row]:
-    # Gaussian heatmap tails are full of subnormal floats; let the torch reference flush them so
-    # it is not slowed by them (the Rust core flushes values below 2^-60 itself).
-    torch.set_flush_denormal(True)
     rig = panoptic_rig()
     geometry = HeatmapGeometry.letterbox((1920, 1080), (960, 512), (240, 128))
     space = Space((8000.0, 8000.0, 2000.0), (0.0, -500.0, 800.0), (80, 80, 20))

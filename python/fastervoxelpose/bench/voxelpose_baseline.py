@@ -31,7 +31,8 @@ from ..cameras import CameraRig
 from ..config import ModelConfig
 from ..space import Space
 from ..volume import VolumeBuilder
-from .common import check_run_arguments, hardware, load_average, panoptic_rig, scene_heatmaps, scene_poses, write_json
+from .common import (check_run_arguments, flushes_denormals, hardware, load_average, panoptic_rig, scene_heatmaps,
+                     scene_poses, write_json)
 from .end_to_end import FrameRunner, panoptic_model
 
 __all__ = ["V2VNet", "VoxelPoseBaseline", "voxelpose_benchmark"]
@@ -183,10 +184,10 @@ class BaselineRow:
         return self.voxelpose_ms / self.faster_ms
 
 
+@flushes_denormals
 def voxelpose_benchmark(repeats: int = 2, people: int = 4, faster_repeats: int = 20,
                         precisions: tuple[str, ...] = ("fp32", "bf16"), cube_voxels: int = 64) -> dict[str, Any]:
     """VoxelPose and Faster VoxelPose (Rust geometry) in the Panoptic setting, alternately."""
-    torch.set_flush_denormal(True)
     load_before = load_average()
     model, what = panoptic_model(cube_voxels)
     rig = panoptic_rig()
