@@ -1,6 +1,7 @@
 """Runs every ``fastervoxelpose`` command of docs/cli.md (bash blocks), in a temporary folder,
 with ../shared/data resolved, a small untrained model for ``--model shelf`` when the shipped one
-is absent, and at most 3 frames for ``infer``."""
+is absent, at most 3 frames for ``infer`` (and the ``export onnx`` folder written first for
+``infer --onnx DIR``)."""
 
 from __future__ import annotations
 
@@ -49,6 +50,9 @@ def test_doc_command_runs(command, tmp_path, monkeypatch, capsys):
                 argv += ["--model", str(model)]
         if argv[0] == "infer":
             argv += ["--max-frames", "3", "--no-progress"]
+        if argv[0] == "infer" and "--onnx" in argv:  # the folder the doc's 'export onnx' command writes
+            spec = argv[argv.index("--model") + 1] if "--model" in argv else "shelf"
+            assert main(["export", "onnx", "--model", spec, "--out", argv[argv.index("--onnx") + 1]]) == 0
         if argv[0] == "demo":
             argv += ["--frames", "2"]
         assert main(argv) == 0, command

@@ -157,3 +157,29 @@ def test_errors_name_the_argument(tmp_path, model_path, export_dir, capsys, monk
         err = error(capsys, infer(out, "--backend", "onnx", *extra))
         assert "--backend onnx: needs onnxruntime, which is not installed (pip install onnxruntime" in err
     assert not out.exists()
+
+
+def test_onnx_backend_on_images_through_the_backbone(tmp_path, capsys):
+    """--images: the real Panoptic HD frames through one PoseResNet-50 (saved, so that both runs
+    use the same weights) into either backend: the same people and poses."""
+    from fastervoxelpose.backbone import PoseResNet
+    from fastervoxelpose.geometry import HeatmapGeometry
+
+    root = data_path("panoptic", "hd_frames_160422")
+    torch.manual_seed(0)
+    model = tmp_path / "pan.safetensors"
+    save_checkpoint(FasterVoxelPose(ModelConfig.panoptic(
+        heatmap_geometry=HeatmapGeometry.letterbox((1920, 1080), (480, 256), (120, 64)), cube_voxels=16,
+        max_people=2)), model)
+    torch.save(PoseResNet(num_joints=15).state_dict(), tmp_path / "backbone.pth")
+    docs = {}
+    for backend in ("torch", "onnx"):
+        out = tmp_path / f"{backend}.jsonl"
+        assert main(["infer", "--rig", str(root / "camera_parameters.json"), "--rig-cameras", "00_03", "00_06",
+                     "00_12", "00_13", "00_23", "--images", str(root), "--backbone", str(tmp_path / "backbone.pth"),
+                     "--model", str(model), "--out", str(out), "--max-frames", "1", "--min-score", "-1",
+                     "--no-progress", "--threads", "1", "--backend", backend]) == 0
+        docs[backend] = read_jsonl(out)
+    capsys.readouterr()
+    assert [len(d["people"]) for d in docs["onnx"]] == [2]
+    assert_same_jsonl(docs["torch"], docs["onnx"])
