@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use crate::error::{CoreError, Result};
 use crate::heatmaps::{clamp_to_unit, Heatmaps};
-use crate::sampling::{accumulate_tap, fast_max};
+use crate::sampling::{fast_max, TapReader};
 use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::SamplingTable;
 
@@ -39,9 +39,9 @@ fn voxel_values<C: Channels>(
 ) {
     let out = &mut out[..c.lanes()];
     out.fill(0.0);
-    let (values, row_stride) = (heatmaps.values(), heatmaps.row_stride());
+    let reader = TapReader::new(heatmaps, c);
     for tap in table.taps_of(voxel) {
-        accumulate_tap(out, values, row_stride, tap, c);
+        reader.accumulate(out, tap);
         // Keeps the accumulator in memory between taps. Left free, the compiler holds it in
         // registers split into a shuffled mix of vector widths, and the bird's-eye map ran 1.8x
         // slower (`kernel_once bev 100`: 1.50 s -> 0.82 s of CPU with this line).
@@ -57,13 +57,21 @@ pub fn channels_first(data: &[f32], lanes: usize, channels: usize) -> Vec<f32> {
     out
 }
 
-/// As [`channels_first`], into `out` (`channels * positions` long). Channel-major so that the
-/// writes are sequential (the strided reads stay in cache).
+/// As [`channels_first`], into `out` (`channels * positions` long). In blocks of positions, so
+/// that each block's strided reads stay in L1 while every channel's writes are sequential (one
+/// pass over the whole input per channel read it from L2 15 times for 15 joints).
 pub fn channels_first_into(data: &[f32], lanes: usize, out: &mut [f32]) {
+    const BLOCK: usize = 64;
     let positions = data.len() / lanes;
-    for (c, plane) in out.chunks_exact_mut(positions).enumerate() {
-        for (p, value) in plane.iter_mut().enumerate() {
-            *value = data[p * lanes + c];
+    let channels = out.len() / positions.max(1);
+    for first in (0..positions).step_by(BLOCK) {
+        let count = BLOCK.min(positions - first);
+        let block = &data[first * lanes..(first + count) * lanes];
+        for c in 0..channels {
+            let row = &mut out[c * positions + first..][..count];
+            for (value, pixel) in row.iter_mut().zip(block.chunks_exact(lanes)) {
+                *value = pixel[c];
+            }
         }
     }
 }

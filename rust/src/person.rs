@@ -10,7 +10,7 @@ use crate::backproject::channels_first_into;
 use crate::camera::MIN_DEPTH_MM;
 use crate::error::{ensure_finite, CoreError, Result};
 use crate::heatmaps::{clamp_to_unit, Heatmaps};
-use crate::sampling::{accumulate_tap, fast_max, flush_tiny, Aggregation, Tap};
+use crate::sampling::{fast_max, Aggregation, Tap, TapReader};
 use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::MAX_VIEWS;
 use crate::views::Rig;
@@ -150,7 +150,6 @@ impl IncrementalProjection {
 struct RunTaps {
     pixel: Vec<u32>,
     weights: [Vec<f32>; 4],
-    has_taps: Vec<bool>,
     counted: Vec<bool>,
 }
 
@@ -159,42 +158,48 @@ impl RunTaps {
         Self {
             pixel: vec![0; len],
             weights: [0, 1, 2, 3].map(|_| vec![0.0; len]),
-            has_taps: vec![false; len],
             counted: vec![false; len],
         }
     }
 }
 
-/// 1D bilinear taps, branch-free: first index and the two weights, as `axis_taps` in
-/// `sampling.rs` but written with selects so that it vectorises.
+/// 1D bilinear taps, branch-free: the first of two neighbouring in-bounds indices and their
+/// weights, as `axis_taps` in `sampling.rs` (zero padding, the window shifted inside at the
+/// borders) but written as the tent function `weight(i) = max(0, 1 - |coord - i|)` on the clamped
+/// window, so that it vectorises with few instructions and needs no inside test: a coordinate at or
+/// beyond -1 or `size` gets two zero weights.
 #[inline(always)]
-fn axis_taps_branchless(coord: f64, size: usize) -> (f64, f64, f64) {
-    let floor = coord.floor();
-    let frac = coord - floor;
-    let below = floor < 0.0;
-    let above = floor >= (size - 1) as f64;
-    let first = if below {
-        0.0
-    } else if above {
-        (size - 2) as f64
+fn tent_taps(coord: f64, size: usize) -> (f64, f64, f64) {
+    let last_first = (size - 2) as f64;
+    let first = fast_max_f64(coord.floor(), 0.0);
+    let first = if first > last_first {
+        last_first
     } else {
-        floor
+        first
     };
-    let w0 = if below {
-        frac
-    } else if above {
-        0.0
-    } else {
-        1.0 - frac
-    };
-    let w1 = if below {
-        0.0
-    } else if above {
-        1.0 - frac
-    } else {
-        frac
-    };
+    let offset = coord - first;
+    let w0 = fast_max_f64(1.0 - offset.abs(), 0.0);
+    let w1 = fast_max_f64(1.0 - (offset - 1.0).abs(), 0.0);
     (first, w0, w1)
+}
+
+/// `max` for values known not to be NaN, as one vector instruction (see `fast_max`).
+#[inline(always)]
+fn fast_max_f64(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// A tap weight computed in f64, as f32; weights below 2^-60 become 0, so that with prepared
+/// values (0 or >= 2^-60 in magnitude) every product of the gather is a normal float (see
+/// `flush_tiny`).
+#[inline(always)]
+fn weight_f32(w: f64) -> f32 {
+    const SMALLEST_KEPT: f64 = 1.0 / (1u64 << 60) as f64;
+    (if w >= SMALLEST_KEPT { w } else { 0.0 }) as f32
 }
 
 /// `value as u32` for an integer-valued `0 <= value < 2^32` (a pixel index, below 2^32 by the
@@ -207,18 +212,36 @@ fn exact_u32(value: f64) -> u32 {
 }
 
 /// Taps of the run `start + t * step`, `t = 0 .. len`, of camera-coordinate points in view `v`,
-/// with weights multiplied by `job.weight_scale`. Branch-free so that it vectorises over the run
-/// (SIMD over z).
+/// with weights multiplied by `job.weight_scale`; with `VISIBLE` (the "visible" aggregation) also
+/// which voxels project inside the image. A voxel that does not count in this view gets zero
+/// weights on the window at pixel 0, so the gather needs no branch. Branch-free so that it
+/// vectorises over the run (SIMD over z).
 #[inline(always)]
-fn run_taps(job: &CubeJob, v: usize, start: Vector3<f64>, step: Vector3<f64>, out: &mut RunTaps) {
-    let (view, heatmap_size, aggregation) =
-        (&job.rig.views[v], job.rig.heatmap_size, job.aggregation);
+fn run_taps<const VISIBLE: bool>(
+    job: &CubeJob,
+    v: usize,
+    start: Vector3<f64>,
+    step: Vector3<f64>,
+    out: &mut RunTaps,
+) {
+    let (view, [hw, hh]) = (&job.rig.views[v], job.rig.heatmap_size);
     let weight_scale = job.weight_scale;
     let cam = &view.camera;
     let [k1, k2, p1, p2, k3] = cam.dist;
+    // Heatmap coordinates straight from the distorted normalised coordinates: the image ->
+    // heatmap affine composed with the intrinsics.
     let a = view.image_to_heatmap;
+    let (ax, bx, cx) = (
+        a[0] * cam.fx,
+        a[1] * cam.fy,
+        a[0] * cam.cx + a[1] * cam.cy + a[2],
+    );
+    let (ay, by, cy) = (
+        a[3] * cam.fx,
+        a[4] * cam.fy,
+        a[3] * cam.cx + a[4] * cam.cy + a[5],
+    );
     let (width, height) = (view.image_size[0] as f64, view.image_size[1] as f64);
-    let [hw, hh] = heatmap_size;
     let len = out.pixel.len();
     let pixels = &mut out.pixel[..len];
     let [w00, w01, w10, w11] = &mut out.weights;
@@ -228,7 +251,7 @@ fn run_taps(job: &CubeJob, v: usize, start: Vector3<f64>, step: Vector3<f64>, ou
         &mut w10[..len],
         &mut w11[..len],
     );
-    let (has_taps, counted) = (&mut out.has_taps[..len], &mut out.counted[..len]);
+    let counted = &mut out.counted[..len];
     for t in 0..len {
         let tf = t as f64;
         let z = start.z + tf * step.z;
@@ -239,28 +262,28 @@ fn run_taps(job: &CubeJob, v: usize, start: Vector3<f64>, step: Vector3<f64>, ou
         let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
         let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
         let yd = y * radial + 2.0 * p2 * x * y + p1 * (r2 + 2.0 * y * y);
-        let u = cam.fx * xd + cam.cx;
-        let v_pixel = cam.fy * yd + cam.cy;
-        let hx = a[0] * u + a[1] * v_pixel + a[2];
-        let hy = a[3] * u + a[4] * v_pixel + a[5];
         let valid = (z > MIN_DEPTH_MM) & (r2 <= cam.max_r2);
-        let in_image = valid & (u >= 0.0) & (v_pixel >= 0.0) & (u < width) & (v_pixel < height);
-        let used = match aggregation {
-            Aggregation::Mean => valid,
-            Aggregation::Visible => in_image,
+        let used = if VISIBLE {
+            let (u, v_pixel) = (cam.fx * xd + cam.cx, cam.fy * yd + cam.cy);
+            valid & (u >= 0.0) & (v_pixel >= 0.0) & (u < width) & (v_pixel < height)
+        } else {
+            valid
         };
-        let inside = used & (hx > -1.0) & (hx < hw as f64) & (hy > -1.0) & (hy < hh as f64);
-        let (x0, wx0, wx1) = axis_taps_branchless(if inside { hx } else { 0.0 }, hw);
-        let (y0, wy0, wy1) = axis_taps_branchless(if inside { hy } else { 0.0 }, hh);
+        // A voxel that does not count gets a coordinate whose weights are all 0.
+        let hx = if used { ax * xd + bx * yd + cx } else { -2.0 };
+        let hy = if used { ay * xd + by * yd + cy } else { -2.0 };
+        let (x0, wx0, wx1) = tent_taps(hx, hw);
+        let (y0, wy0, wy1) = tent_taps(hy, hh);
         let pixel = ((v * hh) as f64 + y0) * hw as f64 + x0;
         pixels[t] = exact_u32(pixel);
         let (wy0, wy1) = (wy0 * weight_scale, wy1 * weight_scale);
-        w00[t] = flush_tiny((wy0 * wx0) as f32);
-        w01[t] = flush_tiny((wy0 * wx1) as f32);
-        w10[t] = flush_tiny((wy1 * wx0) as f32);
-        w11[t] = flush_tiny((wy1 * wx1) as f32);
-        has_taps[t] = inside;
-        counted[t] = used;
+        w00[t] = weight_f32(wy0 * wx0);
+        w01[t] = weight_f32(wy0 * wx1);
+        w10[t] = weight_f32(wy1 * wx0);
+        w11[t] = weight_f32(wy1 * wx1);
+        if VISIBLE {
+            counted[t] = used;
+        }
     }
 }
 
@@ -284,7 +307,7 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
     let lanes = c.lanes();
     let [_, (j0, j1), (k0, k1)] = job.ranges;
     let (n, run) = (job.voxels, k1 - k0 + 1);
-    let (heatmap_values, row_stride) = (job.heatmaps.values(), job.heatmaps.row_stride());
+    let reader = TapReader::new(job.heatmaps, c);
     let num_views = job.rig.num_views();
     let mut taps = RunTaps::new(run);
     // One accumulator per voxel of the z run: views are gathered one after the other along the
@@ -303,27 +326,24 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
                 let [sx, sy, sz] = &job.projection.steps[v];
                 let start = job.projection.base[v] + sx * i as f64 + sy * j as f64 + sz * k0 as f64;
                 let r = &mut taps;
-                run_taps(job, v, start, *sz, r);
                 if count_views {
+                    run_taps::<true>(job, v, start, *sz, r);
                     for (count, &counted) in views_counted.iter_mut().zip(&r.counted) {
                         *count += counted as u32;
                     }
+                } else {
+                    run_taps::<false>(job, v, start, *sz, r);
                 }
                 // Iterators rather than indices: no bounds checks in the hottest loop.
                 let [w0, w1, w2, w3] = &r.weights;
                 let weights = w0.iter().zip(w1).zip(w2).zip(w3);
-                let voxels = values
-                    .chunks_exact_mut(lanes)
-                    .zip(&r.has_taps)
-                    .zip(&r.pixel);
-                for (((acc, &has_taps), &pixel), (((&w0, &w1), &w2), &w3)) in voxels.zip(weights) {
-                    if has_taps {
-                        let tap = Tap {
-                            pixel,
-                            w: [w0, w1, w2, w3],
-                        };
-                        accumulate_tap(acc, heatmap_values, row_stride, &tap, c);
-                    }
+                let voxels = values.chunks_exact_mut(lanes).zip(&r.pixel);
+                for ((acc, &pixel), (((&w0, &w1), &w2), &w3)) in voxels.zip(weights) {
+                    let tap = Tap {
+                        pixel,
+                        w: [w0, w1, w2, w3],
+                    };
+                    reader.accumulate(acc, &tap);
                 }
             }
             // Aggregate and clamp the whole run at once, then max-reduce it into the

@@ -2,6 +2,7 @@
 //! `align_corners=True, padding_mode="zeros"`), and how views are combined.
 
 use crate::error::{CoreError, Result};
+use crate::heatmaps::Heatmaps;
 use crate::simd::Channels;
 
 /// How the per-view samples of one voxel are combined.
@@ -102,34 +103,73 @@ pub fn fast_max(a: f32, b: f32) -> f32 {
     }
 }
 
-/// `acc[j] += sum of the four weighted taps of lane j`, for the values of prepared heatmaps
-/// (`heatmaps.values()`, `row_stride = heatmaps.row_stride()`, passed in by the caller so that
-/// they are loaded once per loop, not once per tap). `acc` holds `channels.lanes()` values, the
-/// pixel stride of prepared heatmaps, whose lanes past the joints are zero. The taps are in
-/// bounds by construction (see [`Tap`]) and the values are already flushed and checked, so this is
-/// four multiply-adds per lane vector.
-#[inline(always)]
-pub fn accumulate_tap<C: Channels>(
-    acc: &mut [f32],
-    values: &[f32],
+/// Reads the 2x2 pixel windows of bilinear taps from prepared heatmaps, for the gather loops:
+/// `acc[j] += sum of the four weighted taps of lane j`, four multiply-adds per lane vector and no
+/// per-tap bounds checks (they were a quarter of the instructions of the gather).
+///
+/// The taps are in bounds by construction (see [`Tap`]) and the values are already flushed and
+/// checked when they were prepared. As a guard that costs one scalar `min` per tap, the window is
+/// clamped to the last one that fits, so even a wrong pixel index could never read outside the
+/// heatmaps.
+#[derive(Clone, Copy)]
+pub struct TapReader<'a, C: Channels> {
+    values: &'a [f32],
     row_stride: usize,
-    tap: &Tap,
+    /// The largest top-left pixel whose 2x2 window lies inside `values`.
+    last_top_left: usize,
     channels: C,
-) {
-    let lanes = channels.lanes();
-    let top = tap.pixel as usize * lanes;
-    let bottom = top + row_stride;
-    accumulate_lanes(&mut acc[..lanes], values, top, bottom, tap.w);
 }
 
-/// `acc[j] += sum over taps t of w[t] * values[first[t] + j]` for the two neighbouring pixels at
-/// `top` and at `bottom`. A function of its own, with the two slices as arguments, so that the
-/// compiler knows they do not alias and vectorises it; one bounds check per pixel pair.
+impl<'a, C: Channels> TapReader<'a, C> {
+    #[inline(always)]
+    pub fn new(heatmaps: &'a Heatmaps, channels: C) -> Self {
+        let lanes = channels.lanes();
+        assert_eq!(
+            heatmaps.lanes, lanes,
+            "prepared lanes must match the kernel's"
+        );
+        let (values, row_stride) = (heatmaps.values(), heatmaps.row_stride());
+        // A window spans two pixels on two rows: it fits when its top-left pixel p satisfies
+        // (p + 2) * lanes + row_stride <= len. Heatmaps are at least 2 x 2 (checked by `Rig`).
+        let last_top_left = (values.len() - row_stride)
+            .checked_div(lanes)
+            .and_then(|p| p.checked_sub(2))
+            .expect("prepared heatmaps hold at least one 2x2 window");
+        Self {
+            values,
+            row_stride,
+            last_top_left,
+            channels,
+        }
+    }
+
+    /// `acc[..lanes] += ` the weighted sum of the 2x2 window of `tap`.
+    #[inline(always)]
+    pub fn accumulate(&self, acc: &mut [f32], tap: &Tap) {
+        let lanes = self.channels.lanes();
+        let top = (tap.pixel as usize).min(self.last_top_left) * lanes;
+        let bottom = top + self.row_stride;
+        // SAFETY: top <= last_top_left * lanes, and `new` chose last_top_left so that
+        // (last_top_left + 2) * lanes + row_stride <= values.len(); hence both
+        // top..top + 2 * lanes and bottom..bottom + 2 * lanes are inside `values`.
+        let (upper, lower) = unsafe {
+            (
+                self.values.get_unchecked(top..top + 2 * lanes),
+                self.values.get_unchecked(bottom..bottom + 2 * lanes),
+            )
+        };
+        accumulate_lanes(&mut acc[..lanes], upper, lower, tap.w);
+    }
+}
+
+/// `acc[j] += w[0] * upper[j] + w[1] * upper[n + j] + w[2] * lower[j] + w[3] * lower[n + j]`,
+/// `n = acc.len()`. A function of its own, with the slices as arguments, so that the compiler
+/// knows they do not alias and vectorises it.
 #[inline(always)]
-fn accumulate_lanes(acc: &mut [f32], values: &[f32], top: usize, bottom: usize, w: [f32; 4]) {
+fn accumulate_lanes(acc: &mut [f32], upper: &[f32], lower: &[f32], w: [f32; 4]) {
     let n = acc.len();
-    let (tl, tr) = values[top..top + 2 * n].split_at(n);
-    let (bl, br) = values[bottom..bottom + 2 * n].split_at(n);
+    let (tl, tr) = upper.split_at(n);
+    let (bl, br) = lower.split_at(n);
     let [w0, w1, w2, w3] = w;
     for j in 0..n {
         acc[j] += w0 * tl[j] + w1 * tr[j] + w2 * bl[j] + w3 * br[j];
@@ -139,7 +179,7 @@ fn accumulate_lanes(acc: &mut [f32], values: &[f32], top: usize, bottom: usize, 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::heatmaps::{Heatmaps, Layout};
+    use crate::heatmaps::Layout;
     use crate::simd::Dynamic;
 
     /// Brute-force bilinear sample with zero padding.
@@ -174,13 +214,7 @@ mod tests {
                     None => 0.0,
                     Some(t) => {
                         let mut acc = [0.0f32; 8];
-                        accumulate_tap(
-                            &mut acc,
-                            heatmaps.values(),
-                            heatmaps.row_stride(),
-                            &t,
-                            Dynamic(1),
-                        );
+                        TapReader::new(&heatmaps, Dynamic(1)).accumulate(&mut acc, &t);
                         acc[0] as f64
                     }
                 };
