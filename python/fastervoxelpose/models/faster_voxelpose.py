@@ -153,8 +153,8 @@ class FasterVoxelPose(nn.Module):
     def optimize_for_inference(self, bf16: bool = True) -> "FasterVoxelPose":
         """Eval mode, channels-last weights and (with ``bf16``) bfloat16 autocast around the CNNs.
 
-        Only the 2D networks run in bf16; the height network, the soft-argmax, the fusion and all
-        geometry stay in float32. On this project's AMX CPU the Panoptic-size model (80x80x20
+        Only the bird's-eye and plane networks run in bf16; the height and weight networks, the
+        soft-argmax, the fusion and all geometry stay in float32. On this project's AMX CPU the Panoptic-size model (80x80x20
         space, 64^3 cubes, 15 joints) ran 2.0x (1 person) to 2.4x (5 people) faster on one
         thread. Training mode (``model.train()``) always runs in fp32. Returns ``self``."""
         self.eval()
@@ -296,7 +296,9 @@ class FasterVoxelPose(nn.Module):
         p, _, j, n, _ = planes_t.shape
         maps = self._run(self.plane_net, planes_t.flatten(0, 1)).float()  # (3P, J, N, N)
         index, peak = soft_argmax_2d(maps, self.config.beta)  # (3P, J, 2), (3P, J)
-        weights = self._run(self.weight_net, maps).float().reshape(p, 3, j)
+        # The weight network stays in fp32: it is memory-bound (one input channel), and in bf16
+        # autocast it ran 1.2-2.5x slower (4 people at 64^3).
+        weights = self.weight_net(maps).reshape(p, 3, j)
         index = index.reshape(p, 3, j, 2)
         plane_origin = torch.stack([origins_t[:, list(pair)] for pair in PLANE_AXES], dim=1)  # (P, 3, 2)
         coords = plane_origin[:, :, None, :] + index * spacing

@@ -104,24 +104,42 @@ class WeightNet(nn.Module):
 
     def forward(self, maps: torch.Tensor) -> torch.Tensor:
         p, j, h, w = maps.shape
-        x = maps.reshape(p * j, 1, h, w)
+        # Contiguous first: a channels-last input (the plane network's output) gave the 1-channel
+        # maps strides that oneDNN ran 2x slower.
+        x = maps.contiguous().reshape(p * j, 1, h, w)
         if self.training or h % 2 or w % 2:
             features = self.features(x)
         else:
             features = self._pooled_features_eval(x)
         return self.score(features).reshape(p, j)
 
+    #: Maps per convolution call of the eval path: bounds its intermediate (32 maps of 64x64: 16 MiB),
+    #: which otherwise grows with people x joints and made the stage memory-bound (whole-batch
+    #: intermediates of 24-94 MB ran 13-62 ms for 4 people at 64^3 on a 2-core machine; chunked, 14 ms).
+    EVAL_CHUNK_MAPS = 32
+
     def _pooled_features_eval(self, x: torch.Tensor) -> torch.Tensor:
         """The same features in eval mode without the full-resolution intermediate: BN folded into
-        the conv (exact: BN is per-channel affine with fixed statistics), and the 2x2 max-pool
-        taken over four stride-2 convolutions, one per pooling phase."""
+        the conv (exact: BN is per-channel affine with fixed statistics), and the 2x2 max-pool of
+        the 3x3 convolution taken as one stride-2 4x4 convolution whose output channels are the
+        four pooling phases (phase (a, b)'s kernel sits at offset (a, b) of the 4x4 window, zeros
+        elsewhere), in chunks of maps."""
         conv, bn = cast(nn.Conv2d, self.features[0]), cast(nn.BatchNorm2d, self.features[1])
         assert bn.running_var is not None and bn.running_mean is not None and conv.bias is not None  # for mypy
         scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
         weight = conv.weight * scale[:, None, None, None]
         bias = (conv.bias - bn.running_mean) * scale + bn.bias
+        channels = weight.shape[0]
+        phases = weight.new_zeros(4, channels, 1, 4, 4)
+        for phase, (a, b) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+            phases[phase, :, :, a:a + 3, b:b + 3] = weight
+        phases, phase_bias = phases.reshape(4 * channels, 1, 4, 4), bias.repeat(4)
         padded = F.pad(x, (1, 1, 1, 1))
-        pooled = F.conv2d(padded, weight, bias, stride=2)
-        for a, b in ((0, 1), (1, 0), (1, 1)):
-            pooled = torch.maximum(pooled, F.conv2d(padded[..., a:, b:], weight, bias, stride=2))
-        return torch.relu(pooled).mean(dim=(-2, -1))
+        # A trace (TorchScript, ONNX) would freeze the chunk sizes of its example: no chunks there.
+        chunks = [padded] if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() else \
+            padded.split(self.EVAL_CHUNK_MAPS)
+        features = []
+        for chunk in chunks:
+            pooled = F.conv2d(chunk, phases, phase_bias, stride=2).unflatten(1, (4, channels)).amax(dim=1)
+            features.append(pooled.clamp_min(0).mean(dim=(-2, -1)))
+        return torch.cat(features)
