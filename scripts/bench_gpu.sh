@@ -34,7 +34,8 @@ if [ -z "$repeats" ]; then
 fi
 python="${PYTHON:-.venv/bin/python}"
 [ -x "$python" ] || python=python3
-export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
+# A short OpenMP spin unless a policy is set (see python/fastervoxelpose/threading_defaults.py).
+[ -n "${OMP_WAIT_POLICY:-}" ] || export GOMP_SPINCOUNT="${GOMP_SPINCOUNT:-3000}"
 mkdir -p "$out"
 
 if [ "$device" != cpu ]; then

@@ -156,3 +156,28 @@ def test_e2e_reports_every_module_and_variant_and_the_plots(tmp_path, capsys):
     assert [p.name for p in written] == ["perf_e2e_breakdown.png", "perf_people.png", "perf_spaces.png",
                                          "perf_cubes.png"]
     assert all(p.stat().st_size > 1000 for p in written)
+
+
+def test_the_short_openmp_spin_is_a_default_the_user_can_override():
+    from fastervoxelpose.threading_defaults import SHORT_SPIN_COUNT, set_default_spin, spin_setting
+
+    env: dict[str, str] = {}
+    set_default_spin(env)
+    assert env == {"GOMP_SPINCOUNT": SHORT_SPIN_COUNT} and spin_setting(env) == f"GOMP_SPINCOUNT={SHORT_SPIN_COUNT}"
+    for chosen in ({"OMP_WAIT_POLICY": "PASSIVE"}, {"GOMP_SPINCOUNT": "0"}):
+        env = dict(chosen)
+        set_default_spin(env)
+        assert env == chosen
+    assert spin_setting({}) == "OpenMP default"
+
+
+def test_thread_settings_give_their_children_exactly_their_spin_variables():
+    from fastervoxelpose.bench.threads import SETTINGS, Setting
+
+    inherited = {"OMP_WAIT_POLICY": "ACTIVE", "GOMP_SPINCOUNT": "7", "PATH": "/bin"}
+    spins = {s.wait_policy: s.child_env(inherited) for s in SETTINGS}
+    assert spins["default"] == {"PATH": "/bin"}
+    assert spins["PASSIVE"] == {"PATH": "/bin", "OMP_WAIT_POLICY": "PASSIVE"}
+    assert spins["short spin"] == {"PATH": "/bin", "GOMP_SPINCOUNT": "3000"}
+    with pytest.raises(ValueError, match="wait_policy"):
+        Setting(2, "ACTIVE").child_env({})

@@ -11,6 +11,8 @@ import logging
 import sys
 from typing import Sequence
 
+from .threading_defaults import set_default_spin
+
 #: command name -> (module providing add_arguments/run, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("fastervoxelpose.demo", "run the shipped models end to end on real rigs shipped with the package"),
@@ -36,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    set_default_spin()  # before the sub-commands import torch
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s")
     module = importlib.import_module(COMMANDS[args.command][0])

@@ -191,6 +191,7 @@ def hardware() -> dict[str, Any]:
             "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
             "rayon_threads": os.environ.get("RAYON_NUM_THREADS", "all cores"),
             "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "unset"),
+            "gomp_spincount": os.environ.get("GOMP_SPINCOUNT", "unset"),
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
             "load_average": list(load_average())}
 

@@ -1,6 +1,6 @@
 """``fastervoxelpose bench all --out DIR``: every suite, one after the other, each in its own
-process with the benchmark's thread defaults (``OMP_WAIT_POLICY=PASSIVE``, torch and rayon on
-all cores; see ``bench threads``); then the tables (``DIR/tables.md``, one JSON per suite) and the
+process with the benchmark's thread defaults (a short OpenMP spin, ``GOMP_SPINCOUNT=3000``, unless
+the environment sets a policy; torch and rayon on all cores; see ``bench threads``); then the tables (``DIR/tables.md``, one JSON per suite) and the
 PNG plots (``--images``, ``docs/images/perf_*.png`` by default) that docs/PERFORMANCE.md shows.
 """
 
@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..threading_defaults import set_default_spin
 from .common import hardware, load_average
 
 __all__ = ["SUITE_ARGS", "run_all", "write_report", "plot_reports"]
@@ -40,7 +41,7 @@ PAPER_PEOPLE_TOTAL_MS = (31.43, 31.57, 31.93, 33.25, 35.00, 36.90, 38.07, 39.08,
 
 def benchmark_env() -> dict[str, str]:
     env = dict(os.environ)
-    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    set_default_spin(env)
     return env
 
 

@@ -1,11 +1,14 @@
 """``fastervoxelpose bench threads``: torch/OpenMP thread settings for the end-to-end frame, each
-in a fresh child process (OpenMP reads ``OMP_WAIT_POLICY`` when it starts), without and with one
-competing busy process (a pure-Python spin loop started and stopped by this command).
+in a fresh child process (OpenMP reads ``OMP_WAIT_POLICY`` and ``GOMP_SPINCOUNT`` when it starts),
+without and with one competing busy process (a pure-Python spin loop started and stopped by this
+command).
 
-Why: with the OpenMP default (threads spin-wait for work after each parallel region) a 2-thread
-torch forward on a 2-core machine collapses when another process holds a core: the spinning
-thread and the one doing the work take turns on the remaining core. ``OMP_WAIT_POLICY=PASSIVE``
-makes idle threads sleep instead.
+Why: with the OpenMP default (idle threads spin-wait 300,000 iterations for work after each
+parallel region) a 2-thread torch forward on a 2-core machine collapses when another process holds
+a core: the spinning thread and the one doing the work take turns on the remaining core.
+``OMP_WAIT_POLICY=PASSIVE`` makes idle threads sleep at once, which costs a wake-up per small
+convolution on an idle machine; a short spin (``GOMP_SPINCOUNT=3000``, the command line's default,
+``threading_defaults.py``) keeps the idle-machine speed and most of PASSIVE's robustness.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
+from ..threading_defaults import SHORT_SPIN_COUNT
 from .common import hardware, load_average, write_json
 
 __all__ = ["Setting", "SETTINGS", "threads_benchmark"]
@@ -28,17 +32,30 @@ __all__ = ["Setting", "SETTINGS", "threads_benchmark"]
 @dataclass(frozen=True)
 class Setting:
     torch_threads: int
-    wait_policy: str  # "default" or "PASSIVE"
+    wait_policy: str  # "default" (libgomp's long spin), "PASSIVE" (no spin) or "short spin"
     in_flight: int = 1  # frames in progress at once (2: geometry of one overlaps the CNNs of another)
 
     @property
     def label(self) -> str:
         overlap = ", 2 frames in flight" if self.in_flight > 1 else ""
-        return f"torch {self.torch_threads} thread{'s' if self.torch_threads > 1 else ''}, OMP {self.wait_policy}{overlap}"
+        policy = f"short spin (GOMP_SPINCOUNT={SHORT_SPIN_COUNT})" if self.wait_policy == "short spin" else \
+            self.wait_policy
+        return f"torch {self.torch_threads} thread{'s' if self.torch_threads > 1 else ''}, OMP {policy}{overlap}"
+
+    def child_env(self, env: dict[str, str]) -> dict[str, str]:
+        """``env`` with this setting's OpenMP spin variables (and no others)."""
+        env = {k: v for k, v in env.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+        if self.wait_policy == "PASSIVE":
+            env["OMP_WAIT_POLICY"] = "PASSIVE"
+        elif self.wait_policy == "short spin":
+            env["GOMP_SPINCOUNT"] = SHORT_SPIN_COUNT
+        elif self.wait_policy != "default":
+            raise ValueError(f"wait_policy: expected 'default', 'PASSIVE' or 'short spin', got {self.wait_policy!r}")
+        return env
 
 
-SETTINGS = (Setting(2, "default"), Setting(2, "PASSIVE"), Setting(1, "default"), Setting(1, "PASSIVE"),
-            Setting(1, "PASSIVE", 2), Setting(2, "PASSIVE", 2))
+SETTINGS = (Setting(2, "default"), Setting(2, "PASSIVE"), Setting(2, "short spin"), Setting(1, "default"),
+            Setting(1, "PASSIVE"), Setting(1, "PASSIVE", 2), Setting(2, "PASSIVE", 2), Setting(2, "short spin", 2))
 
 
 def _child(setting: Setting, frames: int, people: int) -> dict[str, Any]:
@@ -68,10 +85,7 @@ def _child(setting: Setting, frames: int, people: int) -> dict[str, Any]:
 
 
 def _spawn(setting: Setting, frames: int, people: int) -> dict[str, Any]:
-    env = dict(os.environ)
-    env.pop("OMP_WAIT_POLICY", None)
-    if setting.wait_policy != "default":
-        env["OMP_WAIT_POLICY"] = setting.wait_policy
+    env = setting.child_env(dict(os.environ))
     spec = f"{setting.torch_threads},{setting.wait_policy},{setting.in_flight}"
     cmd = [sys.executable, "-m", "fastervoxelpose.bench", "threads", "--child", spec, "--frames", str(frames),
            "--people", str(people)]
