@@ -26,6 +26,20 @@ def data_path(*parts: str) -> Path:
     return need(DATA.joinpath(*parts))
 
 
+def small_panoptic_checkpoint(path: Path) -> Path:
+    """A seeded untrained Panoptic-preset model for the real HD frames at a quarter of the
+    backbone's resolution (480x256 input, 120x64 heatmaps, 16^3 cubes, 2 people), saved to `path`."""
+    from fastervoxelpose import HeatmapGeometry, ModelConfig
+    from fastervoxelpose.checkpoints import save_checkpoint
+    from fastervoxelpose.models import FasterVoxelPose
+
+    torch.manual_seed(0)
+    save_checkpoint(FasterVoxelPose(ModelConfig.panoptic(
+        heatmap_geometry=HeatmapGeometry.letterbox((1920, 1080), (480, 256), (120, 64)), cube_voxels=16,
+        max_people=2)), path)
+    return path
+
+
 def look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
     """R (world->camera) of a camera at `centre` looking at `target`, world z up, image y down."""
     forward = (target - centre) / np.linalg.norm(target - centre)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import data_path
+from conftest import data_path, small_panoptic_checkpoint
 from fastervoxelpose import VolumeBuilder
 from fastervoxelpose.checkpoints import save_checkpoint
 from fastervoxelpose.cli import main
@@ -252,14 +252,8 @@ def test_rerun_flag_without_rerun_installed(tmp_path, model_path, caplog):
 def test_infer_on_real_panoptic_images_through_the_backbone(tmp_path, capsys):
     """--images: the real Panoptic HD frames (one folder per camera, named after the cameras),
     through the PoseResNet-50 (random weights) at 4 x the model's heatmap size."""
-    from fastervoxelpose import HeatmapGeometry
-
     root = data_path("panoptic", "hd_frames_160422")
-    torch.manual_seed(0)
-    model = tmp_path / "pan.safetensors"
-    save_checkpoint(FasterVoxelPose(ModelConfig.panoptic(
-        heatmap_geometry=HeatmapGeometry.letterbox((1920, 1080), (480, 256), (120, 64)), cube_voxels=16,
-        max_people=2)), model)
+    model = small_panoptic_checkpoint(tmp_path / "pan.safetensors")
     out = tmp_path / "p.jsonl"
     assert main(["infer", "--rig", str(root / "camera_parameters.json"), "--rig-cameras", "00_03", "00_06", "00_12",
                  "00_13", "00_23", "--images", str(root), "--model", str(model), "--out", str(out),

@@ -15,7 +15,7 @@ import torch
 
 pytest.importorskip("onnxruntime")
 
-from conftest import data_path  # noqa: E402
+from conftest import data_path, small_panoptic_checkpoint  # noqa: E402
 from fastervoxelpose.checkpoints import save_checkpoint  # noqa: E402
 from fastervoxelpose.cli import main  # noqa: E402
 from fastervoxelpose.config import ModelConfig  # noqa: E402
@@ -163,14 +163,9 @@ def test_onnx_backend_on_images_through_the_backbone(tmp_path, capsys):
     """--images: the real Panoptic HD frames through one PoseResNet-50 (saved, so that both runs
     use the same weights) into either backend: the same people and poses."""
     from fastervoxelpose.backbone import PoseResNet
-    from fastervoxelpose.geometry import HeatmapGeometry
 
     root = data_path("panoptic", "hd_frames_160422")
-    torch.manual_seed(0)
-    model = tmp_path / "pan.safetensors"
-    save_checkpoint(FasterVoxelPose(ModelConfig.panoptic(
-        heatmap_geometry=HeatmapGeometry.letterbox((1920, 1080), (480, 256), (120, 64)), cube_voxels=16,
-        max_people=2)), model)
+    model = small_panoptic_checkpoint(tmp_path / "pan.safetensors")
     torch.save(PoseResNet(num_joints=15).state_dict(), tmp_path / "backbone.pth")
     docs = {}
     for backend in ("torch", "onnx"):
