@@ -130,10 +130,13 @@ impl<'a, C: Channels> TapReader<'a, C> {
         );
         let (values, row_stride) = (heatmaps.values(), heatmaps.row_stride());
         // A window spans two pixels on two rows: it fits when its top-left pixel p satisfies
-        // (p + 2) * lanes + row_stride <= len. Heatmaps are at least 2 x 2 (checked by `Rig`).
-        let last_top_left = (values.len() - row_stride)
-            .checked_div(lanes)
-            .and_then(|p| p.checked_sub(2))
+        // (p + 2) * lanes + row_stride <= len (len and row_stride are multiples of lanes).
+        // Heatmaps are at least 2 x 2 (checked by `Rig`); checked arithmetic all the same, so that
+        // a stack without a window panics here instead of wrapping into an unchecked read.
+        let last_top_left = values
+            .len()
+            .checked_sub(row_stride + 2 * lanes)
+            .map(|free| free / lanes)
             .expect("prepared heatmaps hold at least one 2x2 window");
         Self {
             values,
