@@ -171,26 +171,16 @@ impl RunTaps {
 #[inline(always)]
 fn tent_taps(coord: f64, size: usize) -> (f64, f64, f64) {
     let last_first = (size - 2) as f64;
-    let first = fast_max_f64(coord.floor(), 0.0);
+    let first = fast_max(coord.floor(), 0.0);
     let first = if first > last_first {
         last_first
     } else {
         first
     };
     let offset = coord - first;
-    let w0 = fast_max_f64(1.0 - offset.abs(), 0.0);
-    let w1 = fast_max_f64(1.0 - (offset - 1.0).abs(), 0.0);
+    let w0 = fast_max(1.0 - offset.abs(), 0.0);
+    let w1 = fast_max(1.0 - (offset - 1.0).abs(), 0.0);
     (first, w0, w1)
-}
-
-/// `max` for values known not to be NaN, as one vector instruction (see `fast_max`).
-#[inline(always)]
-fn fast_max_f64(a: f64, b: f64) -> f64 {
-    if a > b {
-        a
-    } else {
-        b
-    }
 }
 
 /// A tap weight computed in f64, as f32; weights below 2^-60 become 0, so that with prepared
@@ -214,7 +204,7 @@ fn exact_u32(value: f64) -> u32 {
 /// Taps of the run `start + t * step`, `t = 0 .. len`, of camera-coordinate points in view `v`,
 /// with weights multiplied by `job.weight_scale`; with `VISIBLE` (the "visible" aggregation) also
 /// which voxels project inside the image. A voxel that does not count in this view gets zero
-/// weights on the window at pixel 0, so the gather needs no branch. Branch-free so that it
+/// weights on the view's first window, so the gather needs no branch. Branch-free so that it
 /// vectorises over the run (SIMD over z).
 #[inline(always)]
 fn run_taps<const VISIBLE: bool>(

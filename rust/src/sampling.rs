@@ -93,9 +93,10 @@ pub fn flush_tiny(x: f32) -> f32 {
     }
 }
 
-/// `max` for values known not to be NaN; unlike `f32::max` it compiles to one vector instruction.
+/// `max` for values known not to be NaN; unlike `f32::max` / `f64::max` it compiles to one vector
+/// instruction.
 #[inline(always)]
-pub fn fast_max(a: f32, b: f32) -> f32 {
+pub fn fast_max<T: PartialOrd>(a: T, b: T) -> T {
     if a > b {
         a
     } else {

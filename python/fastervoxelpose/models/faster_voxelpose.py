@@ -154,9 +154,10 @@ class FasterVoxelPose(nn.Module):
         """Eval mode, channels-last weights and (with ``bf16``) bfloat16 autocast around the CNNs.
 
         Only the bird's-eye and plane networks run in bf16; the height and weight networks, the
-        soft-argmax, the fusion and all geometry stay in float32. On this project's AMX CPU the Panoptic-size model (80x80x20
-        space, 64^3 cubes, 15 joints) ran 2.0x (1 person) to 2.4x (5 people) faster on one
-        thread. Training mode (``model.train()``) always runs in fp32. Returns ``self``."""
+        soft-argmax, the fusion and all geometry stay in float32. On this project's AMX CPU the
+        Panoptic-size model (80x80x20 space, 64^3 cubes, 15 joints) ran 2.0x (1 person) to 2.4x
+        (5 people) faster on one thread. Training mode (``model.train()``) always runs in fp32.
+        Returns ``self``."""
         self.eval()
         self.to(memory_format=torch.channels_last)
         self._bf16 = bool(bf16)
