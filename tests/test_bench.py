@@ -181,3 +181,13 @@ def test_thread_settings_give_their_children_exactly_their_spin_variables():
     assert spins["short spin"] == {"PATH": "/bin", "GOMP_SPINCOUNT": "3000"}
     with pytest.raises(ValueError, match="wait_policy"):
         Setting(2, "ACTIVE").child_env({})
+
+
+def test_benchmarks_note_libgomps_long_spin_only_when_it_is_on(monkeypatch):
+    from fastervoxelpose.threading_defaults import long_spin_note
+
+    monkeypatch.delenv("GOMP_SPINCOUNT", raising=False)
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    assert "can slow a frame" in (long_spin_note("a frame") or "")
+    monkeypatch.setenv("OMP_WAIT_POLICY", "PASSIVE")
+    assert long_spin_note("a frame") is None

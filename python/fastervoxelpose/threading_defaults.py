@@ -29,3 +29,13 @@ def spin_setting(env: MutableMapping[str, str] = os.environ) -> str:
     """The spin policy in ``env``, for reports."""
     parts = [f"{k}={env[k]}" for k in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT") if k in env]
     return ", ".join(parts) if parts else "OpenMP default"
+
+
+def long_spin_note(slowed: str) -> str | None:
+    """A note for a benchmark's output when the environment leaves libgomp's long spin on (``None``
+    otherwise); ``slowed`` says what it slows down."""
+    if spin_setting() != "OpenMP default":
+        return None
+    return (f"note: neither GOMP_SPINCOUNT nor OMP_WAIT_POLICY is set: beside any other busy process torch's "
+            f"long-spinning OpenMP threads can slow {slowed} (the fastervoxelpose command sets "
+            f"GOMP_SPINCOUNT={SHORT_SPIN_COUNT}; see `bench threads`)")

@@ -38,7 +38,7 @@ from ..models.ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from ..models.proposals import height_from_heatmap, top_k_peaks
 from ..models.training import gather_cells
 from ..volume import VolumeBuilder
-from ..threading_defaults import SHORT_SPIN_COUNT, spin_setting
+from ..threading_defaults import long_spin_note, spin_setting
 from .common import (check_run_arguments, flushes_denormals, hardware, load_average, panoptic_rig, scene_heatmaps,
                      scene_poses, write_json)
 
@@ -409,10 +409,8 @@ def run(args: argparse.Namespace) -> int:
     check_run_arguments(args.repeats, args.people)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device: {args.device} asked for, but torch sees no CUDA device")
-    if spin_setting() == "OpenMP default":
-        print("note: neither GOMP_SPINCOUNT nor OMP_WAIT_POLICY is set: beside any other busy process torch's "
-              "long-spinning OpenMP threads can slow a frame 2-10x (the fastervoxelpose command sets "
-              f"GOMP_SPINCOUNT={SHORT_SPIN_COUNT}; see `bench threads`)")
+    if note := long_spin_note("a frame 2-10x"):
+        print(note)
     report = e2e_benchmark(args.repeats, args.people, args.rounds, args.torch_repeats, args.device,
                            args.pipelined_frames, args.cube_voxels)
     print(f"End to end, Panoptic setting, {args.people} people, batch 1, backbone excluded; {report['setting']['model']}")

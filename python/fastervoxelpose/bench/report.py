@@ -1,7 +1,8 @@
 """``fastervoxelpose bench all --out DIR``: every suite, one after the other, each in its own
 process with the benchmark's thread defaults (a short OpenMP spin, ``GOMP_SPINCOUNT=3000``, unless
-the environment sets a policy; torch and rayon on all cores; see ``bench threads``); then the tables (``DIR/tables.md``, one JSON per suite) and the
-PNG plots (``--images``, ``docs/images/perf_*.png`` by default) that docs/PERFORMANCE.md shows.
+the environment sets a policy; torch and rayon on all cores; see ``bench threads``); then the
+tables (``DIR/tables.md``, one JSON per suite) and the PNG plots (``--images``,
+``docs/images/perf_*.png`` by default) that docs/PERFORMANCE.md shows.
 """
 
 from __future__ import annotations

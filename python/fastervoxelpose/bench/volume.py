@@ -17,7 +17,7 @@ import torch
 from ..geometry import HeatmapGeometry
 from ..space import Space
 from ..volume import VolumeBuilder
-from ..threading_defaults import SHORT_SPIN_COUNT, spin_setting
+from ..threading_defaults import long_spin_note
 from .common import (PEOPLE, flushes_denormals, machine_summary, median_ms, panoptic_rig, scene_heatmaps,
                      scene_poses, write_json)
 
@@ -95,9 +95,7 @@ def run(args: argparse.Namespace) -> int:
     print("Volume core, Panoptic setting: 5 real HD cameras (CMU Panoptic 160906), 240x128 heatmaps, 15 joints,")
     print(f"80x80x20 voxels, 64^3 cubes; median of {args.repeats} calls. Machine: {machine_summary()}")
     print(format_rows(rows))
-    if spin_setting() == "OpenMP default":
-        print("note: neither GOMP_SPINCOUNT nor OMP_WAIT_POLICY is set: while anything else runs, torch's "
-              "long-spinning OpenMP threads can slow the torch column 2-20x (the fastervoxelpose command sets "
-              f"GOMP_SPINCOUNT={SHORT_SPIN_COUNT}; the Rust column is unaffected)")
+    if note := long_spin_note("the torch column 2-20x (the Rust column is unaffected)"):
+        print(note)
     write_json({"machine": machine_summary(), "rows": [asdict(r) | {"ratio": r.ratio} for r in rows]}, args.json)
     return 0
