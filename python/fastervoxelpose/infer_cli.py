@@ -4,7 +4,6 @@
     fastervoxelpose infer --config infer.yaml [--out other.jsonl]
     fastervoxelpose infer ... --backend onnx --onnx shelf_onnx/   # the networks in onnxruntime
 
-A ``--config`` YAML file
 A ``--config`` YAML file holds the same options by their long names (``rig: Calib.toml``,
 ``keypoints: pose/``, ``space-center: [0, 0, 1000]``); options on the command line win.
 One input: ``--keypoints DIR`` (OpenPose JSON folders), ``--coco FILE.json``, ``--predictions

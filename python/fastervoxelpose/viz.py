@@ -203,9 +203,9 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
                    images: Sequence[np.ndarray | None] | None = None, rerun: bool = False,
                    truth: np.ndarray | None = None) -> list[Path]:
     """Writes ``frame_<n>_bev.png``, ``_planes.png``, ``_3d.png`` and ``_views.png`` for one
-    inference result (``result.output`` is the model's :class:`PoseOutput`, or the :class:`OnnxOutput`
-    of ``--backend onnx``; ``truth`` optional
-    ground-truth poses for the 3D view). Returns the paths."""
+    inference result (``result.output`` is the model's :class:`PoseOutput`, or the
+    :class:`OnnxOutput` of ``--backend onnx``; ``truth`` optional ground-truth poses for the 3D
+    view). Returns the paths."""
     plt = _plt()
     from .inference import output_array
     from .volume import VolumeBuilder
