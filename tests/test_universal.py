@@ -158,3 +158,38 @@ def test_shipped_universal_model_runs_on_a_rig_and_space_it_never_saw():
     extra = model_info("universal")["extra"]
     assert extra["training_config"]["data"]["random_rigs"]["cameras"] == [3, 12]
     assert "rig_results" in extra
+
+
+STUDY_RIGS = {"shelf": "configs/shelf.yaml", "campus": "configs/campus.yaml", "panoptic": "configs/panoptic.yaml",
+              "pose2sim": "configs/eval/pose2sim.yaml"}
+
+
+@pytest.mark.parametrize("rig", sorted(STUDY_RIGS))
+def test_each_study_control_trains_where_eval_adapt_points_the_universal_model(rig: str):
+    """scripts/universal_study.sh compares the universal model with a control trained on one rig;
+    the comparison is only fair if the control's space, heatmap geometry, rig and scenes are the
+    ones ``eval --adapt`` gives the universal model on that rig's config."""
+    from pathlib import Path
+
+    from fastervoxelpose.training.config import load_config
+
+    repo = Path(__file__).resolve().parents[1]
+    control = load_config(repo / "configs" / "matched" / f"{rig}.yaml")
+    target = load_config(repo / STUDY_RIGS[rig])
+    universal = load_config(repo / "configs" / "universal.yaml")
+    trained = build_model_config(control.model)
+    model = FasterVoxelPose(build_model_config(universal.model))
+    adapt_to(model, build_model_config(target.model).space, build_model_config(target.model).heatmap_geometry)
+    assert trained.space.voxels == model.config.space.voxels
+    np.testing.assert_allclose(trained.space.size_mm, model.config.space.size_mm, rtol=1e-12)
+    np.testing.assert_allclose(trained.space.center_mm, model.config.space.center_mm)
+    assert trained.heatmap_geometry.heatmap_size == model.config.heatmap_geometry.heatmap_size
+    assert trained.heatmap_geometry.image_size == model.config.heatmap_geometry.image_size
+    np.testing.assert_allclose(trained.heatmap_geometry.image_to_heatmap, model.config.heatmap_geometry.image_to_heatmap)
+    assert trained.skeleton == model.config.skeleton and trained.cube_voxels == model.config.cube_voxels
+    assert control.data.rig == target.data.rig and control.data.random_rigs is None
+    for key in ("max_people", "heatmap_sigma", "detector_noise", "holdout_trials", "mocap"):
+        assert getattr(control.data, key) == getattr(target.data, key), key
+    # the universal recipe: same start, optimizer and schedule
+    assert control.model.init == universal.model.init == "shelf"
+    assert (control.optim, control.run.steps, control.seed) == (universal.optim, universal.run.steps, universal.seed)

@@ -1,0 +1,39 @@
+# Control for the "universal" study (docs/MODEL_ZOO.md): the universal model's recipe (start from
+# the shipped shelf weights, same networks, optimizer, schedule, seed and steps) on the Pose2Sim rig
+# only, in the universal model's voxel spacing and the heatmap geometry that `eval --adapt` gives
+# the universal model on configs/eval/pose2sim.yaml. scripts/universal_study.sh runs it (800 steps, then 2400 more).
+name: matched_pose2sim
+seed: 0
+model:
+  preset: shelf
+  overrides:
+    cube_voxels: 32
+    space: {size_mm: [5974.683544303797, 5974.683544303797, 2000.0], center_mm: [-900.0, 0.0, 800.0], voxels: [60, 60, 20]}
+    heatmap_geometry: {letterbox: [[1088, 1920], [800, 608], [200, 152]]}
+  init: shelf
+data:
+  source: synthetic
+  rig: ../../python/fastervoxelpose/data/demo/pose2sim/Calib_qualisys.toml
+  poses: mocap
+  mocap: ../../../shared/data/mocap_cmu
+  holdout_trials: ["131_03"]
+  max_people: 10
+  heatmap_sigma: 3.0
+  detector_noise: true
+optim:
+  lr: 5.0e-4
+  schedule: cosine
+  warmup_steps: 20
+  ground_truth_proposal_steps: 0
+run:
+  steps: 800
+  batch_size: 2
+  device: auto
+  precision: auto
+  threads: 1
+  checkpoint_every: 25
+  keep_checkpoints: 2
+  log_every: 5
+  val_every: 0
+  val_scenes: 8
+  output_dir: ../../out/train/matched_pose2sim

@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# The "universal" study of docs/MODEL_ZOO.md: is one model trained on random rigs as good on a
+# rig it never saw as a model trained on that rig with the same compute?
+#
+#   universal: the shipped universal weights (shelf + 800 random-rig steps, configs/universal.yaml)
+#              + STEPS more random-rig steps (seed 1, lr 2.5e-4, cosine)
+#   matched_R: shelf + 800 steps on rig R only (configs/matched/R.yaml, the universal recipe)
+#              + STEPS more steps on R (seed 1, lr 2.5e-4, cosine), evaluated exactly like universal
+#
+# Both are then evaluated on the same held-out scenes of each rig (`eval --adapt`, seed 2000003,
+# people from the held-out mocap trial 131_03, detector noise).
+#
+#   bash scripts/universal_study.sh all                 # everything, two lanes in parallel (~2 h on 2 cores)
+#   bash scripts/universal_study.sh universal           # one part: universal | control R | eval R
+#
+# Every run resumes from its newest checkpoint, and a finished run is skipped, so an interrupted
+# study continues where it stopped. Outputs: out/train/{universal_more,matched_R,matched_R_more},
+# out/eval/study_R.json.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+# shellcheck disable=SC1091
+. .venv/bin/activate
+OUT=${OUT:-out}
+STEPS=${STEPS:-2400}
+SCENES=${SCENES:-200}
+RIGS=(shelf campus panoptic pose2sim)
+export GOMP_SPINCOUNT=${GOMP_SPINCOUNT:-3000}
+
+eval_config() {
+    case $1 in
+        pose2sim) echo configs/eval/pose2sim.yaml ;;
+        shelf | campus | panoptic) echo "configs/$1.yaml" ;;
+        *) echo "unknown rig '$1' (expected one of ${RIGS[*]})" >&2; return 2 ;;
+    esac
+}
+
+# train OUTPUT_DIR ARGS...: a training run, resumed if it has checkpoints, skipped if finished.
+train() {
+    local dir=$1; shift
+    if [[ -f $dir/final.safetensors ]]; then echo "done: $dir"; return; fi
+    local resume=()
+    if compgen -G "$dir/checkpoints/*" > /dev/null; then resume=(--resume); fi
+    fastervoxelpose train --output "$dir" "${resume[@]}" "$@"
+}
+
+# The continuation shared by the universal model and every control.
+MORE=(--set seed=1 --set "run.steps=$STEPS" --set optim.lr=2.5e-4 --set run.val_every=800 --set run.time_limit_s=0)
+
+universal() {
+    train "$OUT/train/universal_more" --config configs/universal.yaml --set model.init=universal --set name=universal "${MORE[@]}"
+}
+
+control() {
+    local rig=$1
+    eval_config "$rig" > /dev/null
+    train "$OUT/train/matched_$rig" --config "configs/matched/$rig.yaml"
+    train "$OUT/train/matched_${rig}_more" --config "configs/matched/$rig.yaml" \
+        --set "model.init=$OUT/train/matched_$rig/final.safetensors" --set "name=matched_$rig" "${MORE[@]}"
+}
+
+evaluate() {
+    local rig=$1 config
+    config=$(eval_config "$rig")
+    mkdir -p "$OUT/eval"
+    fastervoxelpose eval --model "$OUT/train/universal_more/final.safetensors" \
+        --model "$OUT/train/matched_${rig}_more/final.safetensors" --config "$config" --adapt \
+        --scenes "$SCENES" --threads 1 --json "$OUT/eval/study_$rig.json"
+}
+
+case ${1:-} in
+    universal) universal ;;
+    control) control "${2:?control RIG}" ;;
+    eval) evaluate "${2:?eval RIG}" ;;
+    all)
+        # two lanes of about equal length, one thread each
+        ( universal; control campus; control pose2sim ) &
+        ( control shelf; control panoptic ) &
+        wait
+        ( evaluate shelf; evaluate campus ) &
+        ( evaluate panoptic; evaluate pose2sim ) &
+        wait ;;
+    *) sed -n '2,19p' "$0" >&2; exit 2 ;;
+esac
