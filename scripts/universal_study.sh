@@ -54,8 +54,9 @@ control() {
     local rig=$1
     eval_config "$rig" > /dev/null
     train "$OUT/train/matched_$rig" --config "configs/matched/$rig.yaml"
+    # an absolute path: a relative model.init resolves against the config's folder
     train "$OUT/train/matched_${rig}_more" --config "configs/matched/$rig.yaml" \
-        --set "model.init=$OUT/train/matched_$rig/final.safetensors" --set "name=matched_$rig" "${MORE[@]}"
+        --set "model.init=$(realpath "$OUT/train/matched_$rig/final.safetensors")" --set "name=matched_$rig" "${MORE[@]}"
 }
 
 evaluate() {
