@@ -130,6 +130,10 @@ def export_model(checkpoint: str | Path, name: str, extra: dict[str, Any] | None
     return path
 
 
+#: What a shipped model's record keeps of the shipped model its training started from.
+_LINEAGE_KEYS = ("steps", "training_seconds", "command", "hardware", "init")
+
+
 def _learning_curve(run_dir: Path) -> dict[str, list]:
     """The validation rows and every 10th-logged training loss of a run's CSV logs."""
     import csv
@@ -168,6 +172,11 @@ def main(argv: list[str] | None = None) -> int:
     extra: dict[str, Any] = {"hardware": args.hardware, "command": args.command,
                              "training_seconds": trained.get("elapsed_s"), "steps": trained.get("step"),
                              "learning_curve": _learning_curve(run_dir)}
+    init = (trained.get("training_config") or {}).get("model", {}).get("init")
+    if init in available_models():
+        # the run continued a shipped model (perhaps the one it replaces): keep that model's record
+        before = model_info(init)["extra"]
+        extra["init"] = {"name": init, **{k: before.get(k) for k in _LINEAGE_KEYS if k in before}}
     if args.metrics:
         doc = json.loads(Path(args.metrics).read_text())
         extra["metrics"] = {"data": doc.get("data"), "scenes": doc.get("scenes"), "seed": doc.get("seed"),
