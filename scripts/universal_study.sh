@@ -2,20 +2,21 @@
 # The "universal" study of docs/MODEL_ZOO.md: is one model trained on random rigs as good on a
 # rig it never saw as a model trained on that rig with the same compute?
 #
-#   universal: the shipped universal weights (shelf + 800 random-rig steps, configs/universal.yaml)
-#              + STEPS more random-rig steps (seed 1, lr 2.5e-4, cosine)
-#   matched_R: shelf + 800 steps on rig R only (configs/matched/R.yaml, the universal recipe)
-#              + STEPS more steps on R (seed 1, lr 2.5e-4, cosine), evaluated exactly like universal
+#   universal:  shelf + 800 random-rig steps (configs/universal.yaml)
+#               + STEPS more random-rig steps (seed 1, lr 2.5e-4, cosine)
+#   matched_R:  shelf + 800 steps on rig R only (configs/matched/R.yaml: the universal recipe)
+#               + STEPS more steps on R (the same continuation)
 #
 # Both are then evaluated on the same held-out scenes of each rig (`eval --adapt`, seed 2000003,
-# people from the held-out mocap trial 131_03, detector noise).
+# people from the held-out mocap trial 131_03, detector noise), and so is the shipped model of
+# the rig (for Pose2Sim, which has none: shelf, adapted).
 #
-#   bash scripts/universal_study.sh all                 # everything, two lanes in parallel (~2 h on 2 cores)
-#   bash scripts/universal_study.sh universal           # one part: universal | control R | eval R
+#   bash scripts/universal_study.sh all        # everything, two lanes in parallel (~1.5 h on 2 idle cores)
+#   bash scripts/universal_study.sh universal  # one part: universal | control R | eval R | shipped R
 #
-# Every run resumes from its newest checkpoint, and a finished run is skipped, so an interrupted
-# study continues where it stopped. Outputs: out/train/{universal_more,matched_R,matched_R_more},
-# out/eval/study_R.json.
+# Every run resumes from its newest checkpoint and a finished run is skipped, so an interrupted
+# study continues where it stopped. Outputs: out/train/{universal,matched_R}{,_more},
+# out/eval/study_R.json (universal_more and matched_R_more), out/eval/shipped_R.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck disable=SC1091
@@ -43,42 +44,53 @@ train() {
     fastervoxelpose train --output "$dir" "${resume[@]}" "$@"
 }
 
-# The continuation shared by the universal model and every control.
-MORE=(--set seed=1 --set "run.steps=$STEPS" --set optim.lr=2.5e-4 --set run.val_every=800 --set run.time_limit_s=0)
-
-universal() {
-    train "$OUT/train/universal_more" --config configs/universal.yaml --set model.init=universal --set name=universal "${MORE[@]}"
+# two_stages NAME CONFIG: the config as it is, then STEPS more steps from its final weights
+# (an absolute path: a relative model.init resolves against the config's folder).
+two_stages() {
+    local name=$1 config=$2
+    train "$OUT/train/$name" --config "$config"
+    train "$OUT/train/${name}_more" --config "$config" \
+        --set "model.init=$(realpath "$OUT/train/$name/final.safetensors")" \
+        --set seed=1 --set "run.steps=$STEPS" --set optim.lr=2.5e-4 --set run.val_every=800 --set run.time_limit_s=0
 }
 
+universal() { two_stages universal configs/universal.yaml; }
+
 control() {
-    local rig=$1
-    eval_config "$rig" > /dev/null
-    train "$OUT/train/matched_$rig" --config "configs/matched/$rig.yaml"
-    # an absolute path: a relative model.init resolves against the config's folder
-    train "$OUT/train/matched_${rig}_more" --config "configs/matched/$rig.yaml" \
-        --set "model.init=$(realpath "$OUT/train/matched_$rig/final.safetensors")" --set "name=matched_$rig" "${MORE[@]}"
+    eval_config "$1" > /dev/null
+    two_stages "matched_$1" "configs/matched/$1.yaml"
 }
 
 evaluate() {
-    local rig=$1 config
-    config=$(eval_config "$rig")
+    local config
+    config=$(eval_config "$1")
     mkdir -p "$OUT/eval"
     fastervoxelpose eval --model "$OUT/train/universal_more/final.safetensors" \
-        --model "$OUT/train/matched_${rig}_more/final.safetensors" --config "$config" --adapt \
-        --scenes "$SCENES" --threads 1 --json "$OUT/eval/study_$rig.json"
+        --model "$OUT/train/matched_$1_more/final.safetensors" --config "$config" --adapt \
+        --scenes "$SCENES" --threads 1 --json "$OUT/eval/study_$1.json"
+}
+
+evaluate_shipped() {
+    local config model=$1
+    config=$(eval_config "$1")
+    if [[ $1 == pose2sim ]]; then model=shelf; fi
+    mkdir -p "$OUT/eval"
+    fastervoxelpose eval --model "$model" --config "$config" --adapt --scenes "$SCENES" --threads 1 \
+        --json "$OUT/eval/shipped_$1.json"
 }
 
 case ${1:-} in
     universal) universal ;;
     control) control "${2:?control RIG}" ;;
     eval) evaluate "${2:?eval RIG}" ;;
+    shipped) evaluate_shipped "${2:?shipped RIG}" ;;
     all)
         # two lanes of about equal length, one thread each
         ( universal; control campus; control pose2sim ) &
         ( control shelf; control panoptic ) &
         wait
-        ( evaluate shelf; evaluate campus ) &
-        ( evaluate panoptic; evaluate pose2sim ) &
+        ( evaluate shelf; evaluate campus; evaluate_shipped shelf; evaluate_shipped campus ) &
+        ( evaluate panoptic; evaluate pose2sim; evaluate_shipped panoptic; evaluate_shipped pose2sim ) &
         wait ;;
     *) sed -n '2,19p' "$0" >&2; exit 2 ;;
 esac
