@@ -35,10 +35,16 @@ eval_config() {
     esac
 }
 
+# done_already FILE: true (and says so) if FILE was already written by an earlier run.
+done_already() {
+    if [[ -f $1 ]]; then echo "done: $1"; return 0; fi
+    return 1
+}
+
 # train OUTPUT_DIR ARGS...: a training run, resumed if it has checkpoints, skipped if finished.
 train() {
     local dir=$1; shift
-    if [[ -f $dir/final.safetensors ]]; then echo "done: $dir"; return; fi
+    done_already "$dir/final.safetensors" && return
     local resume=()
     if compgen -G "$dir/checkpoints/*" > /dev/null; then resume=(--resume); fi
     fastervoxelpose train --output "$dir" "${resume[@]}" "$@"
@@ -64,6 +70,7 @@ control() {
 evaluate() {
     local config
     config=$(eval_config "$1")
+    done_already "$OUT/eval/study_$1.json" && return
     mkdir -p "$OUT/eval"
     fastervoxelpose eval --model "$OUT/train/universal_more/final.safetensors" \
         --model "$OUT/train/matched_$1_more/final.safetensors" --config "$config" --adapt \
@@ -74,6 +81,7 @@ evaluate_shipped() {
     local config model=$1
     config=$(eval_config "$1")
     if [[ $1 == pose2sim ]]; then model=shelf; fi
+    done_already "$OUT/eval/shipped_$1.json" && return
     mkdir -p "$OUT/eval"
     fastervoxelpose eval --model "$model" --config "$config" --adapt --scenes "$SCENES" --threads 1 \
         --json "$OUT/eval/shipped_$1.json"
