@@ -1,28 +1,31 @@
 #!/usr/bin/env bash
 # The "universal" study of docs/MODEL_ZOO.md: is one model trained on random rigs as good on a
-# rig it never saw as a model trained on that rig with the same compute?
+# rig it never saw as a model trained on that rig?
 #
-#   universal:  shelf + 800 random-rig steps (configs/universal.yaml)
-#               + STEPS more random-rig steps (seed 1, lr 2.5e-4, cosine)
-#   matched_R:  shelf + 800 steps on rig R only (configs/matched/R.yaml: the universal recipe)
-#               + STEPS more steps on R (the same continuation)
+#   universal:       shelf + 800 random-rig steps (configs/universal.yaml)
+#   universal_more:  + STEPS more random-rig steps (seed 1, lr 2.5e-4, cosine)
+#   universal_long:  + LONG_STEPS more (seed 2, the same continuation): the shipped "universal"
+#   matched_R:       shelf + 800 steps on rig R only (configs/matched/R.yaml: the universal recipe)
+#   matched_R_more:  + STEPS more steps on R (the same continuation): the same compute as universal_more
 #
-# Both are then evaluated on the same held-out scenes of each rig (`eval --adapt`, seed 2000003,
-# people from the held-out mocap trial 131_03, detector noise), and so is the shipped model of
-# the rig (for Pose2Sim, which has none: shelf, adapted).
+# All are evaluated on the same held-out scenes of each rig (`eval --adapt`, seed 2000003, people
+# from the held-out mocap trial 131_03, detector noise), and so is the shipped model of the rig
+# (for Pose2Sim, which has none: shelf, adapted).
 #
-#   bash scripts/universal_study.sh all        # everything, two lanes in parallel (~1.5 h on 2 idle cores)
-#   bash scripts/universal_study.sh universal  # one part: universal | control R | eval R | shipped R
+#   bash scripts/universal_study.sh all        # everything, two lanes in parallel (~2.5 h on 2 idle cores)
+#   bash scripts/universal_study.sh universal  # one part: universal | universal_long | control R
+#                                              #           | eval R | eval_long R | shipped R
 #
-# Every run resumes from its newest checkpoint and a finished run is skipped, so an interrupted
-# study continues where it stopped. Outputs: out/train/{universal,matched_R}{,_more},
-# out/eval/study_R.json (universal_more and matched_R_more), out/eval/shipped_R.json.
+# Every run resumes from its newest checkpoint, and finished runs and evaluations are skipped, so
+# an interrupted study continues where it stopped. Outputs: out/train/<run>/, and in out/eval/
+# study_R.json (universal_more and matched_R_more), long_R.json, shipped_R.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck disable=SC1091
 . .venv/bin/activate
 OUT=${OUT:-out}
 STEPS=${STEPS:-2400}
+LONG_STEPS=${LONG_STEPS:-3200}
 SCENES=${SCENES:-200}
 RIGS=(shelf campus panoptic pose2sim)
 export GOMP_SPINCOUNT=${GOMP_SPINCOUNT:-3000}
@@ -62,6 +65,13 @@ two_stages() {
 
 universal() { two_stages universal configs/universal.yaml; }
 
+# universal_long: LONG_STEPS more random-rig steps after universal_more.
+universal_long() {
+    train "$OUT/train/universal_long" --config configs/universal.yaml \
+        --set "model.init=$(realpath "$OUT/train/universal_more/final.safetensors")" \
+        --set seed=2 --set "run.steps=$LONG_STEPS" --set optim.lr=2.5e-4 --set run.val_every=1600 --set run.time_limit_s=0
+}
+
 control() {
     eval_config "$1" > /dev/null
     two_stages "matched_$1" "configs/matched/$1.yaml"
@@ -77,6 +87,16 @@ evaluate() {
         --scenes "$SCENES" --threads 1 --json "$OUT/eval/study_$1.json"
 }
 
+# The longer-trained universal model (universal_long) on the same scenes.
+evaluate_long() {
+    local config
+    config=$(eval_config "$1")
+    done_already "$OUT/eval/long_$1.json" && return
+    mkdir -p "$OUT/eval"
+    fastervoxelpose eval --model "$OUT/train/universal_long/final.safetensors" --config "$config" --adapt \
+        --scenes "$SCENES" --threads 1 --json "$OUT/eval/long_$1.json"
+}
+
 evaluate_shipped() {
     local config model=$1
     config=$(eval_config "$1")
@@ -89,16 +109,18 @@ evaluate_shipped() {
 
 case ${1:-} in
     universal) universal ;;
+    universal_long) universal_long ;;
     control) control "${2:?control RIG}" ;;
     eval) evaluate "${2:?eval RIG}" ;;
+    eval_long) evaluate_long "${2:?eval_long RIG}" ;;
     shipped) evaluate_shipped "${2:?shipped RIG}" ;;
     all)
         # two lanes of about equal length, one thread each
-        ( universal; control campus; control pose2sim ) &
-        ( control shelf; control panoptic ) &
+        ( universal; universal_long; control pose2sim ) &
+        ( control shelf; control campus; control panoptic ) &
         wait
-        ( evaluate shelf; evaluate campus; evaluate_shipped shelf; evaluate_shipped campus ) &
-        ( evaluate panoptic; evaluate pose2sim; evaluate_shipped panoptic; evaluate_shipped pose2sim ) &
+        ( for rig in shelf campus; do evaluate $rig; evaluate_long $rig; evaluate_shipped $rig; done ) &
+        ( for rig in panoptic pose2sim; do evaluate $rig; evaluate_long $rig; evaluate_shipped $rig; done ) &
         wait ;;
-    *) sed -n '2,19p' "$0" >&2; exit 2 ;;
+    *) sed -n '2,22p' "$0" >&2; exit 2 ;;
 esac
