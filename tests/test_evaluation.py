@@ -144,20 +144,28 @@ def test_zoo_export_is_fp16_and_loads_back(tmp_path):
         zoo.load_model("nope")
 
 
-def test_zoo_main_keeps_the_record_of_the_shipped_model_a_run_started_from(tmp_path):
+def test_zoo_main_records_what_the_run_started_from_down_to_the_shipped_model(tmp_path):
     if "shelf" not in zoo.available_models():
         pytest.skip("shelf weights not installed")
     model_cfg, _, _ = tiny_dataset(1)
-    run = tmp_path / "run"
-    run.mkdir()
-    save_checkpoint(FasterVoxelPose(model_cfg), run / "final.safetensors",
+    first, second = tmp_path / "first", tmp_path / "second"
+    first.mkdir()
+    second.mkdir()
+    save_checkpoint(FasterVoxelPose(model_cfg), first / "final.safetensors",
                     extra={"step": 7, "elapsed_s": 1.5, "training_config": {"model": {"init": "shelf"}}})
-    assert zoo.main([str(run), "shelf", "--out-dir", str(tmp_path / "w"), "--command", "continue"]) == 0
+    save_checkpoint(FasterVoxelPose(model_cfg), second / "final.safetensors",
+                    extra={"step": 3, "elapsed_s": 0.5,
+                           "training_config": {"model": {"init": str(first / "final.safetensors")}}})
+    assert zoo.main([str(second), "shelf", "--out-dir", str(tmp_path / "w"), "--command", "continue"]) == 0
     extra = json.loads((tmp_path / "w" / "shelf.json").read_text())["extra"]
     shipped = zoo.model_info("shelf")["extra"]
-    assert (extra["steps"], extra["command"]) == (7, "continue")
-    assert extra["init"] == {"name": "shelf", "steps": shipped["steps"], "training_seconds": shipped["training_seconds"],
-                             "command": shipped["command"], "hardware": shipped["hardware"]}
+    assert (extra["steps"], extra["training_seconds"], extra["command"]) == (3, 0.5, "continue")
+    assert extra["init"]["from"] == str(first / "final.safetensors")
+    assert (extra["init"]["steps"], extra["init"]["training_seconds"]) == (7, 1.5)
+    assert extra["init"]["init"] == {"from": "shelf", "steps": shipped["steps"],
+                                     "training_seconds": shipped["training_seconds"],
+                                     "command": shipped["command"], "hardware": shipped["hardware"]}
+    assert zoo.lineage(None) is None and zoo.lineage(str(tmp_path / "missing.safetensors")) is None
 
 
 @pytest.mark.parametrize("name, skeleton, views", [("shelf", "coco17", 5), ("campus", "coco17", 3),

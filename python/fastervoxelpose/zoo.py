@@ -27,7 +27,7 @@ from .checkpoints import _METADATA_KEY, FORMAT, load_checkpoint, read_checkpoint
 from .models import FasterVoxelPose
 
 __all__ = ["WEIGHTS_DIR", "MODELS", "available_models", "load_model", "model_info", "model_rig", "export_model",
-           "adapt_to", "load_universal"]
+           "adapt_to", "load_universal", "lineage"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 #: Shipped model names -> the packaged rig they were trained for ("universal": randomised rigs;
@@ -130,8 +130,26 @@ def export_model(checkpoint: str | Path, name: str, extra: dict[str, Any] | None
     return path
 
 
-#: What a shipped model's record keeps of the shipped model its training started from.
-_LINEAGE_KEYS = ("steps", "training_seconds", "command", "hardware", "init")
+def lineage(init: str | None, _depth: int = 0) -> dict[str, Any] | None:
+    """The record of the weights a training run started from (its ``model.init``: a shipped
+    model name or a checkpoint path): their steps, training time, command and hardware, and in
+    ``init`` what they in turn started from. None for a run from scratch or an unknown start."""
+    if not init or _depth > 16:
+        return None
+    if init in available_models():
+        extra = model_info(init)["extra"]
+    elif Path(init).is_file():
+        extra = read_checkpoint_metadata(init).get("extra", {})
+    else:
+        return None
+    record: dict[str, Any] = {"from": init, "steps": extra.get("steps", extra.get("step")),
+                              "training_seconds": extra.get("training_seconds", extra.get("elapsed_s"))}
+    record.update({k: extra[k] for k in ("command", "hardware") if extra.get(k)})
+    parent = extra.get("init") or lineage(((extra.get("training_config") or {}).get("model") or {}).get("init"),
+                                          _depth + 1)
+    if parent:
+        record["init"] = parent
+    return record
 
 
 def _learning_curve(run_dir: Path) -> dict[str, list]:
@@ -172,11 +190,10 @@ def main(argv: list[str] | None = None) -> int:
     extra: dict[str, Any] = {"hardware": args.hardware, "command": args.command,
                              "training_seconds": trained.get("elapsed_s"), "steps": trained.get("step"),
                              "learning_curve": _learning_curve(run_dir)}
-    init = (trained.get("training_config") or {}).get("model", {}).get("init")
-    if init in available_models():
-        # the run continued a shipped model (perhaps the one it replaces): keep that model's record
-        before = model_info(init)["extra"]
-        extra["init"] = {"name": init, **{k: before.get(k) for k in _LINEAGE_KEYS if k in before}}
+    # read before writing: the run may have continued the very model it replaces
+    start = lineage(((trained.get("training_config") or {}).get("model") or {}).get("init"))
+    if start:
+        extra["init"] = start
     if args.metrics:
         doc = json.loads(Path(args.metrics).read_text())
         extra["metrics"] = {"data": doc.get("data"), "scenes": doc.get("scenes"), "seed": doc.get("seed"),
