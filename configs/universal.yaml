@@ -5,7 +5,8 @@
 # people from the CMU mocap prior (trial 131_03 held out). Starts from the shipped shelf weights
 # (same networks). Validation: held-out scenes on the Shelf rig, which training never sees.
 #   fastervoxelpose train --config configs/universal.yaml
-# The shipped model: 800 steps, 54 CPU-minutes on 1 thread (docs/MODEL_ZOO.md, "universal").
+# This is the first of the shipped model's three runs (800 steps); scripts/universal_study.sh
+# continues it twice, 2,400 and 3,200 steps more (docs/MODEL_ZOO.md, "universal").
 name: universal
 seed: 0
 model:
