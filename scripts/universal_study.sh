@@ -53,58 +53,46 @@ train() {
     fastervoxelpose train --output "$dir" "${resume[@]}" "$@"
 }
 
-# two_stages NAME CONFIG: the config as it is, then STEPS more steps from its final weights
-# (an absolute path: a relative model.init resolves against the config's folder).
+# continue_run FROM TO CONFIG SEED STEPS VAL_EVERY: STEPS more steps from the final weights of
+# run FROM (an absolute path: a relative model.init resolves against the config's folder).
+continue_run() {
+    train "$OUT/train/$2" --config "$3" --set "model.init=$(realpath "$OUT/train/$1/final.safetensors")" \
+        --set "seed=$4" --set "run.steps=$5" --set optim.lr=2.5e-4 --set "run.val_every=$6" --set run.time_limit_s=0
+}
+
+# two_stages NAME CONFIG: the config as it is, then STEPS more steps.
 two_stages() {
-    local name=$1 config=$2
-    train "$OUT/train/$name" --config "$config"
-    train "$OUT/train/${name}_more" --config "$config" \
-        --set "model.init=$(realpath "$OUT/train/$name/final.safetensors")" \
-        --set seed=1 --set "run.steps=$STEPS" --set optim.lr=2.5e-4 --set run.val_every=800 --set run.time_limit_s=0
+    train "$OUT/train/$1" --config "$2"
+    continue_run "$1" "${1}_more" "$2" 1 "$STEPS" 800
 }
 
 universal() { two_stages universal configs/universal.yaml; }
-
-# universal_long: LONG_STEPS more random-rig steps after universal_more.
-universal_long() {
-    train "$OUT/train/universal_long" --config configs/universal.yaml \
-        --set "model.init=$(realpath "$OUT/train/universal_more/final.safetensors")" \
-        --set seed=2 --set "run.steps=$LONG_STEPS" --set optim.lr=2.5e-4 --set run.val_every=1600 --set run.time_limit_s=0
-}
+universal_long() { continue_run universal_more universal_long configs/universal.yaml 2 "$LONG_STEPS" 1600; }
 
 control() {
     eval_config "$1" > /dev/null
     two_stages "matched_$1" "configs/matched/$1.yaml"
 }
 
+# eval_models NAME RIG MODEL...: the models on the same held-out scenes of RIG -> out/eval/NAME.json
+eval_models() {
+    local out=$OUT/eval/$1.json config models=()
+    config=$(eval_config "$2")
+    shift 2
+    done_already "$out" && return
+    for model in "$@"; do models+=(--model "$model"); done
+    mkdir -p "$OUT/eval"
+    fastervoxelpose eval "${models[@]}" --config "$config" --adapt --scenes "$SCENES" --threads 1 --json "$out"
+}
+
 evaluate() {
-    local config
-    config=$(eval_config "$1")
-    done_already "$OUT/eval/study_$1.json" && return
-    mkdir -p "$OUT/eval"
-    fastervoxelpose eval --model "$OUT/train/universal_more/final.safetensors" \
-        --model "$OUT/train/matched_$1_more/final.safetensors" --config "$config" --adapt \
-        --scenes "$SCENES" --threads 1 --json "$OUT/eval/study_$1.json"
+    eval_models "study_$1" "$1" "$OUT/train/universal_more/final.safetensors" "$OUT/train/matched_$1_more/final.safetensors"
 }
-
-# The longer-trained universal model (universal_long) on the same scenes.
-evaluate_long() {
-    local config
-    config=$(eval_config "$1")
-    done_already "$OUT/eval/long_$1.json" && return
-    mkdir -p "$OUT/eval"
-    fastervoxelpose eval --model "$OUT/train/universal_long/final.safetensors" --config "$config" --adapt \
-        --scenes "$SCENES" --threads 1 --json "$OUT/eval/long_$1.json"
-}
-
+evaluate_long() { eval_models "long_$1" "$1" "$OUT/train/universal_long/final.safetensors"; }
 evaluate_shipped() {
-    local config model=$1
-    config=$(eval_config "$1")
+    local model=$1
     if [[ $1 == pose2sim ]]; then model=shelf; fi
-    done_already "$OUT/eval/shipped_$1.json" && return
-    mkdir -p "$OUT/eval"
-    fastervoxelpose eval --model "$model" --config "$config" --adapt --scenes "$SCENES" --threads 1 \
-        --json "$OUT/eval/shipped_$1.json"
+    eval_models "shipped_$1" "$1" "$model"
 }
 
 case ${1:-} in
