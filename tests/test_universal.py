@@ -179,7 +179,8 @@ def test_each_study_control_trains_where_eval_adapt_points_the_universal_model(r
     universal = load_config(repo / "configs" / "universal.yaml")
     trained = build_model_config(control.model)
     model = FasterVoxelPose(build_model_config(universal.model))
-    adapt_to(model, build_model_config(target.model).space, build_model_config(target.model).heatmap_geometry)
+    wanted = build_model_config(target.model)
+    adapt_to(model, wanted.space, wanted.heatmap_geometry)
     assert trained.space.voxels == model.config.space.voxels
     np.testing.assert_allclose(trained.space.size_mm, model.config.space.size_mm, rtol=1e-12)
     np.testing.assert_allclose(trained.space.center_mm, model.config.space.center_mm)
