@@ -3,6 +3,7 @@ scenes, Panoptic and Shelf/Campus-format data with detection inputs, and the mod
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from types import SimpleNamespace
@@ -12,13 +13,14 @@ import pytest
 import torch
 import yaml
 
-from fastervoxelpose.checkpoints import load_checkpoint, save_checkpoint
+from fastervoxelpose.checkpoints import load_checkpoint, read_checkpoint_metadata, save_checkpoint
 from fastervoxelpose.cli import main as cli_main
 from fastervoxelpose.config import ModelConfig
 from fastervoxelpose.evaluation import batches, evaluate_samples, format_table
 from fastervoxelpose.models import FasterVoxelPose
 from fastervoxelpose.models.training import box_targets, root_positions
 from fastervoxelpose.training import build_model_config, config_from_dict
+from fastervoxelpose.training.average import average_runs
 from fastervoxelpose.training.data import SceneDataset, load_pose_sources, resolve_rig
 from fastervoxelpose import zoo
 
@@ -183,3 +185,62 @@ def test_shipped_models_load_by_name(name, skeleton, views):
     assert out.poses.shape[-1] == 3
     info = zoo.model_info(name)
     assert "metrics" in info["extra"] and "training_config" in info["extra"]
+
+
+def _run(folder: Path, model: FasterVoxelPose, init: str, step: int, seed: int) -> Path:
+    folder.mkdir()
+    save_checkpoint(model, folder / "final.safetensors",
+                    extra={"step": step, "elapsed_s": step / 2, "training_config": {"seed": seed, "model": {"init": init}}})
+    return folder
+
+
+def test_average_is_the_mean_of_runs_from_the_same_weights_and_ships_with_its_members(tmp_path):
+    model_cfg, _, _ = tiny_dataset(1)
+    torch.manual_seed(0)
+    members = [FasterVoxelPose(model_cfg) for _ in range(2)]
+    for m in members:
+        for name, t in m.state_dict().items():  # weights, BatchNorm statistics and counters all differ
+            t.copy_(torch.randint_like(t, 0, 100) if "num_batches" in name else torch.rand_like(t))
+    a = _run(tmp_path / "a", members[0], "start.safetensors", 4, 3)
+    b = _run(tmp_path / "b", members[1], "start.safetensors", 6, 4)
+    assert cli_main(["average", "--output", str(tmp_path / "soup"), str(a), str(b)]) == 0
+    soup = load_checkpoint(tmp_path / "soup" / "final.safetensors")
+    for key, value in soup.state_dict().items():
+        pair = [m.state_dict()[key] for m in members]
+        expected = (pair[0] + pair[1]) / 2 if value.is_floating_point() else torch.maximum(*pair)
+        assert torch.allclose(value, expected, atol=1e-7), key
+    extra = read_checkpoint_metadata(tmp_path / "soup" / "final.safetensors")["extra"]
+    assert (extra["step"], extra["elapsed_s"]) == (10, 5.0)
+    assert [(m["from"], m["steps"], m["seed"]) for m in extra["soup_of"]] == [
+        (str((a / "final.safetensors").resolve()), 4, 3), (str((b / "final.safetensors").resolve()), 6, 4)]
+    (a / "val.csv").write_text("step,pcp3d\n4,0.5\n")
+    # an eval JSON of several models: the shipped record takes the soup's entry
+    metrics = tmp_path / "eval.json"
+    metrics.write_text(json.dumps({"results": {str(a / "final.safetensors"): {"pcp3d": 0.1},
+                                               str(tmp_path / "soup" / "final.safetensors"): {"pcp3d": 0.7}}}))
+    assert zoo.main([str(tmp_path / "soup"), "universal", "--out-dir", str(tmp_path / "w"),
+                     "--metrics", str(metrics)]) == 0
+    shipped = json.loads((tmp_path / "w" / "universal.json").read_text())["extra"]
+    assert shipped["steps"] == 10 and len(shipped["soup_of"]) == 2 and shipped["metrics"]["pcp3d"] == 0.7
+    others = tmp_path / "others.json"
+    others.write_text(json.dumps({"results": {"p.safetensors": {}, "q.safetensors": {}}}))
+    with pytest.raises(SystemExit, match="none of them"):
+        zoo.main([str(a), "universal", "--out-dir", str(tmp_path / "w2"), "--metrics", str(others)])
+    assert shipped["learning_curve"]["members"][0]["val"] == [{"step": "4", "pcp3d": "0.5"}]
+
+
+def test_average_refuses_runs_it_cannot_average(tmp_path):
+    model_cfg, _, _ = tiny_dataset(1)
+    a = _run(tmp_path / "a", FasterVoxelPose(model_cfg), "start.safetensors", 4, 3)
+    other_start = _run(tmp_path / "b", FasterVoxelPose(model_cfg), "elsewhere.safetensors", 4, 4)
+    with pytest.raises(ValueError, match="only runs from the same weights"):
+        average_runs([a, other_start], tmp_path / "soup")
+    other_net = _run(tmp_path / "c", FasterVoxelPose(dataclasses.replace(model_cfg, cube_voxels=model_cfg.cube_voxels * 2)),
+                     "start.safetensors", 4, 5)
+    with pytest.raises(ValueError, match="another network"):
+        average_runs([a, other_net], tmp_path / "soup")
+    with pytest.raises(ValueError, match="at least two"):
+        average_runs([a], tmp_path / "soup")
+    (tmp_path / "d").mkdir()
+    with pytest.raises(ValueError, match="no final.safetensors"):
+        average_runs([a, tmp_path / "d"], tmp_path / "soup")

@@ -165,6 +165,17 @@ def _learning_curve(run_dir: Path) -> dict[str, list]:
     return curve
 
 
+def _own_result(results: dict[str, Any], final: Path, where: str) -> dict[str, Any]:
+    """The entry of ``results`` (an eval JSON's, keyed by ``--model``) for the weights ``final``:
+    the only one, or the one whose path is ``final``."""
+    if len(results) == 1:
+        return next(iter(results.values()))
+    for key, value in results.items():
+        if Path(key).resolve() == final.resolve():
+            return value
+    raise SystemExit(f"--metrics: {where} holds {len(results)} models ({sorted(results)}), none of them {final}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m fastervoxelpose.zoo RUN_DIR NAME [--metrics JSON] [--hardware TEXT]``: ships the
     final weights of a training run as ``weights/NAME.safetensors`` + ``NAME.json`` with the
@@ -190,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     extra: dict[str, Any] = {"hardware": args.hardware, "command": args.command,
                              "training_seconds": trained.get("elapsed_s"), "steps": trained.get("step"),
                              "learning_curve": _learning_curve(run_dir)}
+    if trained.get("soup_of"):  # `fastervoxelpose average`: the members' records and curves
+        extra["soup_of"] = trained["soup_of"]
+        extra["learning_curve"] = {"members": [_learning_curve(Path(m["from"]).parent) for m in trained["soup_of"]]}
     # read before writing: the run may have continued the very model it replaces
     start = lineage(((trained.get("training_config") or {}).get("model") or {}).get("init"))
     if start:
@@ -197,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.metrics:
         doc = json.loads(Path(args.metrics).read_text())
         extra["metrics"] = {"data": doc.get("data"), "scenes": doc.get("scenes"), "seed": doc.get("seed"),
-                            "clean": doc.get("clean"), **next(iter(doc["results"].values()))}
+                            "clean": doc.get("clean"), **_own_result(doc["results"], final, args.metrics)}
     for item in args.rig_metrics:
         rig, sep, file = item.partition("=")
         if not sep:
