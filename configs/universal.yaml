@@ -5,8 +5,9 @@
 # people from the CMU mocap prior (trial 131_03 held out). Starts from the shipped shelf weights
 # (same networks). Validation: held-out scenes on the Shelf rig, which training never sees.
 #   fastervoxelpose train --config configs/universal.yaml
-# This is the first of the shipped model's three runs (800 steps); scripts/universal_study.sh
-# continues it twice, 2,400 and 3,200 steps more (docs/MODEL_ZOO.md, "universal").
+# This is the first run of the shipped model (800 steps); scripts/universal_study.sh continues it
+# by 2,400 and 3,200 steps, then twice by 6,400 (seeds 3 and 4), and the shipped weights are the
+# mean of those two (docs/MODEL_ZOO.md, "universal").
 name: universal
 seed: 0
 model:

@@ -4,7 +4,9 @@
 #
 #   universal:       shelf + 800 random-rig steps (configs/universal.yaml)
 #   universal_more:  + STEPS more random-rig steps (seed 1, lr 2.5e-4, cosine)
-#   universal_long:  + LONG_STEPS more (seed 2, the same continuation): the shipped "universal"
+#   universal_long:  + LONG_STEPS more (seed 2, the same continuation)
+#   universal_xl, universal_xl_b: each + XL_STEPS more from universal_long (seeds 3 and 4)
+#   universal_soup:  the mean of universal_xl and universal_xl_b (`fastervoxelpose average`)
 #   matched_R:       shelf + 800 steps on rig R only (configs/matched/R.yaml: the universal recipe)
 #   matched_R_more:  + STEPS more steps on R (the same continuation): the same compute as universal_more
 #
@@ -12,13 +14,15 @@
 # from the held-out mocap trial 131_03, detector noise), and so is the shipped model of the rig
 # (for Pose2Sim, which has none: shelf, adapted).
 #
-#   bash scripts/universal_study.sh all        # everything, two lanes in parallel (~2.5 h on 2 idle cores)
-#   bash scripts/universal_study.sh universal  # one part: universal | universal_long | control R
-#                                              #           | eval R | eval_long R | shipped R
+#   bash scripts/universal_study.sh all        # everything, two lanes in parallel (~4 h on 2 idle cores)
+#   bash scripts/universal_study.sh universal  # one part: universal | universal_long | universal_xl
+#                                              #   | universal_xl_b | soup | control R | eval R
+#                                              #   | eval_long R | eval_xl R | shipped R
 #
 # Every run resumes from its newest checkpoint, and finished runs and evaluations are skipped, so
 # an interrupted study continues where it stopped. Outputs: out/train/<run>/, and in out/eval/
-# study_R.json (universal_more and matched_R_more), long_R.json, shipped_R.json.
+# study_R.json (universal_more and matched_R_more), long_R.json, xl_R.json (universal_xl,
+# universal_xl_b, universal_soup), shipped_R.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck disable=SC1091
@@ -26,6 +30,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-out}
 STEPS=${STEPS:-2400}
 LONG_STEPS=${LONG_STEPS:-3200}
+XL_STEPS=${XL_STEPS:-6400}
 SCENES=${SCENES:-200}
 RIGS=(shelf campus panoptic pose2sim)
 export GOMP_SPINCOUNT=${GOMP_SPINCOUNT:-3000}
@@ -68,6 +73,12 @@ two_stages() {
 
 universal() { two_stages universal configs/universal.yaml; }
 universal_long() { continue_run universal_more universal_long configs/universal.yaml 2 "$LONG_STEPS" 1600; }
+universal_xl() { continue_run universal_long universal_xl configs/universal.yaml 3 "$XL_STEPS" 1600; }
+universal_xl_b() { continue_run universal_long universal_xl_b configs/universal.yaml 4 "$XL_STEPS" 1600; }
+soup() {
+    done_already "$OUT/train/universal_soup/final.safetensors" && return
+    fastervoxelpose average --output "$OUT/train/universal_soup" "$OUT/train/universal_xl" "$OUT/train/universal_xl_b"
+}
 
 control() {
     eval_config "$1" > /dev/null
@@ -89,6 +100,10 @@ evaluate() {
     eval_models "study_$1" "$1" "$OUT/train/universal_more/final.safetensors" "$OUT/train/matched_$1_more/final.safetensors"
 }
 evaluate_long() { eval_models "long_$1" "$1" "$OUT/train/universal_long/final.safetensors"; }
+evaluate_xl() {
+    eval_models "xl_$1" "$1" "$OUT/train/universal_xl/final.safetensors" "$OUT/train/universal_xl_b/final.safetensors" \
+        "$OUT/train/universal_soup/final.safetensors"
+}
 evaluate_shipped() {
     local model=$1
     if [[ $1 == pose2sim ]]; then model=shelf; fi
@@ -98,17 +113,24 @@ evaluate_shipped() {
 case ${1:-} in
     universal) universal ;;
     universal_long) universal_long ;;
+    universal_xl) universal_xl ;;
+    universal_xl_b) universal_xl_b ;;
+    soup) soup ;;
     control) control "${2:?control RIG}" ;;
     eval) evaluate "${2:?eval RIG}" ;;
     eval_long) evaluate_long "${2:?eval_long RIG}" ;;
+    eval_xl) evaluate_xl "${2:?eval_xl RIG}" ;;
     shipped) evaluate_shipped "${2:?shipped RIG}" ;;
     all)
         # two lanes of about equal length, one thread each
         ( universal; universal_long; control pose2sim ) &
         ( control shelf; control campus; control panoptic ) &
         wait
-        ( for rig in shelf campus; do evaluate $rig; evaluate_long $rig; evaluate_shipped $rig; done ) &
-        ( for rig in panoptic pose2sim; do evaluate $rig; evaluate_long $rig; evaluate_shipped $rig; done ) &
+        universal_xl & universal_xl_b &
+        wait
+        soup
+        ( for rig in shelf campus; do evaluate $rig; evaluate_long $rig; evaluate_xl $rig; evaluate_shipped $rig; done ) &
+        ( for rig in panoptic pose2sim; do evaluate $rig; evaluate_long $rig; evaluate_xl $rig; evaluate_shipped $rig; done ) &
         wait ;;
-    *) sed -n '2,22p' "$0" >&2; exit 2 ;;
+    *) sed -n '2,25p' "$0" >&2; exit 2 ;;
 esac
