@@ -214,6 +214,7 @@ def test_average_is_the_mean_of_runs_from_the_same_weights_and_ships_with_its_me
     assert [(m["from"], m["steps"], m["seed"]) for m in extra["soup_of"]] == [
         (str((a / "final.safetensors").resolve()), 4, 3), (str((b / "final.safetensors").resolve()), 6, 4)]
     (a / "val.csv").write_text("step,pcp3d\n4,0.5\n")
+    (a / "train.csv").write_text("step,total\n" + "".join(f"{i},1.0\n" for i in range(25)))
     # an eval JSON of several models: the shipped record takes the soup's entry
     metrics = tmp_path / "eval.json"
     metrics.write_text(json.dumps({"results": {str(a / "final.safetensors"): {"pcp3d": 0.1},
@@ -227,6 +228,7 @@ def test_average_is_the_mean_of_runs_from_the_same_weights_and_ships_with_its_me
     with pytest.raises(SystemExit, match="none of them"):
         zoo.main([str(a), "universal", "--out-dir", str(tmp_path / "w2"), "--metrics", str(others)])
     assert shipped["learning_curve"]["members"][0]["val"] == [{"step": "4", "pcp3d": "0.5"}]
+    assert [row["step"] for row in shipped["learning_curve"]["members"][0]["train"]] == ["0", "10", "20"]
 
 
 def test_average_refuses_runs_it_cannot_average(tmp_path):

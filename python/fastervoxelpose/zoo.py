@@ -161,7 +161,8 @@ def _learning_curve(run_dir: Path) -> dict[str, list]:
         path = run_dir / name
         if path.exists():
             with open(path, newline="") as f:
-                curve[key] = list(csv.DictReader(f))
+                rows = list(csv.DictReader(f))
+            curve[key] = rows[::10] if key == "train" else rows
     return curve
 
 
