@@ -17,22 +17,16 @@ import numpy as np
 import torch
 
 from fastervoxelpose.checkpoints import load_checkpoint
-from fastervoxelpose.evaluation import batches
+from fastervoxelpose.evaluation import batches, heldout_scenes
 from fastervoxelpose.metrics import mpjpe_matrix
-from fastervoxelpose.training.config import build_model_config, load_config
-from fastervoxelpose.training.data import SceneDataset, load_pose_sources, resolve_rig
-from fastervoxelpose.zoo import adapt_to, available_models, load_model
+from fastervoxelpose.training.config import load_config
+from fastervoxelpose.zoo import available_models, load_model
 
 
 def nearest_errors(model_spec: str, config: str, scenes: int, seed: int) -> np.ndarray:
     """Per ground-truth person of the scenes, the MPJPE of the nearest valid prediction (inf: none)."""
-    tcfg = load_config(config)
-    rig = resolve_rig(tcfg.data.rig, tcfg.data.rig_names)
     model = load_model(model_spec) if model_spec in available_models() else load_checkpoint(model_spec)
-    target = build_model_config(tcfg.model)
-    adapt_to(model, target.space, target.heatmap_geometry)
-    sources = load_pose_sources(tcfg.data, model.config.skeleton)
-    scenes_ds = SceneDataset(sources.holdout or sources.train, rig, model.config, tcfg.data, seed, scenes, noise=True)
+    rig, scenes_ds = heldout_scenes(model, load_config(config), scenes, seed, adapt=True)
     errors: list[float] = []
     with torch.no_grad():
         for chunk in batches(scenes_ds, 4):

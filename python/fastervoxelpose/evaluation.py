@@ -18,7 +18,7 @@ import logging
 import math
 import time
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import TYPE_CHECKING, Any, Iterable, Iterator
 
 import numpy as np
 import torch
@@ -29,7 +29,11 @@ from .models import FasterVoxelPose
 from .models.training import box_targets, root_positions
 from .skeletons import coco17_to_shelf14
 
-__all__ = ["evaluate_samples", "evaluate_shelf_campus", "batches", "format_table", "finite_or_none", "add_arguments", "run"]
+if TYPE_CHECKING:  # imported lazily at run time: the training package imports this module
+    from .training.config import TrainingConfig
+    from .training.data import SceneDataset
+
+__all__ = ["evaluate_samples", "evaluate_shelf_campus", "heldout_scenes", "batches", "format_table", "finite_or_none", "add_arguments", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -199,9 +203,27 @@ def _load(name: str) -> tuple[FasterVoxelPose, dict[str, Any]]:
     return load_checkpoint(path), read_checkpoint_metadata(path)
 
 
+def heldout_scenes(model: FasterVoxelPose, tcfg: TrainingConfig, scenes: int, seed: int, clean: bool = False,
+                   adapt: bool = False) -> tuple[CameraRig, SceneDataset]:
+    """The rig and the held-out synthetic scenes of training config ``tcfg`` for ``model``
+    (``fastervoxelpose eval --data synthetic``): people from the held-out mocap trials, detector
+    noise unless ``clean``; with ``adapt``, the model is first pointed at the config's capture
+    space and heatmap geometry (:func:`fastervoxelpose.zoo.adapt_to`)."""
+    from .training.config import build_model_config
+    from .training.data import SceneDataset, load_pose_sources, resolve_rig
+    from .zoo import adapt_to
+
+    rig = resolve_rig(tcfg.data.rig, tcfg.data.rig_names)
+    if adapt:
+        target = build_model_config(tcfg.model)
+        adapt_to(model, target.space, target.heatmap_geometry)
+    sources = load_pose_sources(tcfg.data, model.config.skeleton)
+    return rig, SceneDataset(sources.holdout or sources.train, rig, model.config, tcfg.data, seed, scenes,
+                             noise=not clean)
+
+
 def run(args: argparse.Namespace) -> int:
     from .training.config import config_from_dict, load_config
-    from .training.data import SceneDataset, load_pose_sources, resolve_rig
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -219,15 +241,8 @@ def run(args: argparse.Namespace) -> int:
                 tcfg = config_from_dict(meta["extra"]["training_config"], f"{name} (embedded config)")
             else:
                 raise ValueError(f"--config: {name} carries no training config; pass --config")
-            rig = resolve_rig(tcfg.data.rig, tcfg.data.rig_names)
-            if getattr(args, "adapt", False):
-                from .training.config import build_model_config
-                from .zoo import adapt_to
-                target = build_model_config(tcfg.model)
-                adapt_to(model, target.space, target.heatmap_geometry)
-            sources = load_pose_sources(tcfg.data, model.config.skeleton)
-            ds = SceneDataset(sources.holdout or sources.train, rig, model.config, tcfg.data, args.seed, args.scenes,
-                              noise=not args.clean)
+            rig, ds = heldout_scenes(model, tcfg, args.scenes, args.seed, clean=args.clean,
+                                     adapt=getattr(args, "adapt", False))
             head = "campus" if tcfg.model.preset == "campus" else "shelf"
             metrics = evaluate_samples(model, rig, batches(ds, args.batch_size), pcp_head=head)
         elif args.data == "panoptic":
