@@ -16,16 +16,15 @@ import argparse
 import numpy as np
 import torch
 
-from fastervoxelpose.checkpoints import load_checkpoint
 from fastervoxelpose.evaluation import batches, heldout_scenes
+from fastervoxelpose.inference import load_model
 from fastervoxelpose.metrics import mpjpe_matrix
 from fastervoxelpose.training.config import load_config
-from fastervoxelpose.zoo import available_models, load_model
 
 
 def nearest_errors(model_spec: str, config: str, scenes: int, seed: int) -> np.ndarray:
     """Per ground-truth person of the scenes, the MPJPE of the nearest valid prediction (inf: none)."""
-    model = load_model(model_spec) if model_spec in available_models() else load_checkpoint(model_spec)
+    model, _ = load_model(model_spec)
     rig, scenes_ds = heldout_scenes(model, load_config(config), scenes, seed, adapt=True)
     errors: list[float] = []
     with torch.no_grad():

@@ -39,6 +39,12 @@ def save_checkpoint(model: FasterVoxelPose, path: str | Path, extra: Mapping[str
     save_file(state, str(path), metadata={_METADATA_KEY: json.dumps(doc)})
 
 
+def training_init(extra: Mapping[str, Any]) -> Any:
+    """The ``model.init`` (the weights its training started from) of a checkpoint's ``extra``
+    metadata, None when it has none."""
+    return ((extra.get("training_config") or {}).get("model") or {}).get("init")
+
+
 def read_checkpoint_metadata(path: str | Path) -> dict[str, Any]:
     """The JSON metadata of a checkpoint: ``{"format", "config", "extra"}``."""
     if not Path(path).is_file():

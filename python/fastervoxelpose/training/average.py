@@ -23,15 +23,11 @@ from typing import Any, Sequence
 
 import torch
 
-from ..checkpoints import load_checkpoint, read_checkpoint_metadata, save_checkpoint
+from ..checkpoints import load_checkpoint, read_checkpoint_metadata, save_checkpoint, training_init
 
 __all__ = ["average_runs", "add_arguments", "run"]
 
 log = logging.getLogger(__name__)
-
-
-def _init_of(extra: dict[str, Any]) -> Any:
-    return ((extra.get("training_config") or {}).get("model") or {}).get("init")
 
 
 def average_runs(run_dirs: Sequence[str | Path], output: str | Path) -> Path:
@@ -54,9 +50,9 @@ def average_runs(run_dirs: Sequence[str | Path], output: str | Path) -> Path:
     for path, doc in zip(finals[1:], docs[1:]):
         if doc["config"] != docs[0]["config"]:
             raise ValueError(f"runs: {path.parent} has another network (ModelConfig) than {finals[0].parent}")
-        if _init_of(doc["extra"]) != _init_of(docs[0]["extra"]):
-            raise ValueError(f"runs: {path.parent} started from {_init_of(doc['extra'])!r}, {finals[0].parent} "
-                             f"from {_init_of(docs[0]['extra'])!r}: only runs from the same weights can be averaged")
+        if training_init(doc["extra"]) != training_init(docs[0]["extra"]):
+            raise ValueError(f"runs: {path.parent} started from {training_init(doc['extra'])!r}, {finals[0].parent} "
+                             f"from {training_init(docs[0]['extra'])!r}: only runs from the same weights can be averaged")
     model = load_checkpoint(finals[0])
     states = [model.state_dict()] + [load_checkpoint(p).state_dict() for p in finals[1:]]
     mean = {}
