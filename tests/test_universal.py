@@ -123,6 +123,11 @@ def test_training_on_random_rigs_runs_and_init_loads_weights(tmp_path):
     start = load_checkpoint(first.final_path).state_dict()
     for k, v in trainer.model.state_dict().items():
         assert torch.equal(v, start[k]), k
+    # the final weights record what they started from as it was when training read it
+    second = trainer.train()
+    from fastervoxelpose.checkpoints import read_checkpoint_metadata
+    record = read_checkpoint_metadata(second.final_path)["extra"]["init"]
+    assert (record["from"], record["steps"]) == (str(first.final_path), 4)
     doc["model"]["overrides"]["cube_voxels"] = 8
     doc["model"]["overrides"]["offset_head"] = False
     with pytest.raises(ValueError, match="model.init: .* other network shapes"):

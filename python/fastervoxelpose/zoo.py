@@ -23,7 +23,7 @@ from safetensors.torch import save_file
 from .cameras import CameraRig
 from .geometry import HeatmapGeometry
 from .space import Space
-from .checkpoints import _METADATA_KEY, FORMAT, load_checkpoint, read_checkpoint_metadata
+from .checkpoints import _METADATA_KEY, FORMAT, load_checkpoint, read_checkpoint_metadata, training_init
 from .models import FasterVoxelPose
 
 __all__ = ["WEIGHTS_DIR", "MODELS", "available_models", "load_model", "model_info", "model_rig", "export_model",
@@ -145,8 +145,7 @@ def lineage(init: str | None, _depth: int = 0) -> dict[str, Any] | None:
     record: dict[str, Any] = {"from": init, "steps": extra.get("steps", extra.get("step")),
                               "training_seconds": extra.get("training_seconds", extra.get("elapsed_s"))}
     record.update({k: extra[k] for k in ("command", "hardware") if extra.get(k)})
-    parent = extra.get("init") or lineage(((extra.get("training_config") or {}).get("model") or {}).get("init"),
-                                          _depth + 1)
+    parent = extra.get("init") or lineage(training_init(extra), _depth + 1)
     if parent:
         record["init"] = parent
     return record
@@ -200,13 +199,15 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"run_dir: {final} does not exist")
     trained = read_checkpoint_metadata(final)["extra"]
     extra: dict[str, Any] = {"hardware": args.hardware, "command": args.command,
-                             "training_seconds": trained.get("elapsed_s"), "steps": trained.get("step"),
-                             "learning_curve": _learning_curve(run_dir)}
+                             "training_seconds": trained.get("elapsed_s"), "steps": trained.get("step")}
     if trained.get("soup_of"):  # `fastervoxelpose average`: the members' records and curves
         extra["soup_of"] = trained["soup_of"]
         extra["learning_curve"] = {"members": [_learning_curve(Path(m["from"]).parent) for m in trained["soup_of"]]}
-    # read before writing: the run may have continued the very model it replaces
-    start = lineage(((trained.get("training_config") or {}).get("model") or {}).get("init"))
+    else:
+        extra["learning_curve"] = _learning_curve(run_dir)
+    # the record taken when training read its start (newer runs), else read now, before writing:
+    # the run may have continued the very model it replaces
+    start = trained.get("init") or lineage(training_init(trained))
     if start:
         extra["init"] = start
     if args.metrics:

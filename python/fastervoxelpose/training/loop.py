@@ -199,6 +199,7 @@ class Trainer:
                                                                 group=r.batch_size)
         torch.manual_seed(cfg.seed)
         self.model = FasterVoxelPose(self.model_config).to(self.device)
+        self._init_record: dict[str, Any] | None = None
         if cfg.model.init:
             self._init_weights(cfg.model.init)
         self._setup_key: tuple[int, int] | None = None
@@ -220,9 +221,11 @@ class Trainer:
     def _init_weights(self, source: str) -> None:
         """``model.init``: a shipped model name or a checkpoint path; the shapes must match."""
         from ..checkpoints import load_checkpoint
-        from ..zoo import MODELS, load_model
+        from ..zoo import MODELS, lineage, load_model
 
         init = load_model(source) if source in MODELS else load_checkpoint(source)
+        # the record of these weights as they are now: a shipped name may later name other weights
+        self._init_record = lineage(source)
         mine, theirs = self.model.state_dict(), init.state_dict()
         bad = sorted(k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape)
         if bad or set(theirs) - set(mine):
@@ -359,8 +362,11 @@ class Trainer:
         return f, writer
 
     def _meta(self, elapsed: float, last: dict[str, float]) -> dict[str, Any]:
-        return {"elapsed_s": elapsed, "training_config": self.cfg.to_dict(), "last_losses": last,
+        meta = {"elapsed_s": elapsed, "training_config": self.cfg.to_dict(), "last_losses": last,
                 "device": str(self.device), "bf16": self.bf16, "threads": torch.get_num_threads()}
+        if self._init_record:
+            meta["init"] = self._init_record
+        return meta
 
     def train(self, resume: bool = False) -> TrainResult:
         cfg, r = self.cfg, self.cfg.run
