@@ -7,6 +7,9 @@
 #   universal_long:  + LONG_STEPS more (seed 2, the same continuation)
 #   universal_xl, universal_xl_b: each + XL_STEPS more from universal_long (seeds 3 and 4)
 #   universal_soup:  the mean of universal_xl and universal_xl_b (`fastervoxelpose average`)
+#   universal_cov:   + COV_STEPS more from universal_soup with the coverage input
+#                    (model.overrides.coverage_input, its new weights starting at zero; seed 5)
+#   universal_plain: the same continuation without it (the control of universal_cov)
 #   matched_R:       shelf + 800 steps on rig R only (configs/matched/R.yaml: the universal recipe)
 #   matched_R_more:  + STEPS more steps on R (the same continuation): the same compute as universal_more
 #
@@ -18,11 +21,12 @@
 #   bash scripts/universal_study.sh universal  # one part: universal | universal_long | universal_xl
 #                                              #   | universal_xl_b | soup | control R | eval R
 #                                              #   | eval_long R | eval_xl R | shipped R
+#                                              #   | coverage | eval_cov R
 #
 # Every run resumes from its newest checkpoint, and finished runs and evaluations are skipped, so
 # an interrupted study continues where it stopped. Outputs: out/train/<run>/, and in out/eval/
 # study_R.json (universal_more and matched_R_more), long_R.json, xl_R.json (universal_xl,
-# universal_xl_b, universal_soup), shipped_R.json.
+# universal_xl_b, universal_soup), shipped_R.json, cov_R.json (universal_cov, universal_plain).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck disable=SC1091
@@ -31,6 +35,7 @@ OUT=${OUT:-out}
 STEPS=${STEPS:-2400}
 LONG_STEPS=${LONG_STEPS:-3200}
 XL_STEPS=${XL_STEPS:-6400}
+COV_STEPS=${COV_STEPS:-6400}
 SCENES=${SCENES:-200}
 RIGS=(shelf campus panoptic pose2sim)
 export GOMP_SPINCOUNT=${GOMP_SPINCOUNT:-3000}
@@ -58,11 +63,15 @@ train() {
     fastervoxelpose train --output "$dir" "${resume[@]}" "$@"
 }
 
-# continue_run FROM TO CONFIG SEED STEPS VAL_EVERY: STEPS more steps from the final weights of
-# run FROM (an absolute path: a relative model.init resolves against the config's folder).
+# continue_run FROM TO CONFIG SEED STEPS VAL_EVERY [ARGS...]: STEPS more steps from the final
+# weights of run FROM (an absolute path: a relative model.init resolves against the config's
+# folder); ARGS go to `fastervoxelpose train`.
 continue_run() {
-    train "$OUT/train/$2" --config "$3" --set "model.init=$(realpath "$OUT/train/$1/final.safetensors")" \
-        --set "seed=$4" --set "run.steps=$5" --set optim.lr=2.5e-4 --set "run.val_every=$6" --set run.time_limit_s=0
+    local from=$1 to=$2 config=$3 seed=$4 steps=$5 val_every=$6
+    shift 6
+    train "$OUT/train/$to" --config "$config" --set "model.init=$(realpath "$OUT/train/$from/final.safetensors")" \
+        --set "seed=$seed" --set "run.steps=$steps" --set optim.lr=2.5e-4 --set "run.val_every=$val_every" \
+        --set run.time_limit_s=0 "$@"
 }
 
 # two_stages NAME CONFIG: the config as it is, then STEPS more steps.
@@ -78,6 +87,14 @@ universal_xl_b() { continue_run universal_long universal_xl_b configs/universal.
 soup() {
     done_already "$OUT/train/universal_soup/final.safetensors" && return
     fastervoxelpose average --output "$OUT/train/universal_soup" "$OUT/train/universal_xl" "$OUT/train/universal_xl_b"
+}
+
+# the two continuations of the soup, side by side (one core each)
+coverage() {
+    continue_run universal_soup universal_cov configs/universal.yaml 5 "$COV_STEPS" 1600 \
+        --set model.overrides.coverage_input=true &
+    continue_run universal_soup universal_plain configs/universal.yaml 5 "$COV_STEPS" 1600 &
+    wait
 }
 
 control() {
@@ -104,6 +121,9 @@ evaluate_xl() {
     eval_models "xl_$1" "$1" "$OUT/train/universal_xl/final.safetensors" "$OUT/train/universal_xl_b/final.safetensors" \
         "$OUT/train/universal_soup/final.safetensors"
 }
+evaluate_cov() {
+    eval_models "cov_$1" "$1" "$OUT/train/universal_cov/final.safetensors" "$OUT/train/universal_plain/final.safetensors"
+}
 evaluate_shipped() {
     local model=$1
     if [[ $1 == pose2sim ]]; then model=shelf; fi
@@ -121,6 +141,8 @@ case ${1:-} in
     eval_long) evaluate_long "${2:?eval_long RIG}" ;;
     eval_xl) evaluate_xl "${2:?eval_xl RIG}" ;;
     shipped) evaluate_shipped "${2:?shipped RIG}" ;;
+    coverage) coverage ;;
+    eval_cov) evaluate_cov "${2:?eval_cov RIG}" ;;
     all)
         # two lanes of about equal length, one thread each
         ( universal; universal_long; control pose2sim ) &
@@ -129,8 +151,13 @@ case ${1:-} in
         universal_xl & universal_xl_b &
         wait
         soup
-        ( for rig in shelf campus; do evaluate $rig; evaluate_long $rig; evaluate_xl $rig; evaluate_shipped $rig; done ) &
-        ( for rig in panoptic pose2sim; do evaluate $rig; evaluate_long $rig; evaluate_xl $rig; evaluate_shipped $rig; done ) &
+        coverage
+        ( for rig in shelf campus; do
+            evaluate $rig; evaluate_long $rig; evaluate_xl $rig; evaluate_shipped $rig; evaluate_cov $rig
+          done ) &
+        ( for rig in panoptic pose2sim; do
+            evaluate $rig; evaluate_long $rig; evaluate_xl $rig; evaluate_shipped $rig; evaluate_cov $rig
+          done ) &
         wait ;;
-    *) sed -n '2,25p' "$0" >&2; exit 2 ;;
+    *) sed -n '2,29p' "$0" >&2; exit 2 ;;
 esac

@@ -35,12 +35,13 @@ REPO = Path(__file__).resolve().parents[1]
 RTOL_MM, ATOL = 1e-4, 1e-4
 
 
-def small_model(seed: int = 0) -> FasterVoxelPose:
+def small_model(seed: int = 0, coverage_input: bool = False) -> FasterVoxelPose:
     torch.manual_seed(seed)
     cfg = ModelConfig(space=Space((4000.0, 4000.0, 2000.0), (450.0, -320.0, 800.0), (16, 16, 8)),
                       heatmap_geometry=HeatmapGeometry.letterbox((1032, 776), (200, 152), (50, 38)),
                       num_joints=17, skeleton="coco17", root_joints=(11, 12), cube_voxels=8, max_people=4,
-                      min_score=-1e30)  # every peak is a person: the joint path runs on all
+                      min_score=-1e30,  # every peak is a person: the joint path runs on all
+                      coverage_input=coverage_input)
     model = FasterVoxelPose(cfg)
     # BN statistics that differ from the (0, 1) defaults, so that the export must carry them
     for module in model.modules():
@@ -91,6 +92,18 @@ def test_export_matches_torch_and_has_dynamic_axes(tmp_path):
     got = onnx_model(hm, rig)
     assert got.bev_heatmap.shape == (3, 24, 20)
     assert_outputs_match(ref, got)
+
+
+def test_coverage_input_model_matches_torch(tmp_path):
+    model = small_model(coverage_input=True)
+    rig = resolve_rig("builtin:shelf")
+    export_onnx(model, tmp_path / "onnx")
+    onnx_model = OnnxModel(tmp_path / "onnx", threads=1)
+    assert onnx_model.config.coverage_input
+    hm = scene_heatmaps(model, rig, 2)
+    with torch.no_grad():
+        ref = model(torch.from_numpy(hm), rig)
+    assert_outputs_match(ref, onnx_model(hm, rig))
 
 
 def test_inference_imports_no_torch(tmp_path):

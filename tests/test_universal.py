@@ -128,6 +128,17 @@ def test_training_on_random_rigs_runs_and_init_loads_weights(tmp_path):
     from fastervoxelpose.checkpoints import read_checkpoint_metadata
     record = read_checkpoint_metadata(second.final_path)["extra"]["init"]
     assert (record["from"], record["steps"]) == (str(first.final_path), 4)
+    # weights without the coverage input start a model with it: the coverage channels at zero
+    doc["run"]["output_dir"] = str(tmp_path / "c")
+    doc["model"]["overrides"]["coverage_input"] = True
+    widened = Trainer(config_from_dict(doc))
+    first_conv = widened.model.state_dict()["birds_eye.trunk.0.0.weight"]
+    assert torch.equal(first_conv[:, :17], start["birds_eye.trunk.0.0.weight"])
+    assert not first_conv[:, 17:].any()
+    after = widened.train()
+    assert after.steps == 1 and all(np.isfinite(v) for v in after.last_losses.values())
+    assert load_checkpoint(after.final_path).config.coverage_input
+    doc["model"]["overrides"]["coverage_input"] = False
     doc["model"]["overrides"]["cube_voxels"] = 8
     doc["model"]["overrides"]["offset_head"] = False
     with pytest.raises(ValueError, match="model.init: .* other network shapes"):

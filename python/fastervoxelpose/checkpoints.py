@@ -21,7 +21,7 @@ from .config import ModelConfig
 from .models import FasterVoxelPose
 
 __all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint_metadata", "official_to_model_state_dict",
-           "load_official_state_dict", "OFFICIAL_KEY_MAP"]
+           "load_official_state_dict", "with_coverage_input", "OFFICIAL_KEY_MAP"]
 
 FORMAT = "fastervoxelpose.checkpoint/1"
 _METADATA_KEY = "fastervoxelpose"
@@ -43,6 +43,24 @@ def training_init(extra: Mapping[str, Any]) -> Any:
     """The ``model.init`` (the weights its training started from) of a checkpoint's ``extra``
     metadata, None when it has none."""
     return ((extra.get("training_config") or {}).get("model") or {}).get("init")
+
+
+#: The bird's-eye network's first convolution: the one layer that ``coverage_input`` widens.
+DETECTOR_INPUT_KEY = "birds_eye.trunk.0.0.weight"
+
+
+def with_coverage_input(state: Mapping[str, torch.Tensor], config: ModelConfig) -> dict[str, torch.Tensor]:
+    """The weights of a model without ``coverage_input`` for ``config``, the same networks with it:
+    the first convolution of the bird's-eye network gets zero weights for the coverage channels,
+    so the widened model computes exactly what the given one did until training moves them."""
+    if not config.coverage_input:
+        raise ValueError("config: expected coverage_input=True (the model the weights are widened for)")
+    weight = state[DETECTOR_INPUT_KEY]
+    if weight.shape[1] != config.num_joints:
+        raise ValueError(f"state: expected {DETECTOR_INPUT_KEY} with {config.num_joints} input channels (one per "
+                         f"joint, no coverage input), got shape {tuple(weight.shape)}")
+    extra = weight.new_zeros((weight.shape[0], config.detector_channels - config.num_joints, *weight.shape[2:]))
+    return {**state, DETECTOR_INPUT_KEY: torch.cat([weight, extra], dim=1)}
 
 
 def read_checkpoint_metadata(path: str | Path) -> dict[str, Any]:

@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .coverage import COVERAGE_CHANNELS
 from .geometry import HeatmapGeometry
 from .space import Space
 
@@ -53,6 +54,8 @@ class ModelConfig:
         height_refinement: sub-bin height from a parabola through the 1D peak and its neighbours
             (the reference takes the integer bin).
         aggregation: view aggregation of the back-projection (``"mean"`` as the reference).
+        coverage_input: the bird's-eye network also sees the rig's camera coverage maps
+            (:mod:`fastervoxelpose.coverage`; the ``universal`` model's detector). Needs ``"mean"``.
         volume_backend: ``"rust"`` (CPU core), ``"torch"`` (grid_sample, any device) or
             ``"auto"``: rust when the model is on the CPU, torch otherwise.
         clip_cubes_to_space: zero person-cube voxels outside ``space`` (the reference does).
@@ -81,6 +84,7 @@ class ModelConfig:
     offset_head: bool = True
     height_refinement: bool = True
     aggregation: Literal["mean", "visible"] = "mean"
+    coverage_input: bool = False
     volume_backend: VolumeBackendName = "auto"
     clip_cubes_to_space: bool = True
     sigma_mm: float = 200.0
@@ -116,12 +120,22 @@ class ModelConfig:
                 raise ValueError(f"{name}: expected a finite value > 0, got {value!r}")
         if self.aggregation not in ("mean", "visible"):
             raise ValueError(f"aggregation: expected 'mean' or 'visible', got {self.aggregation!r}")
+        if not isinstance(self.coverage_input, bool):
+            raise ValueError(f"coverage_input: expected true or false, got {self.coverage_input!r}")
+        if self.coverage_input and self.aggregation != "mean":
+            raise ValueError(f"coverage_input: needs aggregation 'mean' (the coverage maps are shares of the "
+                             f"views), got aggregation {self.aggregation!r}")
         if self.volume_backend not in ("auto", "rust", "torch"):
             raise ValueError(f"volume_backend: expected 'auto', 'rust' or 'torch', got {self.volume_backend!r}")
         if self.train_proposals not in ("matched", "ground_truth"):
             raise ValueError(f"train_proposals: expected 'matched' or 'ground_truth', got {self.train_proposals!r}")
         if isinstance(self.loss_weights, dict):
             object.__setattr__(self, "loss_weights", LossWeights(**self.loss_weights))
+
+    @property
+    def detector_channels(self) -> int:
+        """Input channels of the bird's-eye network: one per joint, plus the coverage maps."""
+        return self.num_joints + (COVERAGE_CHANNELS if self.coverage_input else 0)
 
     # --- presets ----------------------------------------------------------------------------------
     @classmethod

@@ -34,8 +34,8 @@ def export_torchscript(model: FasterVoxelPose, out_dir: str | Path) -> list[Path
     cfg = model.config
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    J, (X, Y, Z), N = cfg.num_joints, cfg.space.voxels, cfg.cube_voxels
-    examples = {"birds_eye": (model.birds_eye, torch.rand(1, J, X, Y)),
+    J, C, (X, Y, Z), N = cfg.num_joints, cfg.detector_channels, cfg.space.voxels, cfg.cube_voxels
+    examples = {"birds_eye": (model.birds_eye, torch.rand(1, C, X, Y)),
                 "height": (model.height, torch.rand(2, J, Z)),
                 "plane": (model.plane_net, torch.rand(3, J, N, N)),
                 "weight": (model.weight_net, torch.rand(3, J, N, N))}
@@ -65,8 +65,8 @@ def export_onnx(model: FasterVoxelPose, out_dir: str | Path, opset: int = 17) ->
     cfg = model.config
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    J, (X, Y, Z), N = cfg.num_joints, cfg.space.voxels, cfg.cube_voxels
-    specs = {"birds_eye": (model.birds_eye, torch.rand(2, J, X, Y),
+    J, C, (X, Y, Z), N = cfg.num_joints, cfg.detector_channels, cfg.space.voxels, cfg.cube_voxels
+    specs = {"birds_eye": (model.birds_eye, torch.rand(2, C, X, Y),
                            {"bev": {0: "batch", 2: "x", 3: "y"}, "heatmap": {0: "batch", 1: "x", 2: "y"},
                             "size": {0: "batch", 2: "x", 3: "y"}, "offset": {0: "batch", 2: "x", 3: "y"}}),
              "height": (model.height, torch.rand(3, J, Z), {"columns": {0: "proposals", 2: "z"},

@@ -63,6 +63,16 @@ class HeatmapGeometry:
         pixels = np.asarray(pixels, dtype=np.float64)
         return pixels @ self.image_to_heatmap[:, :2].T + self.image_to_heatmap[:, 2]
 
+    def image_mask(self) -> np.ndarray:
+        """``(h, w)`` float32: 1 at the heatmap pixels that lie on the image, 0 on the letterbox
+        padding (where a heatmap holds no evidence)."""
+        w, h = self.heatmap_size
+        grid = np.stack(np.meshgrid(np.arange(w), np.arange(h), indexing="xy"), -1).reshape(-1, 2)
+        pixels = self.heatmap_to_image_points(grid)
+        W, H = self.image_size
+        inside = (pixels[:, 0] >= 0) & (pixels[:, 0] < W) & (pixels[:, 1] >= 0) & (pixels[:, 1] < H)
+        return inside.reshape(h, w).astype(np.float32)
+
     def heatmap_to_image_points(self, coords: np.ndarray) -> np.ndarray:
         """Heatmap coordinates ``(N, 2)`` -> original-image pixels ``(N, 2)``."""
         A = self.image_to_heatmap

@@ -5,14 +5,15 @@
 :class:`~fastervoxelpose.config.ModelConfig`); :class:`OnnxModel` runs a frame the way
 :class:`fastervoxelpose.models.FasterVoxelPose` does at inference (reference-method.md §0):
 
-1. bird's-eye map of the view-averaged volume (``_core.SamplingTable.bev``),
+1. bird's-eye map of the view-averaged volume (``_core.SamplingTable.bev``), with
+   ``coverage_input`` followed by the rig's coverage maps (:mod:`fastervoxelpose.coverage`),
 2. ``birds_eye.onnx``, 3x3 NMS and top-K in numpy, height columns (``SamplingTable.columns``),
 3. ``height.onnx``, parabolic sub-bin height, roots, scores and boxes,
 4. the box-masked person planes (``_core.person_planes``), ``plane.onnx``, the soft-argmax,
    ``weight.onnx`` and the per-axis weighted fusion, all in float32 numpy.
 
 This module imports numpy, onnxruntime and the package's torch-free parts only (``cameras``,
-``config``, ``geometry``, ``space`` and the compiled ``_core``); it never imports torch.
+``config``, ``coverage``, ``geometry``, ``space`` and the compiled ``_core``); it never imports torch.
 
 >>> from fastervoxelpose.onnx_backend import OnnxModel   # doctest: +SKIP
 >>> model = OnnxModel("shelf_onnx/")                     # doctest: +SKIP
@@ -35,6 +36,7 @@ import numpy as np
 from . import _core
 from .cameras import CameraRig
 from .config import ModelConfig
+from .coverage import coverage_maps
 from .geometry import HeatmapGeometry
 from .space import Space
 
@@ -171,7 +173,7 @@ class OnnxModel:
                 raise FileNotFoundError(f"folder: {path} does not exist (write it with 'fastervoxelpose export onnx')")
             self.sessions[name] = ort.InferenceSession(str(path), options,
                                                        providers=list(providers or ["CPUExecutionProvider"]))
-        self._tables: OrderedDict[tuple, tuple[Any, Any]] = OrderedDict()
+        self._tables: OrderedDict[tuple, tuple[Any, Any, np.ndarray | None]] = OrderedDict()
 
     def adapt(self, space: Space | None = None, geometry: HeatmapGeometry | None = None,
               min_score: float | None = None) -> "OnnxModel":
@@ -191,7 +193,8 @@ class OnnxModel:
         inputs, _ = NETWORKS[name]
         return self.sessions[name].run(None, {inputs[0]: np.ascontiguousarray(x, dtype=np.float32)})
 
-    def _geometry(self, rig: CameraRig) -> tuple[Any, Any]:
+    def _geometry(self, rig: CameraRig) -> tuple[Any, Any, np.ndarray | None]:
+        """The rig's core rig, sampling table and (with ``coverage_input``) coverage maps."""
         cfg = self.config
         key = (rig.packed().tobytes(), tuple(rig.image_sizes), cfg.space, cfg.heatmap_geometry.heatmap_size,
                cfg.heatmap_geometry.image_to_heatmap.tobytes(), cfg.aggregation)
@@ -209,10 +212,14 @@ class OnnxModel:
         space = cfg.space
         table = _core.SamplingTable(core_rig, space.size_mm, space.center_mm, space.voxels, cfg.aggregation,
                                     _MEMORY_LIMIT)
-        self._tables[key] = (core_rig, table)
+        coverage = None
+        if cfg.coverage_input:  # as VolumeBuilder.coverage: the volume of the image masks
+            masks = np.ascontiguousarray(np.broadcast_to(g.image_mask()[None, :, :, None], (len(rig), *g.image_mask().shape, 1)))
+            coverage = coverage_maps(table.volume(_core.Heatmaps(core_rig, masks, True, _MEMORY_LIMIT))[0], len(rig))
+        self._tables[key] = (core_rig, table, coverage)
         while len(self._tables) > _MAX_CACHED_TABLES:
             self._tables.popitem(last=False)
-        return core_rig, table
+        return core_rig, table, coverage
 
     def _channel_last(self, heatmaps: Any, rig: CameraRig) -> np.ndarray:
         if not isinstance(rig, CameraRig):
@@ -236,7 +243,7 @@ class OnnxModel:
         """Estimates the 3D poses of a batch of frames (numpy heatmaps, either layout)."""
         cfg = self.config
         hm = self._channel_last(heatmaps, rig)
-        core_rig, table = self._geometry(rig)
+        core_rig, table, coverage = self._geometry(rig)
         batch, k, j = hm.shape[0], cfg.max_people, cfg.num_joints
         space = cfg.space
         origin = np.asarray(space.origin_mm, np.float32)
@@ -245,6 +252,8 @@ class OnnxModel:
         # Each frame's heatmaps are checked and prepared once, for all three kernels.
         frames = [_core.Heatmaps(core_rig, hm[b], True, _MEMORY_LIMIT) for b in range(batch)]
         bev = np.stack([table.bev(frame) for frame in frames])
+        if coverage is not None:
+            bev = np.concatenate([bev, np.broadcast_to(coverage, (batch, *coverage.shape))], axis=1)
         heat, size, offset = self._run("birds_eye", bev)
         cells, values, is_peak = top_k_peaks(heat, k)
         columns = np.stack([table.columns(frames[b], np.ascontiguousarray(cells[b])) for b in range(batch)])

@@ -174,7 +174,7 @@ class FrameRunner:
         with sec("transfers"):
             bev_t = torch.as_tensor(bev)[None].to(dev)
         with sec("HDN 2D"):
-            det = model._run(model.birds_eye, bev_t)
+            det = model._run(model.birds_eye, model.detector_input(bev_t, builder))
         with sec("proposals"):
             peaks = top_k_peaks(det.heatmap.float(), k)
         with sec("transfers"):

@@ -135,7 +135,7 @@ class FasterVoxelPose(nn.Module):
             raise ValueError(f"config: expected a ModelConfig, got {type(config).__name__}")
         self.config = config
         joints = config.num_joints
-        self.birds_eye = BirdsEyeNet(joints, offset_head=config.offset_head)
+        self.birds_eye = BirdsEyeNet(config.detector_channels, offset_head=config.offset_head)
         self.height = HeightNet(joints)
         self.plane_net = PlaneNet(joints)
         self.weight_net = WeightNet()
@@ -197,8 +197,7 @@ class FasterVoxelPose(nn.Module):
             targets = targets.checked(batch, cfg.num_joints, device)
 
         # HDN: bird's-eye detection, height, proposals.
-        bev = prepared.bev.to(device)
-        det = self._run(self.birds_eye, bev)
+        det = self._run(self.birds_eye, self.detector_input(prepared.bev.to(device), builder))
         peaks = top_k_peaks(det.heatmap.detach().float(), k)
         columns = torch.stack([builder.columns(frames[b], peaks.cells[b].cpu(), layout=resolved)
                                for b in range(batch)]).to(device)  # (B, K, J, Z)
@@ -267,6 +266,14 @@ class FasterVoxelPose(nn.Module):
         frames = [builder.prepare(batch[b], layout=resolved) for b in range(batch.shape[0])]
         bev = torch.stack([builder.bev(frame) for frame in frames])
         return PreparedInput(frames, resolved, builder, bev, self.config, self._prepare_key(rig, device))
+
+    def detector_input(self, bev: torch.Tensor, builder: VolumeBuilder) -> torch.Tensor:
+        """What the bird's-eye network sees: the maps ``(B, J, X, Y)``, and with
+        ``coverage_input`` the rig's coverage maps after them (``(B, J + 2, X, Y)``)."""
+        if not self.config.coverage_input:
+            return bev
+        coverage = torch.from_numpy(builder.coverage()).to(bev.device, bev.dtype)
+        return torch.cat([bev, coverage.expand(bev.shape[0], -1, -1, -1)], dim=1)
 
     @staticmethod
     def _prepare_key(rig: CameraRig, device: torch.device) -> tuple:

@@ -38,17 +38,18 @@ class BirdsEyeOutput(NamedTuple):
 
 
 class BirdsEyeNet(nn.Module):
-    """HDN bird's-eye network: ``(B, J, X, Y)`` -> :class:`BirdsEyeOutput`; X and Y divisible by 4.
+    """HDN bird's-eye network: ``(B, C, X, Y)`` -> :class:`BirdsEyeOutput`; X and Y divisible by 4.
 
     Args:
-        num_joints: input channels (one per joint).
+        in_channels: input channels: one per joint, plus the coverage maps with
+            ``ModelConfig.coverage_input`` (``ModelConfig.detector_channels``).
         offset_head: add the paper's sub-voxel offset branch (the released reference removed it).
         head_channels: hidden width of each branch (32).
     """
 
-    def __init__(self, num_joints: int, offset_head: bool = True, head_channels: int = 32):
+    def __init__(self, in_channels: int, offset_head: bool = True, head_channels: int = 32):
         super().__init__()
-        self.trunk = _Trunk(2, num_joints)
+        self.trunk = _Trunk(2, in_channels)
         self.heatmap_head = head(2, 32, 1, head_channels)
         self.size_head = head(2, 32, 2, head_channels)
         self.offset_head = head(2, 32, 2, head_channels) if offset_head else None

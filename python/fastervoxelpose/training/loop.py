@@ -219,14 +219,18 @@ class Trainer:
         self.out = cfg.output_dir
 
     def _init_weights(self, source: str) -> None:
-        """``model.init``: a shipped model name or a checkpoint path; the shapes must match."""
-        from ..checkpoints import load_checkpoint
+        """``model.init``: a shipped model name or a checkpoint path; the shapes must match, except
+        that weights without coverage input start a model with it (:func:`with_coverage_input`)."""
+        from ..checkpoints import load_checkpoint, with_coverage_input
         from ..zoo import MODELS, lineage, load_model
 
         init = load_model(source) if source in MODELS else load_checkpoint(source)
         # the record of these weights as they are now: a shipped name may later name other weights
         self._init_record = lineage(source)
         mine, theirs = self.model.state_dict(), init.state_dict()
+        if self.model_config.coverage_input and not init.config.coverage_input:
+            theirs = with_coverage_input(theirs, self.model_config)
+            log.info("model.init: the coverage channels of %s start at zero weight", source)
         bad = sorted(k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape)
         if bad or set(theirs) - set(mine):
             raise ValueError(f"model.init: {source} has other network shapes than this model "

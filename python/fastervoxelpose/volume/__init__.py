@@ -13,6 +13,7 @@ import torch
 from .. import _core
 from .._validation import as_float_array, check_shape, positive_int
 from ..cameras import CameraRig
+from ..coverage import coverage_maps
 from ..geometry import HeatmapGeometry
 from ..space import Space
 from ._inputs import Layout, as_channel_first_tensor, as_float32_numpy, resolve_heatmaps
@@ -119,6 +120,7 @@ class VolumeBuilder:
             table_bytes = space.num_voxels * len(rig) * 12
             self._check_memory(table_bytes, f"the sampling grid of {space.voxels} voxels x {len(rig)} views")
             self._torch = TorchBackend(rig, space, self.views, aggregation)
+        self._coverage: np.ndarray | None = None
 
     @property
     def table_nbytes(self) -> int:
@@ -157,6 +159,17 @@ class VolumeBuilder:
         if self.backend == "rust":
             return _like(hm, self._table.bev(hm.data))
         return _like(hm, self._torch.bev(hm.data))
+
+    def coverage(self) -> np.ndarray:
+        """The rig's coverage maps ``(2, X, Y)`` float32 (:func:`fastervoxelpose.coverage.coverage_maps`),
+        computed once per builder; needs the ``"mean"`` aggregation."""
+        if self.aggregation != "mean":
+            raise ValueError(f"aggregation: coverage maps need 'mean' (the share of the views that see a voxel), "
+                             f"this builder uses {self.aggregation!r}")
+        if self._coverage is None:  # two threads may both compute it: the same value, assigned atomically
+            masks = np.stack([view.image_mask() for view in self.views])[:, None]  # (V, 1, h, w)
+            self._coverage = coverage_maps(np.asarray(self.volume(masks))[0], len(self.rig))
+        return self._coverage
 
     def columns(self, heatmaps: Array | PreparedHeatmaps, cells: Any, *, layout: Layout = "auto") -> Array:
         """Height columns ``(K, J, Z)`` of the volume at ``(K, 2)`` integer cells ``(ix, iy)``."""
