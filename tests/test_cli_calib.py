@@ -35,6 +35,21 @@ def test_check_real_rigs(capsys):
     assert "cam_04" in out and "no warnings" in out
 
 
+def test_check_draws_where_the_rig_sees(tmp_path, capsys):
+    toml = data_path("pose2sim_balancing", "S00_Calibration", "Calib_qualisys.toml")
+    picture = tmp_path / "coverage.png"
+    assert main(["calib", "check", "--rig", str(toml), "--space-center", "-900", "0", "800",
+                 "--space-size", "6000", "6000", "2000", "--picture", str(picture)]) == 0
+    assert f"wrote {picture}" in capsys.readouterr().out
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from fastervoxelpose.rig_check import seen_counts
+    from fastervoxelpose.space import Space
+    rig = load_rig(toml)
+    counts = seen_counts(rig, Space((6000.0, 6000.0, 2000.0), (-900.0, 0.0, 800.0), (16, 16, 4)), (16, 16, 5))
+    assert counts.shape == (16, 16, 5) and counts.min() >= 0 and counts.max() <= len(rig)
+    assert 0.2 < np.mean(counts >= 2) < 0.5  # the docs' 33 % (a 6 x 6 m space for four 36-degree views)
+
+
 def test_check_warns_on_centimetres(tmp_path, capsys):
     rig = load_rig(data_path("pose2sim_balancing", "S00_Calibration", "Calib_qualisys.toml"), units_per_mm=1e-2)
     from fastervoxelpose.rig_formats import save_canonical

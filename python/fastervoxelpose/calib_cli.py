@@ -1,11 +1,12 @@
 """``fastervoxelpose calib``: check a camera rig, or convert it between formats.
 
-    fastervoxelpose calib check --rig Calib.toml [--space-center X Y Z --space-size X Y Z]
+    fastervoxelpose calib check --rig Calib.toml [--space-center X Y Z --space-size X Y Z] [--picture PNG]
     fastervoxelpose calib convert --rig Calib.toml --to canonical --out rig.json
 
 ``check`` prints :func:`fastervoxelpose.rig_check.check_rig`'s report (camera centres, viewing
 directions, coverage of the capture space, warnings for the usual convention mistakes) and exits
-with status 1 when there are warnings and ``--strict`` is given. ``convert`` writes the rig in
+with status 1 when there are warnings and ``--strict`` is given; ``--picture`` also draws where
+the rig sees. ``convert`` writes the rig in
 another format (canonical JSON, VoxelPose JSON, Panoptic JSON, OpenCV YAML folder, Pose2Sim TOML).
 """
 
@@ -15,8 +16,9 @@ import argparse
 from pathlib import Path
 
 from . import rig_formats as rf
+from .cameras import CameraRig
 from .infer_cli import add_rig_arguments, load_rig_arg
-from .rig_check import check_rig
+from .rig_check import RigReport, check_rig, seen_counts
 from .space import Space
 
 TARGETS = ("canonical", "voxelpose", "panoptic", "opencv", "pose2sim")
@@ -31,11 +33,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     check.add_argument("--space-size", nargs=3, type=float, metavar=("X", "Y", "Z"), default=None,
                        help="capture-space size, mm (default with --space-center: 8000 8000 2000)")
     check.add_argument("--strict", action="store_true", help="exit with status 1 when there are warnings")
+    check.add_argument("--picture", metavar="PNG", default=None,
+                       help="also draw where the rig sees (the share of each column seen by >= 2 cameras) to PNG")
     conv = sub.add_parser("convert", help="write a rig in another format",
                           description="write a rig in another format")
     add_rig_arguments(conv)
     conv.add_argument("--to", required=True, choices=TARGETS, help="output format")
     conv.add_argument("--out", required=True, help="output file (a folder for opencv: intri.yml + extri.yml)")
+
+
+def write_coverage_picture(rig: CameraRig, report: RigReport, path: str | Path) -> None:
+    """``calib check --picture``: :func:`fastervoxelpose.viz.plot_coverage` on an 80 x 80 x 10 grid."""
+    from .viz import _plt, plot_coverage
+
+    assert report.space is not None  # check_rig always reports the space it checked
+    counts = seen_counts(rig, report.space, (80, 80, 10))
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 5))
+    plot_coverage(rig, report.space, counts, ax=ax)
+    fig.tight_layout()
+    fig.savefig(str(path), dpi=100)
+    plt.close(fig)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,6 +68,9 @@ def run(args: argparse.Namespace) -> int:
         report = check_rig(rig, space)
         print(f"{args.rig}: {len(rig)} cameras, image sizes {sorted(set(map(str, rig.image_sizes)))}")
         print(report.text())
+        if args.picture:
+            write_coverage_picture(rig, report, args.picture)
+            print(f"wrote {args.picture}")
         return 1 if (args.strict and report.warnings) else 0
     out = Path(args.out)
     if args.to == "canonical":

@@ -36,6 +36,7 @@ class RigReport:
     seen_by_2: float | None            # share of the space's sample points seen by >= 2 cameras
     seen_by_1: float | None
     warnings: list[str] = field(default_factory=list)
+    space: Space | None = None          # the capture space checked (the given one or the default box)
 
     def text(self) -> str:
         lines = [f"{'camera':>10} {'centre (mm)':>26} {'viewing dir':>20} {'dist m':>7} {'off-axis':>8}"]
@@ -99,9 +100,7 @@ def check_rig(rig: CameraRig, space: Space | None = None, floor_z_mm: float = 0.
         warnings.append(f"space size {space.size_mm} looks like metres; ours is mm")
     seen2 = seen1 = None
     if all(c.image_size is not None for c in rig):
-        axes = [np.linspace(space.bounds_mm[0, a], space.bounds_mm[1, a], samples_per_axis[a]) for a in range(3)]
-        pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        count = sum(c.project(pts)[1].astype(int) for c in rig)
+        count = seen_counts(rig, space, samples_per_axis)
         seen2, seen1 = float(np.mean(count >= 2)), float(np.mean(count >= 1))
         if seen1 == 0:
             warnings.append("no camera sees any part of the capture space: check the space centre/size and units")
@@ -112,4 +111,16 @@ def check_rig(rig: CameraRig, space: Space | None = None, floor_z_mm: float = 0.
         warnings.append("coverage not measured: some cameras lack an image_size")
     for w in warnings:
         log.warning("rig check: %s", w)
-    return RigReport(cams, seen2, seen1, warnings)
+    return RigReport(cams, seen2, seen1, warnings, space)
+
+
+def seen_counts(rig: CameraRig, space: Space, samples_per_axis: tuple[int, int, int]) -> np.ndarray:
+    """How many cameras see each point of a grid over ``space`` (its bounds included), ``(X, Y,
+    Z)`` integers of ``samples_per_axis``: in front of the camera and inside its image (image sizes
+    needed)."""
+    missing = [c.name or str(i) for i, c in enumerate(rig) if c.image_size is None]
+    if missing:
+        raise ValueError(f"rig: coverage needs every camera's image size, cameras {missing} have none")
+    axes = [np.linspace(space.bounds_mm[0, a], space.bounds_mm[1, a], samples_per_axis[a]) for a in range(3)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    return sum(c.project(pts)[1].astype(int) for c in rig).reshape(tuple(samples_per_axis))

@@ -4,7 +4,9 @@
 * :func:`plot_planes` -- per person the xy, xz and yz planes of its cube with the joints found;
 * :func:`plot_skeletons_3d` -- the 3D skeletons in the capture space, with the cameras;
 * :func:`plot_views` -- the 3D poses reprojected into every view, over the view's image or over
-  its 2D detections.
+  its 2D detections;
+* :func:`plot_coverage` -- where a rig can see: the share of each column of the capture space
+  seen by two or more cameras, with the cameras (``fastervoxelpose calib check --picture``).
 
 :func:`frame_pictures` writes all four for one inference result. With ``rerun=True`` (and the
 ``rerun-sdk`` package installed) the same frame is also logged to a Rerun viewer.
@@ -24,7 +26,7 @@ from .space import Space
 
 log = logging.getLogger(__name__)
 
-__all__ = ["plot_bev", "plot_planes", "plot_skeletons_3d", "plot_views", "frame_pictures"]
+__all__ = ["plot_bev", "plot_planes", "plot_skeletons_3d", "plot_views", "plot_coverage", "frame_pictures"]
 
 COLOURS = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:cyan", "tab:olive", "tab:pink",
            "tab:brown", "tab:gray"]
@@ -65,6 +67,39 @@ def plot_bev(bev: np.ndarray, space: Space, roots: np.ndarray, boxes: np.ndarray
         t = np.asarray(truth_roots)
         ax.plot(t[:, 0], t[:, 1], "x", color="w", ms=8, mew=2, label="ground truth")
         ax.legend(loc="lower right", fontsize=7)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_title(title, fontsize=9)
+    return ax
+
+
+def plot_coverage(rig: CameraRig, space: Space, counts: np.ndarray, ax: Any = None,
+                  title: str = "share of each column seen by >= 2 cameras") -> Any:
+    """``counts`` ``(X, Y, Z)``: cameras seeing each point of a grid over ``space``
+    (:func:`fastervoxelpose.rig_check.seen_counts`); draws the share of each column seen by >= 2
+    cameras, the space's outline and each camera's centre and viewing direction from above."""
+    plt = _plt()
+    from matplotlib.patches import Rectangle
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 5))
+    lo, hi = space.bounds_mm[0], space.bounds_mm[1]
+    share = (np.asarray(counts) >= 2).mean(axis=-1)
+    image = ax.imshow(share.T, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="viridis", vmin=0, vmax=1)
+    plt.colorbar(image, ax=ax, fraction=0.046, pad=0.04)
+    ax.add_patch(Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="k", lw=1))
+    arrow = 0.08 * float(max(hi[0] - lo[0], hi[1] - lo[1]))
+    for k, cam in enumerate(rig):
+        (x, y, _), (dx, dy, _) = cam.centre, cam.viewing_direction
+        norm = max(float(np.hypot(dx, dy)), 1e-9)
+        ax.plot(x, y, "o", color="tab:red", ms=6)
+        ax.arrow(x, y, arrow * dx / norm, arrow * dy / norm, color="tab:red", width=arrow * 0.04)
+        ax.text(x, y + arrow * 0.3, cam.name or f"#{k}", fontsize=8, color="tab:red")
+    corners = np.concatenate([np.stack([c.centre[:2] for c in rig]), lo[None, :2], hi[None, :2]])
+    margin = 1.5 * arrow
+    ax.set_xlim(corners[:, 0].min() - margin, corners[:, 0].max() + margin)
+    ax.set_ylim(corners[:, 1].min() - margin, corners[:, 1].max() + margin)
+    ax.set_aspect("equal")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_title(title, fontsize=9)
