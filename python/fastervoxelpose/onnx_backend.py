@@ -214,7 +214,8 @@ class OnnxModel:
                                     _MEMORY_LIMIT)
         coverage = None
         if cfg.coverage_input:  # as VolumeBuilder.coverage: the volume of the image masks
-            masks = np.ascontiguousarray(np.broadcast_to(g.image_mask()[None, :, :, None], (len(rig), *g.image_mask().shape, 1)))
+            mask = g.image_mask()
+            masks = np.ascontiguousarray(np.broadcast_to(mask[:, :, None], (len(rig), *mask.shape, 1)))
             coverage = coverage_maps(table.volume(_core.Heatmaps(core_rig, masks, True, _MEMORY_LIMIT))[0], len(rig))
         self._tables[key] = (core_rig, table, coverage)
         while len(self._tables) > _MAX_CACHED_TABLES:

@@ -123,4 +123,4 @@ def seen_counts(rig: CameraRig, space: Space, samples_per_axis: tuple[int, int, 
         raise ValueError(f"rig: coverage needs every camera's image size, cameras {missing} have none")
     axes = [np.linspace(space.bounds_mm[0, a], space.bounds_mm[1, a], samples_per_axis[a]) for a in range(3)]
     pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    return sum(c.project(pts)[1].astype(int) for c in rig).reshape(tuple(samples_per_axis))
+    return np.sum([c.project(pts)[1] for c in rig], axis=0, dtype=np.int64).reshape(tuple(samples_per_axis))

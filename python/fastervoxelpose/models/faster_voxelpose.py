@@ -272,7 +272,7 @@ class FasterVoxelPose(nn.Module):
         ``coverage_input`` the rig's coverage maps after them (``(B, J + 2, X, Y)``)."""
         if not self.config.coverage_input:
             return bev
-        coverage = torch.from_numpy(builder.coverage()).to(bev.device, bev.dtype)
+        coverage = torch.tensor(builder.coverage(), device=bev.device, dtype=bev.dtype)
         return torch.cat([bev, coverage.expand(bev.shape[0], -1, -1, -1)], dim=1)
 
     @staticmethod

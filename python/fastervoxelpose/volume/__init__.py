@@ -168,7 +168,9 @@ class VolumeBuilder:
                              f"this builder uses {self.aggregation!r}")
         if self._coverage is None:  # two threads may both compute it: the same value, assigned atomically
             masks = np.stack([view.image_mask() for view in self.views])[:, None]  # (V, 1, h, w)
-            self._coverage = coverage_maps(np.asarray(self.volume(masks))[0], len(self.rig))
+            coverage = coverage_maps(np.asarray(self.volume(masks))[0], len(self.rig))
+            coverage.setflags(write=False)  # shared by every frame of the rig
+            self._coverage = coverage
         return self._coverage
 
     def columns(self, heatmaps: Array | PreparedHeatmaps, cells: Any, *, layout: Layout = "auto") -> Array:
