@@ -6,8 +6,9 @@
 # (same networks). Validation: held-out scenes on the Shelf rig, which training never sees.
 #   fastervoxelpose train --config configs/universal.yaml
 # This is the first run of the shipped model (800 steps); scripts/universal_study.sh continues it
-# by 2,400 and 3,200 steps, then twice by 6,400 (seeds 3 and 4), and the shipped weights are the
-# mean of those two (docs/MODEL_ZOO.md, "universal").
+# by 2,400 and 3,200 steps, then twice by 6,400 (seeds 3 and 4), averages those two, and continues
+# the mean by 6,400 steps with the detector's coverage input (--set
+# model.overrides.coverage_input=true): those are the shipped weights (docs/MODEL_ZOO.md, "universal").
 name: universal
 seed: 0
 model:

@@ -57,7 +57,12 @@ def test_doc_command_runs(command, tmp_path, monkeypatch, capsys):
             argv += ["--frames", "2"]
         assert main(argv) == 0, command
         out = capsys.readouterr().out
-        assert ("no warnings" if argv[:2] == ["calib", "check"] else "wrote") in out
+        if argv[:2] == ["calib", "check"]:
+            assert "capture space seen by >= 2 cameras" in out
+            if "--picture" in argv:
+                assert Path(argv[argv.index("--picture") + 1]).stat().st_size > 0
+        else:
+            assert "wrote" in out
         if argv[0] == "infer":
             assert Path(argv[argv.index("--out") + 1]).read_text().count("\n") == 3
     finally:
