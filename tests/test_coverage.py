@@ -12,7 +12,7 @@ import torch
 
 from fastervoxelpose.checkpoints import with_coverage_input
 from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.coverage import COVERAGE_CHANNELS, coverage_maps
+from fastervoxelpose.coverage import COVERAGE_CHANNELS, coverage_maps, image_masks
 from fastervoxelpose.models import FasterVoxelPose
 from fastervoxelpose.training.config import RandomRigs
 from fastervoxelpose.training.data import random_rig, resolve_rig
@@ -38,8 +38,7 @@ def test_coverage_counts_the_cameras_that_see_each_voxel(seed):
     assert rust.coverage() is maps  # computed once per builder
     # The volume of the image masks counts the cameras; it differs from the projection count
     # only within a bilinear tap of an image border.
-    masks = np.stack([setup.geometry.image_mask()] * len(setup.rig))[:, None]
-    seen_by = np.asarray(rust.volume(masks))[0] * len(setup.rig)
+    seen_by = np.asarray(rust.volume(image_masks([setup.geometry] * len(setup.rig))))[0] * len(setup.rig)
     count = projection_count(rust)
     assert np.mean(np.abs(seen_by - count) < 1e-4) > 0.9
     assert np.all(np.abs(seen_by - count) <= 2 + 1e-4)  # a voxel on two cameras' borders

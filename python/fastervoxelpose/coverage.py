@@ -13,12 +13,22 @@ the back-projection does.
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 
-__all__ = ["COVERAGE_CHANNELS", "coverage_maps"]
+from .geometry import HeatmapGeometry
+
+__all__ = ["COVERAGE_CHANNELS", "coverage_maps", "image_masks"]
 
 #: Channels of :func:`coverage_maps`.
 COVERAGE_CHANNELS = 2
+
+
+def image_masks(views: Sequence[HeatmapGeometry]) -> np.ndarray:
+    """``(V, h, w, 1)`` float32 channel-last heatmaps, one per view: 1 on the image, 0 on the
+    letterbox padding; their mean-aggregated volume is what :func:`coverage_maps` reads."""
+    return np.ascontiguousarray(np.stack([view.image_mask() for view in views])[..., None])
 
 
 def coverage_maps(mask_volume: np.ndarray, views: int) -> np.ndarray:

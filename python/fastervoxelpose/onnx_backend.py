@@ -36,7 +36,7 @@ import numpy as np
 from . import _core
 from .cameras import CameraRig
 from .config import ModelConfig
-from .coverage import coverage_maps
+from .coverage import coverage_maps, image_masks
 from .geometry import HeatmapGeometry
 from .space import Space
 
@@ -214,9 +214,8 @@ class OnnxModel:
                                     _MEMORY_LIMIT)
         coverage = None
         if cfg.coverage_input:  # as VolumeBuilder.coverage: the volume of the image masks
-            mask = g.image_mask()
-            masks = np.ascontiguousarray(np.broadcast_to(mask[:, :, None], (len(rig), *mask.shape, 1)))
-            coverage = coverage_maps(table.volume(_core.Heatmaps(core_rig, masks, True, _MEMORY_LIMIT))[0], len(rig))
+            masks = _core.Heatmaps(core_rig, image_masks([g] * len(rig)), True, _MEMORY_LIMIT)
+            coverage = coverage_maps(table.volume(masks)[0], len(rig))
         self._tables[key] = (core_rig, table, coverage)
         while len(self._tables) > _MAX_CACHED_TABLES:
             self._tables.popitem(last=False)

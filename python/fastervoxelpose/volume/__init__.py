@@ -13,7 +13,7 @@ import torch
 from .. import _core
 from .._validation import as_float_array, check_shape, positive_int
 from ..cameras import CameraRig
-from ..coverage import coverage_maps
+from ..coverage import coverage_maps, image_masks
 from ..geometry import HeatmapGeometry
 from ..space import Space
 from ._inputs import Layout, as_channel_first_tensor, as_float32_numpy, resolve_heatmaps
@@ -167,8 +167,7 @@ class VolumeBuilder:
             raise ValueError(f"aggregation: coverage maps need 'mean' (the share of the views that see a voxel), "
                              f"this builder uses {self.aggregation!r}")
         if self._coverage is None:  # two threads may both compute it: the same value, assigned atomically
-            masks = np.stack([view.image_mask() for view in self.views])[:, None]  # (V, 1, h, w)
-            coverage = coverage_maps(np.asarray(self.volume(masks))[0], len(self.rig))
+            coverage = coverage_maps(np.asarray(self.volume(image_masks(self.views)))[0], len(self.rig))
             coverage.setflags(write=False)  # shared by every frame of the rig
             self._coverage = coverage
         return self._coverage
