@@ -89,12 +89,16 @@ soup() {
     fastervoxelpose average --output "$OUT/train/universal_soup" "$OUT/train/universal_xl" "$OUT/train/universal_xl_b"
 }
 
-# the two continuations of the soup, side by side (one core each)
+# the two continuations of the soup, side by side (one core each); fails if either fails
 coverage() {
+    local cov plain
     continue_run universal_soup universal_cov configs/universal.yaml 5 "$COV_STEPS" 1600 \
         --set model.overrides.coverage_input=true &
+    cov=$!
     continue_run universal_soup universal_plain configs/universal.yaml 5 "$COV_STEPS" 1600 &
-    wait
+    plain=$!
+    wait "$cov"
+    wait "$plain"
 }
 
 control() {
@@ -124,6 +128,12 @@ evaluate_xl() {
 evaluate_cov() {
     eval_models "cov_$1" "$1" "$OUT/train/universal_cov/final.safetensors" "$OUT/train/universal_plain/final.safetensors"
 }
+# evaluate_all RIG...: every evaluation of the study on each RIG
+evaluate_all() {
+    for rig in "$@"; do
+        evaluate "$rig"; evaluate_long "$rig"; evaluate_xl "$rig"; evaluate_shipped "$rig"; evaluate_cov "$rig"
+    done
+}
 evaluate_shipped() {
     local model=$1
     if [[ $1 == pose2sim ]]; then model=shelf; fi
@@ -152,12 +162,8 @@ case ${1:-} in
         wait
         soup
         coverage
-        ( for rig in shelf campus; do
-            evaluate $rig; evaluate_long $rig; evaluate_xl $rig; evaluate_shipped $rig; evaluate_cov $rig
-          done ) &
-        ( for rig in panoptic pose2sim; do
-            evaluate $rig; evaluate_long $rig; evaluate_xl $rig; evaluate_shipped $rig; evaluate_cov $rig
-          done ) &
+        evaluate_all shelf campus &
+        evaluate_all panoptic pose2sim &
         wait ;;
     *) sed -n '2,29p' "$0" >&2; exit 2 ;;
 esac

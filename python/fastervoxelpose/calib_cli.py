@@ -16,9 +16,8 @@ import argparse
 from pathlib import Path
 
 from . import rig_formats as rf
-from .cameras import CameraRig
 from .infer_cli import add_rig_arguments, load_rig_arg
-from .rig_check import RigReport, check_rig, seen_counts
+from .rig_check import check_rig
 from .space import Space
 
 TARGETS = ("canonical", "voxelpose", "panoptic", "opencv", "pose2sim")
@@ -42,20 +41,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     conv.add_argument("--out", required=True, help="output file (a folder for opencv: intri.yml + extri.yml)")
 
 
-def write_coverage_picture(rig: CameraRig, report: RigReport, path: str | Path) -> None:
-    """``calib check --picture``: :func:`fastervoxelpose.viz.plot_coverage` on an 80 x 80 x 10 grid."""
-    from .viz import _plt, plot_coverage
-
-    assert report.space is not None  # check_rig always reports the space it checked
-    counts = seen_counts(rig, report.space, (80, 80, 10))
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 5))
-    plot_coverage(rig, report.space, counts, ax=ax)
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=100)
-    plt.close(fig)
-
-
 def run(args: argparse.Namespace) -> int:
     rig = load_rig_arg(args.rig, args.rig_format, args.rig_cameras,
                        tuple(args.image_size) if args.image_size else None)
@@ -69,7 +54,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{args.rig}: {len(rig)} cameras, image sizes {sorted(set(map(str, rig.image_sizes)))}")
         print(report.text())
         if args.picture:
-            write_coverage_picture(rig, report, args.picture)
+            from .viz import write_coverage_picture  # matplotlib only when a picture is asked for
+
+            write_coverage_picture(rig, report.space, args.picture)
             print(f"wrote {args.picture}")
         return 1 if (args.strict and report.warnings) else 0
     out = Path(args.out)

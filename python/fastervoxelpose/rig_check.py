@@ -35,8 +35,8 @@ class RigReport:
     cameras: list[CameraSummary]
     seen_by_2: float | None            # share of the space's sample points seen by >= 2 cameras
     seen_by_1: float | None
+    space: Space                       # the capture space checked (the given one or the default box)
     warnings: list[str] = field(default_factory=list)
-    space: Space | None = None          # the capture space checked (the given one or the default box)
 
     def text(self) -> str:
         lines = [f"{'camera':>10} {'centre (mm)':>26} {'viewing dir':>20} {'dist m':>7} {'off-axis':>8}"]
@@ -111,7 +111,7 @@ def check_rig(rig: CameraRig, space: Space | None = None, floor_z_mm: float = 0.
         warnings.append("coverage not measured: some cameras lack an image_size")
     for w in warnings:
         log.warning("rig check: %s", w)
-    return RigReport(cams, seen2, seen1, warnings, space)
+    return RigReport(cams, seen2, seen1, space, warnings)
 
 
 def seen_counts(rig: CameraRig, space: Space, samples_per_axis: tuple[int, int, int]) -> np.ndarray:

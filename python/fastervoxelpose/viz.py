@@ -6,7 +6,8 @@
 * :func:`plot_views` -- the 3D poses reprojected into every view, over the view's image or over
   its 2D detections;
 * :func:`plot_coverage` -- where a rig can see: the share of each column of the capture space
-  seen by two or more cameras, with the cameras (``fastervoxelpose calib check --picture``).
+  seen by two or more cameras, with the cameras; :func:`write_coverage_picture` writes it as a
+  PNG (``fastervoxelpose calib check --picture``).
 
 :func:`frame_pictures` writes all four for one inference result. With ``rerun=True`` (and the
 ``rerun-sdk`` package installed) the same frame is also logged to a Rerun viewer.
@@ -26,7 +27,8 @@ from .space import Space
 
 log = logging.getLogger(__name__)
 
-__all__ = ["plot_bev", "plot_planes", "plot_skeletons_3d", "plot_views", "plot_coverage", "frame_pictures"]
+__all__ = ["plot_bev", "plot_planes", "plot_skeletons_3d", "plot_views", "plot_coverage", "write_coverage_picture",
+           "frame_pictures"]
 
 COLOURS = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:cyan", "tab:olive", "tab:pink",
            "tab:brown", "tab:gray"]
@@ -104,6 +106,20 @@ def plot_coverage(rig: CameraRig, space: Space, counts: np.ndarray, ax: Any = No
     ax.set_ylabel("y (mm)")
     ax.set_title(title, fontsize=9)
     return ax
+
+
+def write_coverage_picture(rig: CameraRig, space: Space, path: str | Path,
+                           samples_per_axis: tuple[int, int, int] = (80, 80, 10)) -> None:
+    """:func:`plot_coverage` of ``rig`` over ``space`` on a grid of ``samples_per_axis``, as a PNG."""
+    from .rig_check import seen_counts
+
+    counts = seen_counts(rig, space, samples_per_axis)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 5))
+    plot_coverage(rig, space, counts, ax=ax)
+    fig.tight_layout()
+    fig.savefig(str(path), dpi=100)
+    plt.close(fig)
 
 
 def plot_planes(planes: np.ndarray, origins: np.ndarray, spacing_mm: float, plane_poses: np.ndarray | None,
