@@ -89,15 +89,53 @@ def test_panoptic_hd_frames_calibration_reads() -> None:
     assert len(rig) == 5 and all(c.centre[2] > 500 for c in rig)
 
 
+# The demo file was written by the official code from the same Panoptic file: R and the centre are
+# 3-term float64 dot products (Panoptic R, t, the axis swap and the cm -> mm scale), so the summation
+# order of the CPU's BLAS moves them by a few ulps (an AMD EPYC machine gave ...25896 for ...25899).
+# 1e-12 relative is ~4,500 ulps of slack for rounding and still 1e-9 mm on a 4 m camera centre:
+# any real convention or unit mistake is off by 1e-3 or more.
+DERIVED_RTOL = 1e-12
+DERIVED_ATOL = 1e-12
+
+
+def assert_same_nesting_close(got: object, want: object) -> None:
+    """Same keys, list lengths and types all the way down; floats equal to DERIVED_RTOL."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and got.keys() == want.keys()
+        for key in want:
+            assert_same_nesting_close(got[key], want[key])
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want)
+        for g, w in zip(got, want):
+            assert_same_nesting_close(g, w)
+    else:
+        assert isinstance(got, (int, float)) and isinstance(want, (int, float))
+        assert got == pytest.approx(want, rel=DERIVED_RTOL, abs=DERIVED_ATOL)
+
+
 def test_demo_calibration_derived_from_panoptic_matches_exactly(tmp_path: Path) -> None:
     rig = load_panoptic(need(PANOPTIC_CALIB), DEMO_CAMERAS)
     expected = json.loads(need(DEMO_CALIB).read_text())["customized_sequence"]
     derived = [voxelpose_camera_dict(c) for c in rig]
-    assert derived == expected  # bit-exact floats, same nesting
+    assert_same_nesting_close(derived, expected)
     save_voxelpose_json(rig, tmp_path / "calibration.json", sequence="customized_sequence")
-    assert json.loads((tmp_path / "calibration.json").read_text()) == json.loads(DEMO_CALIB.read_text())
+    assert_same_nesting_close(json.loads((tmp_path / "calibration.json").read_text()),
+                              json.loads(DEMO_CALIB.read_text()))
     demo = load_voxelpose_json(DEMO_CALIB)
-    assert_same_rig(demo, rig, tol=0.0, names=False, sizes=False)
+    assert_same_rig(demo, rig, tol=DERIVED_ATOL, names=False, sizes=False)
+
+
+def test_derived_calibration_tolerance_catches_a_real_mistake() -> None:
+    """The tolerance is loose only by rounding: a 1 um move of a camera centre still fails."""
+    expected = json.loads(need(DEMO_CALIB).read_text())["customized_sequence"]
+    moved = json.loads(json.dumps(expected))
+    moved[0]["T"][0][0] += 1e-3
+    with pytest.raises(AssertionError):
+        assert_same_nesting_close(moved, expected)
+    flipped = json.loads(json.dumps(expected))
+    flipped[2]["R"][1][2] *= 1 + 1e-9
+    with pytest.raises(AssertionError):
+        assert_same_nesting_close(flipped, expected)
 
 
 @pytest.mark.parametrize("name,count,size", [("shelf", 5, (1032, 776)), ("campus", 3, (360, 288))])
