@@ -68,7 +68,7 @@ STREAM_TRACKING = TrackerConfig()
 InferenceModel = FasterVoxelPose | OnnxModel
 
 #: Source skeleton names accepted for keypoints (OpenPose / COCO).
-KEYPOINT_SKELETONS = ("body25", "body25b", "coco17")
+KEYPOINT_SKELETONS = ("body25", "body25b", "coco17", "halpe26", "wholebody23")
 
 
 @dataclass

@@ -40,6 +40,7 @@ from .cameras import CameraRig
 from .inference import STREAM_TRACKING, FrameInput, Person, frame_people
 from .models import FasterVoxelPose
 from .models.faster_voxelpose import PoseOutput, PreparedInput
+from .smoothing import OnlineSmoother
 from .tracking import PoseTracker, TrackerConfig, model_skeleton
 
 __all__ = ["Pipeline", "PipelineResult", "PipelineStats", "FrameFeed"]
@@ -172,11 +173,13 @@ class Pipeline:
         queue_size: prepared frames that may wait for the networks (memory bound).
         warm_up: run one empty frame at construction (builds the sampling tables).
         stop_timeout_s: how long stopping a run waits for a worker blocked in the source.
+        smoother: an :class:`~fastervoxelpose.smoothing.OnlineSmoother` (One-Euro per track id)
+            applied to each frame's tracked people as it comes out (None: raw joints).
     """
 
     def __init__(self, model: FasterVoxelPose, rig: CameraRig, *, track: bool = True,
                  tracker_config: TrackerConfig | None = None, overlap: bool = True, queue_size: int = 2,
-                 warm_up: bool = True, stop_timeout_s: float = 5.0):
+                 warm_up: bool = True, stop_timeout_s: float = 5.0, smoother: OnlineSmoother | None = None):
         if not isinstance(model, FasterVoxelPose):
             raise ValueError(f"model: expected a FasterVoxelPose, got {type(model).__name__}")
         if not isinstance(rig, CameraRig):
@@ -190,6 +193,7 @@ class Pipeline:
         self.stop_timeout_s = float(stop_timeout_s)
         self.tracker = PoseTracker(model_skeleton(model.config.skeleton, model.config.num_joints),
                                    tracker_config or STREAM_TRACKING) if track else None
+        self.smoother = smoother
         self.stats = PipelineStats(0, 0.0)
         self._run: _Run | None = None
         self._closed = False
@@ -216,6 +220,8 @@ class Pipeline:
         """Forgets the tracks (a new sequence); the tables and the model stay warm."""
         if self.tracker is not None:
             self.tracker.reset()
+        if self.smoother is not None:
+            self.smoother.reset()
 
     # --- a stream ---------------------------------------------------------------------------------
     def run(self, frames: Iterable[Any], callback: Callable[[PipelineResult], None] | None = None
@@ -348,6 +354,8 @@ class Pipeline:
         with torch.no_grad():
             out = self.model(item.prepared, self.rig)
         people = frame_people(self.model, out, self.tracker, item.frame)
+        if self.smoother is not None:
+            people = self.smoother.smooth(item.frame, people)
         done = time.perf_counter()
         return PipelineResult(item.index, item.frame, people, out, item.arrival_s, done - item.arrival_s,
                               item.prepare_s, done - t0)

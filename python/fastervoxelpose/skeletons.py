@@ -2,7 +2,8 @@
 
 Skeletons: ``panoptic15`` (the Panoptic model's joints, first 15 of Panoptic ``joints19``),
 ``panoptic19``, ``coco17`` (the Shelf/Campus model's joints), ``shelf14`` (Shelf/Campus ground
-truth, also used for Campus), ``body25`` and ``body25b`` (OpenPose). Joint orders follow
+truth, also used for Campus), ``body25`` and ``body25b`` (OpenPose), ``halpe26`` (AlphaPose /
+RTMPose HALPE_26) and ``wholebody23`` (the body and feet of COCO-WholeBody). Joint orders follow
 ``reference-method.md`` section 8 and the OpenPose model definitions.
 
 Conversions are linear maps: every target joint is a weighted mean of source joints, so they work
@@ -93,7 +94,20 @@ BODY25B = Skeleton("body25b", COCO17.joints + (
      (11, 13), (13, 15), (12, 14), (14, 16), (17, 0), (17, 18), (5, 17), (6, 17), (15, 19), (19, 20),
      (15, 21), (16, 22), (22, 23), (16, 24)))
 
-SKELETONS: dict[str, Skeleton] = {s.name: s for s in (PANOPTIC15, PANOPTIC19, COCO17, SHELF14, BODY25, BODY25B)}
+#: HALPE_26 (AlphaPose; Pose2Sim's default through rtmlib's RTMPose halpe26 models): COCO-17, then
+#: head top, neck, mid-hip and the feet.
+HALPE26 = Skeleton("halpe26", COCO17.joints + (
+    "head_top", "neck", "mid_hip", "l_big_toe", "r_big_toe", "l_small_toe", "r_small_toe", "l_heel", "r_heel"),
+    COCO17.limbs[:17] + ((17, 18), (18, 5), (18, 6), (18, 19), (19, 11), (19, 12), (15, 20), (15, 22), (15, 24),
+                         (16, 21), (16, 23), (16, 25)))
+
+#: The body part of COCO-WholeBody (its first 23 of 133 keypoints): COCO-17, then the feet.
+WHOLEBODY23 = Skeleton("wholebody23", COCO17.joints + (
+    "l_big_toe", "l_small_toe", "l_heel", "r_big_toe", "r_small_toe", "r_heel"),
+    COCO17.limbs + ((15, 17), (15, 18), (15, 19), (16, 20), (16, 21), (16, 22)))
+
+SKELETONS: dict[str, Skeleton] = {s.name: s for s in (PANOPTIC15, PANOPTIC19, COCO17, SHELF14, BODY25, BODY25B,
+                                                      HALPE26, WHOLEBODY23)}
 
 
 def get_skeleton(name: str | Skeleton) -> Skeleton:
