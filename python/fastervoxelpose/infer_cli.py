@@ -3,11 +3,14 @@
     fastervoxelpose infer --rig Calib.toml --keypoints pose/ --skeleton body25b --model shelf --out poses.jsonl
     fastervoxelpose infer --config infer.yaml [--out other.jsonl]
     fastervoxelpose infer ... --backend onnx --onnx shelf_onnx/   # the networks in onnxruntime
+    fastervoxelpose infer --rig Calib.toml --videos videos/ --fps 30 --out poses.jsonl --export trc bvh
 
 A ``--config`` YAML file holds the same options by their long names (``rig: Calib.toml``,
 ``keypoints: pose/``, ``space-center: [0, 0, 1000]``); options on the command line win.
 One input: ``--keypoints DIR`` (OpenPose JSON folders), ``--coco FILE.json``, ``--predictions
-FILE.pkl`` (VoxelPose/mmpose 2D predictions) or ``--heatmaps FILE.npz``. See
+FILE.pkl`` (VoxelPose/mmpose 2D predictions), ``--heatmaps FILE.npz``, ``--images DIR`` or ``--videos
+DIR`` (2D detection through rtmlib; with ``--smooth``, ``--export``, ``--overlay``, ``--rrd``:
+:mod:`fastervoxelpose.infer_outputs`). See
 :mod:`fastervoxelpose.inference` for the formats. ``--backend onnx`` runs the four networks in
 onnxruntime (:class:`fastervoxelpose.onnx_backend.OnnxModel`, from a ``fastervoxelpose export
 onnx`` folder) instead of torch; the heatmaps, the geometry (the Rust core), the tracker and the
@@ -25,12 +28,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from .inference import (KEYPOINT_SKELETONS, STREAM_TRACKING, InferenceModel, JsonlWriter, PoseArrays, adapt_model,
                         coco_frames, image_frames, load_model, load_onnx_model, npz_frames, onnx_providers,
                         openpose_frames, rig_geometry, run_inference, voxelpose_frames)
+from . import infer_outputs
 from .space import Space
 
 log = logging.getLogger(__name__)
@@ -74,7 +77,7 @@ def add_rig_arguments(parser: argparse.ArgumentParser, required: bool = True) ->
                         help="image size of every camera, when the rig file lacks it (VoxelPose JSON)")
 
 
-SOURCES = ("keypoints", "coco", "predictions", "heatmaps", "images")
+SOURCES = ("keypoints", "coco", "predictions", "heatmaps", "images", "videos")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -91,7 +94,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backbone", metavar="FILE", help="official PoseResNet-50 checkpoint for --images "
                         "(without it: random weights, for testing only)")
     parser.add_argument("--skeleton", default="body25", choices=KEYPOINT_SKELETONS,
-                        help="skeleton of the keypoints (OpenPose BODY_25 / BODY_25B, COCO-17)")
+                        help="skeleton of the keypoints (OpenPose BODY_25 / BODY_25B, COCO-17, HALPE_26, "
+                        "COCO-WholeBody body+feet)")
     parser.add_argument("--model", help=f"shipped model name or checkpoint path (default: {DEFAULT_MODEL}; with "
                         "--onnx: the export's model, checked against --model when given)")
     parser.add_argument("--backend", default="torch", choices=BACKENDS,
@@ -124,6 +128,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "onnxruntime provider (cuda needs onnxruntime-gpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--rerun", action="store_true", help="also log the 3D poses to a Rerun viewer (rerun-sdk)")
+    infer_outputs.add_arguments(parser, src)
 
 
 def apply_config(args: argparse.Namespace, parser_defaults: dict[str, Any] | None = None) -> argparse.Namespace:
@@ -152,7 +157,8 @@ def apply_config(args: argparse.Namespace, parser_defaults: dict[str, Any] | Non
         raise ValueError("--out: required (on the command line or in --config)")
     given = [s for s in SOURCES if getattr(args, s)]
     if len(given) != 1:
-        raise ValueError(f"--keypoints/--coco/--predictions/--heatmaps/--images: give exactly one, got {given or 'none'}")
+        raise ValueError(f"--keypoints/--coco/--predictions/--heatmaps/--images/--videos: give exactly one, got "
+                         f"{given or 'none'}")
     return args
 
 
@@ -211,6 +217,7 @@ def run(args: argparse.Namespace) -> int:
     model, origin = load_backend(args)
     space = build_space(model, args.space_center, args.space_size)
     window = dict(first=args.first, last=args.last, limit=args.max_frames)
+    video_fps = None
     if args.heatmaps:
         count, geometry, frames = npz_frames(args.heatmaps, rig, model, **window)
     elif args.images:
@@ -222,6 +229,9 @@ def run(args: argparse.Namespace) -> int:
             log.warning("--images without --backbone: the PoseResNet-50 has RANDOM weights (testing only)")
         backbone.to(args.device).eval()
         count, geometry, frames = image_frames(args.images, rig, model, backbone, **window)
+    elif args.videos:
+        geometry = rig_geometry(model, rig)
+        count, frames, video_fps = infer_outputs.open_video_frames(args, rig, model, geometry, window)
     else:
         geometry = rig_geometry(model, rig)
         opts = dict(geometry=geometry, sigma=args.sigma, **window)
@@ -240,6 +250,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"space: {cfg.space.size_mm} mm at {cfg.space.center_mm}, {cfg.space.voxels} voxels; {count} frames")
     if count == 0:
         raise ValueError("no frames to process (check the input and --first/--last)")
+    outputs = infer_outputs.StreamOutputs.open(args, rig, cfg.skeleton, video_fps)
 
     arrays = PoseArrays() if args.npz else None
     pictures = Path(args.pictures) if args.pictures else None
@@ -264,13 +275,10 @@ def run(args: argparse.Namespace) -> int:
     index = [0]
     with JsonlWriter(args.out) as writer:
         def on_result(result: Any, item: Any) -> None:
+            outputs.on_result(result, item)  # --smooth, --overlay, --rrd/--rerun, and the raw tracks for --export
             writer.write(result.to_json())
             if arrays is not None:
                 arrays.add(result)
-            if args.rerun:
-                from .viz import log_rerun
-                log_rerun(rig, result.frame, np.stack([p.joints for p in result.people]) if result.people
-                          else np.zeros((0, cfg.num_joints, 3)), cfg.skeleton)
             if picture_wanted(index[0]):
                 from .viz import frame_pictures
                 assert pictures is not None
@@ -284,7 +292,10 @@ def run(args: argparse.Namespace) -> int:
         progress.close()
     if arrays is not None:
         arrays.save(args.npz, cfg.num_joints)
+    extra = outputs.finish()
     print(stats.text())
     print(f"wrote {args.out}" + (f", {args.npz}" if args.npz else "") +
           (f", {len(written)} pictures in {pictures}" if written else ""))
+    if extra:
+        print("wrote " + ", ".join(str(p) for p in extra))
     return 0

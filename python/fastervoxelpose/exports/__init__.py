@@ -14,6 +14,7 @@ results or a poses JSONL), Butterworth-smoothed by default
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Sequence
 
@@ -27,6 +28,8 @@ from .trc import read_trc, write_trc
 
 __all__ = ["FORMATS", "export", "write_trc", "read_trc", "write_c3d", "write_bvh", "write_csv", "MARKER_NAMES",
            "marker_set"]
+
+log = logging.getLogger(__name__)
 
 #: Export formats and their file suffixes.
 FORMATS = {"trc": ".trc", "c3d": ".c3d", "bvh": ".bvh", "csv": ".csv"}
@@ -63,5 +66,12 @@ def export(fmt: str, trajectories: Sequence[Trajectory], stem: str | Path, fps: 
         return [write_c3d(stem.with_name(stem.name + suffix), tracks, fps)]
     if fmt == "csv":
         return [write_csv(stem.with_name(stem.name + suffix), tracks, fps)]
-    writer = write_trc if fmt == "trc" else write_bvh
-    return [writer(stem.with_name(f"{stem.name}_{subject_name(t)}{suffix}"), t, fps) for t in tracks]
+    if fmt == "trc":
+        return [write_trc(stem.with_name(f"{stem.name}_{subject_name(t)}{suffix}"), t, fps) for t in tracks]
+    written = []
+    for t in tracks:
+        try:
+            written.append(write_bvh(stem.with_name(f"{stem.name}_{subject_name(t)}{suffix}"), t, fps))
+        except ValueError as exc:  # a short track that never has every joint: no rest pose
+            log.warning("--export bvh: track %d skipped: %s", t.id, exc)
+    return written
