@@ -4,7 +4,8 @@ Each track gets a fixed skeleton:
 
 * the hierarchy: the markers of :mod:`.markers` under :data:`PARENTS` (root ``Hip``; legs from
   the hips, the spine to ``Neck``, arms from the shoulders, the head joints from ``Neck`` /
-  ``Nose``); a joint's parent is its nearest ancestor that the skeleton has;
+  ``Nose``); a joint's parent is its nearest ancestor that the track has (joints never seen in
+  the track are left out);
 * the bone lengths: each bone's median length over the track;
 * the rest pose (the OFFSETs, all rotations zero): the track's most typical complete frame (the one
   whose bone lengths are closest to the medians), its bone directions scaled to the median lengths.
@@ -91,13 +92,14 @@ def _tree(names: tuple[str, ...]) -> tuple[list[str], list[int]]:
 
 def bvh_skeleton(trajectory: Trajectory) -> tuple[BvhSkeleton, np.ndarray]:
     """The fixed skeleton of a track and its positions ``(T, N, 3)`` (metres, y up, in the
-    skeleton's joint order; NaN where missing).
+    skeleton's joint order; NaN where missing). Joints the track never has are left out.
 
     Raises:
         ValueError: the track never has all joints at once (no rest pose), or lacks a hip.
     """
     markers = marker_set(trajectory)
-    order, parents = _tree(markers.names)
+    seen = np.all(np.isfinite(markers.positions), axis=-1).any(axis=0)
+    order, parents = _tree(tuple(n for n, ok in zip(markers.names, seen) if ok))
     columns = tuple(markers.names.index(n) for n in order)
     xyz = world_to_y_up(markers.positions[:, columns]) / 1000.0
     bones = [(i, p) for i, p in enumerate(parents) if p >= 0]

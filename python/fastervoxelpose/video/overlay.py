@@ -74,7 +74,11 @@ class OverlayWriter:
                 self._writers.append(writer)
             thickness = max(2, int(round(4 * self.scale)))
             for person in people:
-                uv, ok = cam.project(np.asarray(person.joints, dtype=np.float64))
+                joints = np.asarray(person.joints, dtype=np.float64)
+                finite = np.all(np.isfinite(joints), axis=1)
+                uv, ok = np.full((len(joints), 2), np.nan), np.zeros(len(joints), dtype=bool)
+                if finite.any():
+                    uv[finite], ok[finite] = cam.project(joints[finite])
                 uv = uv * self.scale
                 r, g, b = track_colour(person.id)
                 for s, e in self.limbs:
