@@ -28,7 +28,7 @@ def small_rig(names, size=(64, 48)) -> CameraRig:
 
 
 def write_video(path: Path, frames: int, level0: int, size=(64, 48), fps=25.0) -> None:
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), fps, size)
     for k in range(frames):
         writer.write(np.full((size[1], size[0], 3), level0 + 20 * k, np.uint8))
     writer.release()

@@ -68,7 +68,7 @@ class OverlayWriter:
                 canvas = cv2.resize(canvas, None, fx=self.scale, fy=self.scale, interpolation=cv2.INTER_AREA)
             if len(self._writers) <= v:
                 h, w = canvas.shape[:2]
-                writer = cv2.VideoWriter(str(self.paths[v]), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
+                writer = cv2.VideoWriter(str(self.paths[v]), cv2.VideoWriter.fourcc(*"mp4v"), self.fps, (w, h))
                 if not writer.isOpened():
                     raise ValueError(f"--overlay: OpenCV cannot write {self.paths[v]} (mp4v)")
                 self._writers.append(writer)
