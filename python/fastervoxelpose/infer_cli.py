@@ -205,6 +205,7 @@ def run(args: argparse.Namespace) -> int:
         add_arguments(probe)
         _DEFAULTS.update(vars(probe.parse_args([])))
     apply_config(args, _DEFAULTS)
+    infer_outputs.StreamOutputs.check(args)  # --export/--smooth/--overlay/--rrd options, before loading anything
     if args.threads:
         torch.set_num_threads(args.threads)
     rig = load_rig_arg(args.rig, args.rig_format, args.rig_cameras,

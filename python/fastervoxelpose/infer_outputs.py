@@ -105,9 +105,10 @@ class StreamOutputs:
     recording: Any = None
     raw: list[dict[str, Any]] = field(default_factory=list)
 
-    @classmethod
-    def open(cls, args: argparse.Namespace, rig: CameraRig, skeleton: str, video_fps: float | None) -> "StreamOutputs":
-        """Checks the options and opens the writers.
+    @staticmethod
+    def check(args: argparse.Namespace, video_fps: float | None = None, opened: bool = False) -> None:
+        """Checks the options: before anything is loaded, and again once ``--videos`` are
+        ``opened`` (their frame rate ``video_fps``, None for image folders).
 
         Raises:
             ValueError: an option that needs a frame rate without one, ``--overlay`` without
@@ -118,16 +119,25 @@ class StreamOutputs:
             raise ValueError(f"--fps: expected > 0, got {args.fps}")
         needs = [o for o, on in (("--smooth", args.smooth), ("--export", args.export), ("--overlay", args.overlay))
                  if on]
-        if needs and fps is None:
-            raise ValueError(f"{'/'.join(needs)}: needs the frame rate: give --fps (only videos carry one)")
+        if needs and fps is None and (opened or not args.videos):
+            where = "image folders carry none" if args.videos else "only videos carry one"
+            raise ValueError(f"{'/'.join(needs)}: needs the frame rate: give --fps ({where})")
         if args.overlay and not args.videos:
             raise ValueError("--overlay: draws over the input videos; needs --videos")
         if args.export_min_frames < 1 or args.max_gap < 0:
             raise ValueError(f"--export-min-frames / --max-gap: expected >= 1 / >= 0, got {args.export_min_frames} / "
                              f"{args.max_gap}")
+        if args.export and args.export_filter != "none":
+            config = ButterworthConfig(args.cutoff, args.filter_order, args.max_gap)
+            if fps is not None and not fps > 2 * config.cutoff_hz:
+                raise ValueError(f"--cutoff: {config.cutoff_hz} Hz must be below half the frame rate ({fps:g} fps)")
+
+    @classmethod
+    def open(cls, args: argparse.Namespace, rig: CameraRig, skeleton: str, video_fps: float | None) -> "StreamOutputs":
+        """Checks the options with the videos' frame rate (:meth:`check`) and opens the writers."""
+        cls.check(args, video_fps, opened=True)
+        fps = args.fps or video_fps
         out = cls(args, rig, skeleton, fps)
-        if args.export:
-            out.butterworth()  # checks cut-off, order and fps before the run
         if args.smooth:
             assert fps is not None
             out.smoother = OnlineSmoother(fps, OneEuroConfig(max_gap=args.max_gap))
@@ -141,12 +151,10 @@ class StreamOutputs:
         return out
 
     def butterworth(self) -> ButterworthConfig | None:
+        """The exports' filter (None: ``--export-filter none``)."""
         if self.args.export_filter == "none":
             return None
-        config = ButterworthConfig(self.args.cutoff, self.args.filter_order, self.args.max_gap)
-        if self.fps is not None and not self.fps > 2 * config.cutoff_hz:
-            raise ValueError(f"--cutoff: {config.cutoff_hz} Hz must be below half the frame rate ({self.fps:g} fps)")
-        return config
+        return ButterworthConfig(self.args.cutoff, self.args.filter_order, self.args.max_gap)
 
     def on_result(self, result: Any, item: Any) -> None:
         """Keeps the raw tracks (exports), then smooths ``result.people`` in place (``--smooth``)

@@ -204,7 +204,7 @@ class OnlineSmoother:
             raise ValueError(f"fps: expected > 0, got {self.fps}")
 
     def smooth(self, frame: int, people: Sequence[Any]) -> list[Any]:
-        """``people`` of ``frame`` (objects with ``id`` and ``joints``, e.g.
+        """``people`` of ``frame`` (dataclasses with ``id`` and ``joints``, e.g.
         :class:`~fastervoxelpose.inference.Person`) with their joints smoothed; returns new objects
         (``dataclasses.replace``), the inputs are not changed."""
         from dataclasses import replace
