@@ -14,7 +14,7 @@ import pytest
 
 from fastervoxelpose import CameraRig
 from fastervoxelpose.cli import main
-from fastervoxelpose.video.made_up import write_memory_detector
+from fastervoxelpose.video.made_up import write_memory_detector, write_memory_rtmpose
 from fastervoxelpose.video.reader import open_cameras
 
 from conftest import PANOPTIC_HD5, data_path, random_rig
@@ -71,7 +71,7 @@ def test_image_folders_are_sequences_in_frame_number_order(tmp_path):
     assert [(f, [level(i) for i in ims]) for f, ims in cams] == [(0, [5, 35]), (1, [35, 65]), (2, [65, 95])]
 
 
-def test_the_made_up_detector_runs_through_rtmlibs_own_rtmo_code(tmp_path):
+def test_the_made_up_detectors_run_through_rtmlibs_own_rtmo_and_rtmpose_code(tmp_path):
     pytest.importorskip("rtmlib")
     from fastervoxelpose.video.detector import PoseDetector
 
@@ -91,6 +91,14 @@ def test_the_made_up_detector_runs_through_rtmlibs_own_rtmo_code(tmp_path):
         got = detector(jpeg)
         got = got[np.argsort(got[:, 0, 0])]
         np.testing.assert_allclose(got, people[i], atol=1e-3)  # through rtmlib's letterbox scale and back
+    # rtmlib's two stages: YOLOX person boxes, then RTMPose's SimCC per box (half-pixel bins in the crop)
+    pose, person = write_memory_rtmpose(tmp_path / "rtmpose.onnx", tmp_path / "yolox.onnx", images, people)
+    detector = PoseDetector("rtmpose", model=pose, person_model=person)
+    assert detector.skeleton == "halpe26"
+    got = detector(images[1])
+    got = got[np.argsort(got[:, 0, 0])]
+    np.testing.assert_allclose(got[..., :2], people[1][..., :2], atol=1.5)
+    np.testing.assert_allclose(got[..., 2], people[1][..., 2], atol=1e-6)
     wholebody = [np.c_[rng.uniform(100, 900, (1, 133, 2)), np.full((1, 133, 1), 0.8)] for _ in images]
     detector = PoseDetector(model=write_memory_detector(tmp_path / "wb.onnx", images, wholebody))
     assert detector.skeleton == "wholebody23" and detector(images[1]).shape == (1, 23, 3)
