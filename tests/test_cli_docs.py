@@ -28,6 +28,17 @@ def commands() -> list[str]:
     return [line.strip() for line in lines if line.strip().startswith("fastervoxelpose ")]
 
 
+def made_up_detector(path: str) -> None:
+    import importlib.util
+
+    pytest.importorskip("rtmlib")
+    spec = importlib.util.spec_from_file_location("made_up_detector", DOC.parents[1] / "examples" / "made_up_detector.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.main(path)
+
+
 def test_doc_has_the_commands():
     names = {c.split()[1] for c in commands()}
     assert {"demo", "infer", "calib"} <= names
@@ -55,6 +66,8 @@ def test_doc_command_runs(command, tmp_path, monkeypatch, capsys):
             assert main(["export", "onnx", "--model", spec, "--out", argv[argv.index("--onnx") + 1]]) == 0
         if argv[0] == "demo":
             argv += ["--frames", "2"]
+        if "--detector-model" in argv:  # the made-up detector the doc writes first (examples/made_up_detector.py)
+            made_up_detector(argv[argv.index("--detector-model") + 1])
         assert main(argv) == 0, command
         out = capsys.readouterr().out
         if argv[:2] == ["calib", "check"]:

@@ -156,6 +156,18 @@ class StreamOutputs:
             return None
         return ButterworthConfig(self.args.cutoff, self.args.filter_order, self.args.max_gap)
 
+    def export_summary(self, tracks: list[Any]) -> str:
+        """One line: the tracks exported and how they are filtered."""
+        listed = ", ".join(f"P{t.id} {len(t.frames)}" for t in tracks[:8]) + (", ..." if len(tracks) > 8 else "")
+        text = f"export: {len(tracks)} tracks ({listed} frames)"
+        config = self.butterworth()
+        if config is None:
+            return text + ", unfiltered"
+        shortest = 3 * (config.order // 2 + 1) + 1  # filtfilt's edge padding needs more samples than this
+        short = [f"P{t.id}" for t in tracks if len(t.frames) < shortest]
+        text += f", Butterworth {config.cutoff_hz:g} Hz order {config.order}"
+        return text + (f" (shorter than {shortest} frames, left unfiltered: {' '.join(short)})" if short else "")
+
     def on_result(self, result: Any, item: Any) -> None:
         """Keeps the raw tracks (exports), then smooths ``result.people`` in place (``--smooth``)
         and draws/logs the frame; call before the JSONL line is written."""
@@ -181,6 +193,11 @@ class StreamOutputs:
             assert self.fps is not None
             tracks = [t for t in collect_trajectories(self.raw) if len(t.frames) >= self.args.export_min_frames]
             stem = Path(self.args.export_stem) if self.args.export_stem else Path(self.args.out).with_suffix("")
+            if not tracks:
+                print(f"export: no track of {self.args.export_min_frames} frames or more to export (ids come from a "
+                      "track's --track-min-hits-th frame); nothing written")
+                return written
+            print(self.export_summary(tracks))
             for fmt in self.args.export:
                 files = export(fmt, tracks, stem, self.fps, self.butterworth())
                 written += files

@@ -10,7 +10,8 @@
   PNG (``fastervoxelpose calib check --picture``).
 
 :func:`frame_pictures` writes all four for one inference result. With ``rerun=True`` (and the
-``rerun-sdk`` package installed) the same frame is also logged to a Rerun viewer.
+``rerun-sdk`` package installed) the same frame's people are also logged, by track id, to a Rerun
+viewer (:mod:`fastervoxelpose.recording`).
 """
 
 from __future__ import annotations
@@ -312,32 +313,27 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
     if rerun:
-        log_rerun(rig, result.frame, poses, cfg.skeleton)
+        log_rerun(rig, result.frame, result.people, cfg.skeleton)
     return paths
 
 
-_RERUN: bool | None = None  # None: not tried yet
+_RECORDING: Any = None  # the spawned viewer's RerunRecording; False once rerun-sdk was found missing
 
 
-def log_rerun(rig: CameraRig, frame: int, poses: np.ndarray, skeleton: str) -> bool:
-    """Logs the 3D joints and limbs of one frame to Rerun; False when ``rerun-sdk`` is missing."""
-    global _RERUN
-    if _RERUN is False:
+def log_rerun(rig: CameraRig, frame: int, people: Sequence[Any], skeleton: str) -> bool:
+    """Logs one frame's people (``id`` and ``joints``) by track id to a Rerun viewer spawned on
+    first use (:class:`~fastervoxelpose.recording.RerunRecording`); False when ``rerun-sdk`` is
+    missing."""
+    global _RECORDING
+    if _RECORDING is False:
         return False
-    try:
-        import rerun as rr  # type: ignore[import-not-found]
-    except ImportError:
-        log.warning("--rerun: the rerun-sdk package is not installed (pip install rerun-sdk); skipping")
-        _RERUN = False
-        return False
-    if _RERUN is None:
-        rr.init("fastervoxelpose", spawn=True)
-        for cam in rig:
-            rr.log(f"world/cameras/{cam.name}", rr.Points3D([cam.centre]), static=True)
-        _RERUN = True
-    rr.set_time_sequence("frame", frame)
-    limbs = _limbs(skeleton)
-    for p, joints in enumerate(poses):
-        rr.log(f"world/person{p}/joints", rr.Points3D(joints))
-        rr.log(f"world/person{p}/limbs", rr.LineStrips3D([[joints[s], joints[e]] for s, e in limbs]))
+    if _RECORDING is None:
+        from .recording import RerunRecording
+        try:
+            _RECORDING = RerunRecording(rig, skeleton, spawn=True)
+        except ValueError as exc:
+            log.warning("%s; skipping", exc)
+            _RECORDING = False
+            return False
+    _RECORDING.log(frame, people)
     return True
