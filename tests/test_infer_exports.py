@@ -80,3 +80,13 @@ def test_infer_export_options_are_checked_before_the_frames_run(tmp_path, capsys
         assert not (tmp_path / "poses.jsonl").exists()
     with pytest.raises(SystemExit):
         infer(tmp_path, "--fps", "60", "--export", "fbx")
+
+
+def test_rrd_needs_rerun_sdk_and_rerun_without_it_only_warns(tmp_path, monkeypatch, capsys, caplog):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "rerun", None)  # import rerun -> ImportError
+    assert infer(tmp_path, "--rrd", str(tmp_path / "p.rrd")) != 0
+    assert "--rrd: needs rerun-sdk, which is not installed" in capsys.readouterr().err
+    assert infer(tmp_path, "--rerun", "--max-frames", "1") == 0
+    assert "--rerun: needs rerun-sdk" in caplog.text and (tmp_path / "poses.jsonl").exists()

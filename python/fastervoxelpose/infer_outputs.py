@@ -127,6 +127,9 @@ class StreamOutputs:
         if args.export_min_frames < 1 or args.max_gap < 0:
             raise ValueError(f"--export-min-frames / --max-gap: expected >= 1 / >= 0, got {args.export_min_frames} / "
                              f"{args.max_gap}")
+        if args.rrd:
+            from .recording import rerun_module
+            rerun_module("--rrd")
         if args.export and args.export_filter != "none":
             config = ButterworthConfig(args.cutoff, args.filter_order, args.max_gap)
             if fps is not None and not fps > 2 * config.cutoff_hz:
@@ -147,7 +150,12 @@ class StreamOutputs:
             out.overlay = OverlayWriter(args.overlay, rig, fps, skeleton, scale=args.overlay_scale)
         if args.rrd or args.rerun:
             from .recording import RerunRecording
-            out.recording = RerunRecording(rig, skeleton, path=args.rrd, spawn=bool(args.rerun))
+            try:
+                out.recording = RerunRecording(rig, skeleton, path=args.rrd, spawn=bool(args.rerun))
+            except ValueError as exc:  # rerun-sdk missing: --rrd asked for a file (checked first), --rerun for a view
+                if args.rrd:
+                    raise
+                log.warning("%s; --rerun skipped", exc)
         return out
 
     def butterworth(self) -> ButterworthConfig | None:
