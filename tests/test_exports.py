@@ -54,6 +54,22 @@ def random_track(seed: int = 0, T: int = 40, skeleton: str = "coco17", track_id:
     return Trajectory(track_id, skeleton, np.arange(100, 100 + T), joints, rng.uniform(0.2, 1.0, size=(T, J)))
 
 
+# --- skeletons -------------------------------------------------------------------------------------
+def test_halpe26_and_wholebody23_map_by_name():
+    halpe = get_skeleton("halpe26")
+    points = np.arange(26 * 2, dtype=float).reshape(26, 2)
+    coco, _ = convert(points, "halpe26", "coco17")
+    np.testing.assert_array_equal(coco, points[:17])
+    pan, _ = convert(points, "halpe26", "panoptic15")  # HALPE's own neck and mid-hip, not midpoints
+    np.testing.assert_array_equal(pan[0], points[halpe.index("neck")])
+    np.testing.assert_array_equal(pan[2], points[halpe.index("mid_hip")])
+    assert [halpe.joints[i] for i in halpe.flip][20:22] == ["r_big_toe", "l_big_toe"]
+    wb = get_skeleton("wholebody23")
+    assert wb.joints[17:] == ("l_big_toe", "l_small_toe", "l_heel", "r_big_toe", "r_small_toe", "r_heel")
+    feet, _ = convert(np.arange(23 * 2, dtype=float).reshape(23, 2), "wholebody23", "body25b")
+    np.testing.assert_array_equal(feet[19:], np.arange(23 * 2, dtype=float).reshape(23, 2)[17:])
+
+
 # --- trajectories ------------------------------------------------------------------------------------
 def test_collect_trajectories_groups_by_id_with_gaps_and_confidence():
     j = np.arange(17 * 3, dtype=float).reshape(17, 3)
@@ -285,3 +301,22 @@ def test_export_smooths_by_default_and_names_files_per_subject(tmp_path):
         export("fbx", tracks, tmp_path / "x", fps=30.0)
     with pytest.raises(ValueError, match="no tracked person"):
         export("c3d", [], tmp_path / "x", fps=30.0)
+
+
+def test_the_python_example_of_exports_md_runs(tmp_path, monkeypatch):
+    import re
+    from pathlib import Path
+
+    from fastervoxelpose.inference import FrameResult, JsonlWriter, Person
+
+    monkeypatch.chdir(tmp_path)
+    track = random_track(T=30, track_id=0)
+    Path("pose2sim").mkdir()
+    with JsonlWriter("pose2sim/poses.jsonl") as writer:
+        for f, j in zip(track.frames, track.joints):
+            writer.write(FrameResult(int(f), [Person(0, 0.9, "coco17", j)]).to_json())
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "EXPORTS.md").read_text()
+    (block,) = re.findall(r"```python\n(.*?)```", doc, flags=re.S)
+    exec(compile(block, "docs/EXPORTS.md", "exec"), {})
+    assert sorted(p.name for p in Path("pose2sim").iterdir()) == [
+        "poses.c3d", "poses.jsonl", "poses_P0.bvh", "poses_P0.trc"]
