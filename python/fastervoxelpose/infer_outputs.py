@@ -82,11 +82,11 @@ def open_video_frames(args: argparse.Namespace, rig: CameraRig, model: Any, geom
 
     cameras = open_cameras(args.videos, rig, args.video_offsets)
     detector = PoseDetector(args.detector, args.detector_model, args.person_model, args.detector_mode,
-                            "cpu" if args.device == "cpu" else "cuda")
+                            args.device if str(args.device).startswith("cuda") else "cpu")
     print(f"videos: {len(cameras)} synchronised frames from {[s.path.name for s in cameras.sources]}"
           f"{f' at {cameras.fps:g} fps' if cameras.fps else ''}; detector {args.detector} ({detector.source}, "
           f"{detector.skeleton})")
-    keep = bool(args.overlay or args.rrd or args.rerun)
+    keep = bool(args.overlay or args.rrd or args.rerun or args.pictures)  # the images drawn on
     count, frames = detected_frames(cameras, model, detector, geometry, sigma=args.sigma,
                                     min_score=args.keypoint_min_score, keep_images=keep, **window)
     return count, frames, cameras.fps
