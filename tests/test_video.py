@@ -192,3 +192,29 @@ def test_infer_videos_on_real_panoptic_frames_to_exports_overlay_and_rerun(tmp_p
         assert frames == [0, 1, 2]
         person = next(p for p in docs[0]["people"] if p["id"] == pid)
         np.testing.assert_allclose(np.array(points[0]), np.array(person["joints"]), atol=0.1)
+
+
+def test_rerun_viewer_path_logs_people_by_track_id(tmp_path, monkeypatch):
+    """``--rerun`` / ``frame_pictures(rerun=True)``: the spawned viewer gets the people by track id
+    (the viewer replaced by a file sink here)."""
+    rr = pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from fastervoxelpose import viz
+    from fastervoxelpose.inference import Person
+
+    monkeypatch.setattr(rr.RecordingStream, "spawn", lambda self, *a, **k: self.save(str(tmp_path / "viewer.rrd")))
+    monkeypatch.setattr(viz, "_RECORDING", None)
+    rig = small_rig(["a", "b"])
+    rng = np.random.default_rng(0)
+    pose = lambda: rng.normal(size=(17, 3)) * 300  # noqa: E731
+    assert viz.log_rerun(rig, 7, [Person(4, 0.9, "coco17", pose()), Person(None, 0.2, "coco17", pose())], "coco17")
+    assert viz.log_rerun(rig, 8, [Person(4, 0.9, "coco17", pose())], "coco17")
+    viz._RECORDING.close()
+    seen: dict[str, list] = {}
+    for chunk in RrdReader(str(tmp_path / "viewer.rrd")).stream():
+        batch = chunk.to_record_batch()
+        if "frame" in batch.schema.names:
+            seen.setdefault(chunk.entity_path, []).extend(batch.column("frame").to_pylist())
+    assert seen["/world/people/4"] == [7, 8] and 7 in seen["/world/people/tentative"]
+    assert 8 in seen["/world/people/tentative"]  # cleared in frame 8, when no tentative person is seen

@@ -115,7 +115,7 @@ class RerunRecording:
             rec.log(f"world/people/{name}", rr.Points3D(np.concatenate(points), colors=colour, radii=15.0),
                     rr.LineStrips3D(strips, colors=colour, radii=8.0, labels=[label] * len(strips)))
         for gone in self._shown - set(groups):
-            rec.log(f"world/people/{gone}", rr.Clear(recursive=True))
+            rec.log(f"world/people/{gone}", rr.Clear(recursive=False))
         self._shown = set(groups)
 
     def close(self) -> None:
