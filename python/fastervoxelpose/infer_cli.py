@@ -287,8 +287,12 @@ def run(args: argparse.Namespace) -> int:
             index[0] += 1
             result.output = None
 
-        stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress,
-                              tracker_config=tracking)
+        try:
+            stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress,
+                                  tracker_config=tracking)
+        except BaseException:
+            outputs.close()  # the overlay videos and the recording stay readable up to the failing frame
+            raise
     if progress is not None:
         progress.close()
     if arrays is not None:

@@ -188,15 +188,22 @@ class StreamOutputs:
         if self.recording is not None:
             self.recording.log(result.frame, result.people, item.images)
 
-    def finish(self) -> list[Path]:
-        """Closes the writers and writes the exports; returns every file written."""
+    def close(self) -> list[Path]:
+        """Closes the overlay videos and the recording; returns their files."""
         written: list[Path] = []
         if self.overlay is not None:
             written += self.overlay.close()
+            self.overlay = None
         if self.recording is not None:
             self.recording.close()
+            self.recording = None
             if self.args.rrd:
                 written.append(Path(self.args.rrd))
+        return written
+
+    def finish(self) -> list[Path]:
+        """Closes the writers and writes the exports; returns every file written."""
+        written = self.close()
         if self.args.export:
             assert self.fps is not None
             tracks = [t for t in collect_trajectories(self.raw) if len(t.frames) >= self.args.export_min_frames]

@@ -197,7 +197,7 @@ class OnlineSmoother:
 
     fps: float
     config: OneEuroConfig = field(default_factory=OneEuroConfig)
-    _filters: dict[int, tuple[OneEuroFilter, int]] = field(default_factory=dict, repr=False)
+    _filters: dict[int, tuple[OneEuroFilter, int]] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not self.fps > 0:
