@@ -12,4 +12,8 @@ fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 echo "setup: installing dependencies and building the Rust core (first run: several minutes, torch is large)"
 .venv/bin/python -m pip install --quiet --editable ".[test]"
+# The tests run rtmlib's real loading code on made-up models. rtmlib requires opencv-python and
+# opencv-contrib-python, which would install a second and third cv2 over opencv-python-headless
+# (they share one folder): its own needs (numpy, onnxruntime, tqdm) are already here.
+.venv/bin/python -m pip install --quiet --no-deps "rtmlib>=0.0.13"
 .venv/bin/python -c "import fastervoxelpose, fastervoxelpose._core; print('setup: fastervoxelpose', fastervoxelpose.__version__, 'ready')"
