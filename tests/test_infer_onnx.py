@@ -148,7 +148,7 @@ def test_errors_name_the_argument(tmp_path, model_path, export_dir, capsys, monk
     config = tmp_path / "infer.yaml"
     config.write_text("backend: tensorrt\n")
     err = error(capsys, infer(out, "--config", str(config)))
-    assert "--backend: expected one of ('torch', 'onnx'), got 'tensorrt'" in err
+    assert "infer.yaml: backend: expected one of ['torch', 'onnx'], got 'tensorrt'" in err
 
     real_find_spec = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",

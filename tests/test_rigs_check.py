@@ -47,7 +47,7 @@ def test_transposed_rotation_faces_away_and_space_unseen() -> None:
     r = check_rig(bad, Space((8000.0, 8000.0, 2000.0), (0.0, -500.0, 800.0), (80, 80, 20)))
     assert any("faces away" in w for w in r.warnings)
     far = check_rig(rig, Space((1000.0, 1000.0, 1000.0), (60000.0, 0.0, 500.0), (10, 10, 10)))
-    assert any("no camera sees" in w or "faces away" in w for w in far.warnings)
+    assert any("no camera sees" in w or "faces away" in w for w in far.warnings + far.errors)
 
 
 def test_metres_and_centimetres_are_flagged() -> None:
@@ -57,7 +57,8 @@ def test_metres_and_centimetres_are_flagged() -> None:
                                                              image_size=c.image_size, name=c.name) for c in rig))
         space = Space((8000 * factor, 8000 * factor, 2000 * factor), (0.0, -500 * factor, 800 * factor), (8, 8, 4))
         r = check_rig(scaled, space)
-        assert any(word in w for w in r.warnings), r.warnings
+        assert any(word in w for w in r.warnings + r.errors), (r.warnings, r.errors)
+        assert (word == "metres") == any("metres" in e for e in r.errors)  # metres: fatal for infer
 
 
 def test_low_two_view_coverage_and_missing_sizes_warn() -> None:

@@ -5,7 +5,7 @@
 
 ``check`` prints :func:`fastervoxelpose.rig_check.check_rig`'s report (camera centres, viewing
 directions, coverage of the capture space, warnings for the usual convention mistakes) and exits
-with status 1 when there are warnings and ``--strict`` is given; ``--picture`` also draws where
+with status 1 when there are errors (problems no 3D estimate survives), or warnings and ``--strict``; ``--picture`` also draws where
 the rig sees. ``convert`` writes the rig in
 another format (canonical JSON, VoxelPose JSON, Panoptic JSON, OpenCV YAML folder, Pose2Sim TOML).
 """
@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
 
             write_coverage_picture(rig, report.space, args.picture)
             print(f"wrote {args.picture}")
-        return 1 if (args.strict and report.warnings) else 0
+        return 1 if (report.errors or (args.strict and report.warnings)) else 0
     out = Path(args.out)
     if args.to == "canonical":
         rf.save_canonical(rig, out)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Any, Iterator, Sequence
 
 import cv2
 import numpy as np
@@ -94,7 +94,7 @@ class Camera:
             R = cv2.Rodrigues(as_float_array(rvec, "rvec", (3,)).reshape(3, 1))[0]
         R = as_float_array(R, "R", (3, 3))
         t = as_float_array(np.asarray(tvec, dtype=np.float64).reshape(-1), "tvec", (3,))
-        K = as_float_array(K, "K", (3, 3))
+        K = intrinsic_matrix(K)
         return cls(R=R, centre=-R.T @ t, fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2],
                    dist=_opencv_dist(dist), image_size=image_size, name=name)
 
@@ -110,7 +110,7 @@ class Camera:
         name: str = "",
     ) -> "Camera":
         """From ``R`` (world->camera), the camera ``centre`` in world mm and the intrinsic matrix."""
-        K = as_float_array(K, "K", (3, 3))
+        K = intrinsic_matrix(K)
         return cls(R=R, centre=as_float_array(centre, "centre", (3,)).ravel(), fx=K[0, 0], fy=K[1, 1],
                    cx=K[0, 2], cy=K[1, 2], dist=_opencv_dist(dist), image_size=image_size, name=name)
 
@@ -168,6 +168,22 @@ class Camera:
         return cls(R=np.array(d["R"]), centre=np.array(d["centre_mm"]), fx=d["fx"], fy=d["fy"], cx=d["cx"],
                    cy=d["cy"], dist=np.array(d["dist_k1_k2_p1_p2_k3"]), image_size=tuple(size) if size else None,
                    name=d.get("name", ""))
+
+
+def intrinsic_matrix(K: Any) -> np.ndarray:
+    """``K`` as a checked ``(3, 3)`` float64 intrinsic matrix ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]``.
+
+    Raises:
+        ValueError: not 3x3 or not finite; transposed (MATLAB's ``IntrinsicMatrix`` is ``K^T``:
+            the principal point in the bottom row); a bottom row other than ``[0, 0, 1]``.
+    """
+    K = as_float_array(K, "K", (3, 3))
+    if np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-9) and abs(K[1, 0]) < 1e-9:
+        return K
+    if abs(K[0, 2]) < 1e-9 and abs(K[1, 2]) < 1e-9 and abs(K[2, 2] - 1) < 1e-9 and (K[2, :2] != 0).any():
+        raise ValueError(f"K: looks transposed (the principal point {K[2, :2].tolist()} is in the bottom row, as in "
+                         "MATLAB's IntrinsicMatrix): expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]; transpose it")
+    raise ValueError(f"K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
 
 
 def _opencv_dist(dist: Sequence[float] | None) -> np.ndarray:

@@ -110,6 +110,10 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         if tensor.shape != expected[key].shape:
             raise ValueError(f"path: {path}: tensor '{key}' has shape {tuple(tensor.shape)}, expected "
                              f"{tuple(expected[key].shape)} for the model its config describes")
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            bad = int((~torch.isfinite(tensor)).sum())
+            raise ValueError(f"path: {path}: tensor '{key}' holds {bad} NaN or inf values (a diverged training run?); "
+                             "these weights cannot give poses")
     model.load_state_dict(state, strict=True)
     return model.to(map_location).eval()
 

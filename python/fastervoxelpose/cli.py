@@ -41,14 +41,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     set_default_spin()  # before the sub-commands import torch
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv  # which options were written, whatever their value (--config must not override them)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s")
     module = importlib.import_module(COMMANDS[args.command][0])
     try:
         return int(module.run(args))
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:  # OSError: FileNotFoundError, a full disk, permissions
         print(f"fastervoxelpose {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"fastervoxelpose {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -225,6 +225,12 @@ def heldout_scenes(model: FasterVoxelPose, tcfg: TrainingConfig, scenes: int, se
 def run(args: argparse.Namespace) -> int:
     from .training.config import config_from_dict, load_config
 
+    if args.scenes < 1:
+        raise ValueError(f"--scenes: expected a number of held-out scenes >= 1, got {args.scenes}")
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size: expected a whole number >= 1, got {args.batch_size}")
+    if args.threads is not None and args.threads < 0:
+        raise ValueError(f"--threads: expected a whole number >= 0 (0: torch's default), got {args.threads}")
     if args.threads:
         torch.set_num_threads(args.threads)
     results: dict[str, dict[str, Any]] = {}

@@ -93,7 +93,8 @@ def export_onnx(model: FasterVoxelPose, out_dir: str | Path, opset: int = 17) ->
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("checkpoint", help="checkpoint path or shipped model name; or 'onnx' (with --model and --out DIR)")
+    parser.add_argument("checkpoint", help="checkpoint path or shipped model name; or 'onnx' (with --model and --out DIR; "
+                        "a checkpoint file named onnx: ./onnx)")
     parser.add_argument("--model", help="with 'onnx': the checkpoint path or shipped model name to export")
     parser.add_argument("--out", help="write the model as fp16 safetensors (+ .json metadata) to this file; "
                                       "with 'onnx': the output folder")
@@ -102,7 +103,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.checkpoint == "onnx" and not Path("onnx").exists():
+    if args.checkpoint == "onnx":  # always the ONNX export (a checkpoint file named onnx: pass ./onnx)
         if not args.model or not args.out:
             raise ValueError("export onnx: --model NAME (a shipped model or checkpoint) and --out DIR are needed")
         model, origin = load_model(args.model)

@@ -22,6 +22,10 @@ from .geometry import HeatmapGeometry
 _REF_SIZE = 96.0
 
 
+#: The largest ``sigma`` accepted (heatmap px): a Gaussian 3 sigma wide already covers a heatmap.
+MAX_SIGMA = 50.0
+
+
 def person_sigmas(points: np.ndarray, sigma: float) -> np.ndarray:
     """``(P, J, 2)`` heatmap coordinates (NaN = missing) -> ``(P,)`` per-person sigma (§9.1).
     A person with fewer than one finite joint gets the smallest sigma."""
@@ -47,6 +51,8 @@ def render_view(points: np.ndarray, heatmap_size: tuple[int, int], sigma: float 
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 3 or points.shape[-1] != 2:
         raise ValueError(f"points: expected (P, J, 2) heatmap coordinates, got shape {points.shape}")
+    if not (isinstance(sigma, (int, float)) and np.isfinite(sigma) and 0 < sigma <= MAX_SIGMA):
+        raise ValueError(f"sigma: expected a Gaussian sigma in heatmap pixels in (0, {MAX_SIGMA:g}], got {sigma!r}")
     P, J, _ = points.shape
     w, h = int(heatmap_size[0]), int(heatmap_size[1])
     if out is None:

@@ -110,6 +110,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-score", type=float, help="detection threshold (default: the model's)")
     parser.add_argument("--keypoint-min-score", type=float, default=0.1, help="drop 2D joints below this score")
     parser.add_argument("--sigma", type=float, default=3.0, help="Gaussian sigma of rendered heatmaps, heatmap px")
+    parser.add_argument("--frame-pattern", metavar="REGEX", help="where the frame number is in the file names: a "
+                        "regular expression with one group, searched in each name (default: the number that "
+                        "changes from file to file, see docs/cli.md)")
+    parser.add_argument("--resume", action="store_true", help="continue an interrupted run: keep the frames already "
+                        "in --out and append the rest")
     parser.add_argument("--first", type=int, help="first frame number")
     parser.add_argument("--last", type=int, help="last frame number")
     parser.add_argument("--max-frames", type=int, help="at most this many frames")
@@ -128,31 +133,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def apply_config(args: argparse.Namespace, parser_defaults: dict[str, Any] | None = None) -> argparse.Namespace:
     """Fills options not given on the command line from ``args.config`` (YAML, long option
-    names with ``-`` or ``_``), then checks the required ones."""
+    names with ``-`` or ``_``, values converted and checked as on the command line), then checks
+    the required ones. An option written on the command line wins even when its value equals
+    the default (``args.argv``, the command's arguments, tells which were written; without it,
+    a value equal to the default counts as not given)."""
     if getattr(args, "config", None):
-        import yaml  # type: ignore[import-untyped]
+        from .cli_validation import given_options, read_yaml_options, typed_option
 
         path = Path(args.config)
-        if not path.exists():
-            raise FileNotFoundError(f"--config: {path} does not exist")
-        doc = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(doc, dict):
-            raise ValueError(f"--config: {path}: expected a mapping of option names to values")
+        doc = read_yaml_options(path)
+        argv = getattr(args, "argv", None)
+        given = given_options(add_arguments, argv) if argv is not None else None
+        probe = argparse.ArgumentParser(add_help=False)
+        add_arguments(probe)
+        actions = {a.dest: a for a in probe._actions}
         for key, value in doc.items():
             name = str(key).replace("-", "_")
-            if not hasattr(args, name) or name == "config":
+            if name not in actions or name == "config":
                 raise ValueError(f"--config: {path}: unknown option {key!r}")
+            value = typed_option(actions[name], value, f"--config: {path}: {key}")
             current = getattr(args, name)
             default = (parser_defaults or {}).get(name)
-            if current is None or current is False or current == default:
+            if given is not None:
+                if name not in given:
+                    setattr(args, name, value)
+            elif current is None or current is False or current == default:
                 setattr(args, name, value)
     if not args.rig:
         raise ValueError("--rig: required (on the command line or in --config)")
     if not args.out:
         raise ValueError("--out: required (on the command line or in --config)")
-    given = [s for s in SOURCES if getattr(args, s)]
-    if len(given) != 1:
-        raise ValueError(f"--keypoints/--coco/--predictions/--heatmaps/--images: give exactly one, got {given or 'none'}")
+    given_sources = [s for s in SOURCES if getattr(args, s)]
+    if len(given_sources) != 1:
+        raise ValueError("--keypoints/--coco/--predictions/--heatmaps/--images: give exactly one, got "
+                         f"{given_sources or 'none'}")
     return args
 
 
@@ -160,10 +174,17 @@ _DEFAULTS: dict[str, Any] = {}
 
 
 def build_space(model: Any, centre: list[float] | None, size: list[float] | None) -> Space | None:
+    """The ``--space-center`` / ``--space-size`` space, or None for the model's. A new size keeps
+    the model's voxel size (the networks learned its spacing): the voxel counts follow the size,
+    rounded to a multiple of 4 (at least 8) as the networks need."""
     if centre is None and size is None:
         return None
     s = model.config.space
-    return Space(tuple(size or s.size_mm), tuple(centre or s.center_mm), tuple(s.voxels))
+    if size is None:
+        return Space(tuple(s.size_mm), tuple(centre), tuple(s.voxels))  # type: ignore[arg-type]
+    spacing = [side / max(n - 1, 1) for side, n in zip(s.size_mm, s.voxels)]
+    voxels = tuple(max(8, 4 * round((side / step + 1) / 4)) for side, step in zip(size, spacing))
+    return Space(tuple(size), tuple(centre or s.center_mm), voxels)  # type: ignore[arg-type]
 
 
 def load_backend(args: argparse.Namespace) -> tuple[InferenceModel, str]:
@@ -193,12 +214,106 @@ def load_backend(args: argparse.Namespace) -> tuple[InferenceModel, str]:
     return model, f"{origin} in onnxruntime ({args.device})"
 
 
+#: Exit codes of ``infer``: done, an error in the inputs or options (printed as one line),
+#: interrupted by Ctrl-C (SIGINT) or SIGTERM (the frames done are written; ``--resume`` continues).
+EXIT_OK, EXIT_ERROR, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 2, 130, 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is (exit code 143 instead of 130)."""
+
+
+def _input_paths(args: argparse.Namespace) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
+    """(the input files, the input folders) named by the options, for the output checks."""
+    files = [(f"--{n.replace('_', '-')}", getattr(args, n)) for n in
+             ("rig", "config", "coco", "predictions", "heatmaps", "backbone", "model")
+             if getattr(args, n, None)]
+    folders = [(f"--{n}", getattr(args, n)) for n in ("keypoints", "images", "onnx") if getattr(args, n, None)]
+    if args.rig and Path(args.rig).is_dir():
+        folders.append(("--rig", args.rig))
+    return files, folders
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """``--out`` / ``--npz`` / ``--pictures`` can be written and touch no input (before any work)."""
+    from .cli_validation import check_output_path
+
+    files, folders = _input_paths(args)
+    check_output_path("--out", args.out, files, folders)
+    if args.npz:
+        if Path(args.npz).resolve() == Path(args.out).resolve():
+            raise ValueError(f"--npz: {args.npz} is also --out; give two different files")
+        check_output_path("--npz", args.npz, files + [("--out", args.out)], folders)
+    if args.pictures:
+        p = Path(args.pictures)
+        if p.exists() and not p.is_dir():
+            raise ValueError(f"--pictures: {p} is a file; expected a folder")
+        for name, folder in folders:
+            if Path(folder).is_dir() and Path(folder).resolve() in [p.resolve(), *p.resolve().parents]:
+                raise ValueError(f"--pictures: {p} lies inside the input folder of {name} ({folder})")
+
+
+def check_rig_for_inference(rig: Any, space: Space, rig_arg: str) -> None:
+    """Runs the rig check (:func:`fastervoxelpose.rig_check.check_rig`) on the space inference
+    uses: its warnings are logged, its errors stop the run before any frame is read."""
+    from .rig_check import check_rig
+
+    report = check_rig(rig, space)
+    if report.errors:
+        raise ValueError(f"--rig: {rig_arg}: " + "; ".join(report.errors) +
+                         f" (full report: fastervoxelpose calib check --rig {rig_arg})")
+
+
+def resumed_frames(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The frames of an interrupted run that ``--resume`` keeps (empty without ``--resume``)."""
+    from .inference import read_jsonl
+
+    if not args.resume:
+        return []
+    out = Path(args.out)
+    if not out.is_file():
+        log.warning("--resume: %s does not exist yet; starting from the first frame", out)
+        return []
+    try:
+        docs = read_jsonl(out)
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ValueError(f"--resume: {out} is not a poses JSONL written by infer ({exc})") from None
+    frames = [d.get("frame") if isinstance(d, dict) else None for d in docs]
+    if any(not isinstance(f, int) for f in frames) or any(b <= a for a, b in zip(frames, frames[1:])):
+        raise ValueError(f"--resume: {out} is not a poses JSONL written by infer (frame numbers missing or not "
+                         "increasing)")
+    return docs
+
+
+def _install_sigterm() -> Any:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise Terminated()
+    return signal.signal(signal.SIGTERM, on_term)
+
+
 def run(args: argparse.Namespace) -> int:
+    """``infer``: checks every option, file and the rig first, then streams the frames to a
+    temporary file renamed over ``--out`` at the end (or at Ctrl-C / SIGTERM, with the frames
+    done, exit 130 / 143). Returns the exit code."""
+    import signal
+
+    from .cli_validation import PendingFile, check_device, check_infer_options
+
     if not _DEFAULTS:
         probe = argparse.ArgumentParser()
         add_arguments(probe)
         _DEFAULTS.update(vars(probe.parse_args([])))
     apply_config(args, _DEFAULTS)
+    check_infer_options(args)
+    if args.backend == "torch":
+        check_device(args.device)
+    check_outputs(args)
     if args.threads:
         torch.set_num_threads(args.threads)
     rig = load_rig_arg(args.rig, args.rig_format, args.rig_cameras,
@@ -210,7 +325,16 @@ def run(args: argparse.Namespace) -> int:
         rig = CameraRig(tuple(replace(c, image_size=tuple(args.image_size)) for c in rig))
     model, origin = load_backend(args)
     space = build_space(model, args.space_center, args.space_size)
-    window = dict(first=args.first, last=args.last, limit=args.max_frames)
+    check_rig_for_inference(rig, space or model.config.space, args.rig)
+    done = resumed_frames(args)
+    first, limit = args.first, args.max_frames
+    if done:
+        first = max(done[-1]["frame"] + 1, args.first if args.first is not None else done[-1]["frame"] + 1)
+        limit = None if args.max_frames is None else args.max_frames - len(done)
+    window = dict(first=first, last=args.last, limit=limit)
+    if limit is not None and limit <= 0:
+        print(f"--resume: {args.out} already holds {len(done)} frames (--max-frames {args.max_frames}); nothing to do")
+        return EXIT_OK
     if args.heatmaps:
         count, geometry, frames = npz_frames(args.heatmaps, rig, model, **window)
     elif args.images:
@@ -221,13 +345,15 @@ def run(args: argparse.Namespace) -> int:
         else:
             log.warning("--images without --backbone: the PoseResNet-50 has RANDOM weights (testing only)")
         backbone.to(args.device).eval()
-        count, geometry, frames = image_frames(args.images, rig, model, backbone, **window)
+        count, geometry, frames = image_frames(args.images, rig, model, backbone, frame_pattern=args.frame_pattern,
+                                               **window)
     else:
         geometry = rig_geometry(model, rig)
         opts = dict(geometry=geometry, sigma=args.sigma, **window)
         if args.keypoints:
             count, frames = openpose_frames(args.keypoints, rig, model, args.skeleton,
-                                            min_score=args.keypoint_min_score, **opts)
+                                            min_score=args.keypoint_min_score, frame_pattern=args.frame_pattern,
+                                            **opts)
         elif args.coco:
             count, frames = coco_frames(args.coco, rig, model, "coco17" if args.skeleton == "body25" else args.skeleton,
                                         min_score=args.keypoint_min_score, **opts)
@@ -235,10 +361,16 @@ def run(args: argparse.Namespace) -> int:
             count, frames = voxelpose_frames(args.predictions, rig, model, **opts)
     adapt_model(model, geometry, space, args.min_score)
     cfg = model.config
+    spacing = [side / max(n - 1, 1) for side, n in zip(cfg.space.size_mm, cfg.space.voxels)]
     print(f"model: {origin}, skeleton {cfg.skeleton} ({cfg.num_joints} joints), min score {cfg.min_score}")
     print(f"rig: {len(rig)} cameras {rig.names}, images {rig.image_sizes[0]}; heatmaps {cfg.heatmap_geometry.heatmap_size}")
-    print(f"space: {cfg.space.size_mm} mm at {cfg.space.center_mm}, {cfg.space.voxels} voxels; {count} frames")
+    print(f"space: {cfg.space.size_mm} mm at {cfg.space.center_mm}, {cfg.space.voxels} voxels "
+          f"({' x '.join(f'{v:.0f}' for v in spacing)} mm); {count} frames"
+          + (f" (resuming after frame {done[-1]['frame']}: {len(done)} frames kept)" if done else ""))
     if count == 0:
+        if done:
+            print(f"--resume: {args.out} already holds every frame ({len(done)}); nothing to do")
+            return EXIT_OK
         raise ValueError("no frames to process (check the input and --first/--last)")
 
     arrays = PoseArrays() if args.npz else None
@@ -253,38 +385,109 @@ def run(args: argparse.Namespace) -> int:
     def picture_wanted(i: int) -> bool:
         return pictures is not None and (i == 0 if args.picture_every <= 0 else i % args.picture_every == 0)
 
-    if args.track_min_hits < 1 or args.track_max_misses < 0:
-        raise ValueError(f"--track-min-hits / --track-max-misses: expected >= 1 / >= 0, got {args.track_min_hits} / "
-                         f"{args.track_max_misses}")
     tracking = dataclasses.replace(STREAM_TRACKING, min_hits=args.track_min_hits, max_misses=args.track_max_misses)
+    check_resumed(done, cfg, args.out)
+    tracker = None if args.no_track else replay_tracker(done, cfg, tracking)
     progress = None
     if not args.no_progress and sys.stderr.isatty():
         from tqdm import tqdm  # type: ignore[import-untyped]
         progress = tqdm(total=count, unit="frame", file=sys.stderr)
     index = [0]
-    with JsonlWriter(args.out) as writer:
-        def on_result(result: Any, item: Any) -> None:
-            writer.write(result.to_json())
-            if arrays is not None:
-                arrays.add(result)
-            if args.rerun:
-                from .viz import log_rerun
-                log_rerun(rig, result.frame, np.stack([p.joints for p in result.people]) if result.people
-                          else np.zeros((0, cfg.num_joints, 3)), cfg.skeleton)
-            if picture_wanted(index[0]):
-                from .viz import frame_pictures
-                assert pictures is not None
-                written.extend(frame_pictures(model, rig, item, result, pictures, images=item.images))
-            index[0] += 1
-            result.output = None
+    out_file = PendingFile(args.out, "--out")
+    npz_file = PendingFile(args.npz, "--npz") if args.npz else None
+    previous_term = _install_sigterm()
+    interrupted: KeyboardInterrupt | None = None
+    stats = None
+    try:
+        with JsonlWriter(out_file.temp) as writer:
+            for doc in done:
+                writer.write(doc)
+                if arrays is not None:
+                    arrays.add_json(doc)
 
-        stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress,
-                              tracker_config=tracking)
-    if progress is not None:
-        progress.close()
-    if arrays is not None:
-        arrays.save(args.npz, cfg.num_joints)
+            def on_result(result: Any, item: Any) -> None:
+                if arrays is not None:
+                    arrays.add(result)  # before the line: an interrupt leaves arrays >= lines, trimmed below
+                writer.write(result.to_json())
+                if args.rerun:
+                    from .viz import log_rerun
+                    log_rerun(rig, result.frame, np.stack([p.joints for p in result.people]) if result.people
+                              else np.zeros((0, cfg.num_joints, 3)), cfg.skeleton)
+                if picture_wanted(index[0]):
+                    from .viz import frame_pictures
+                    assert pictures is not None
+                    written.extend(frame_pictures(model, rig, item, result, pictures, images=item.images))
+                index[0] += 1
+                result.output = None
+
+            try:
+                stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress,
+                                      tracker_config=tracking, tracker=tracker)
+            except KeyboardInterrupt as exc:
+                interrupted = exc
+        if interrupted is not None and arrays is not None:
+            arrays.keep(out_file.temp.read_bytes().count(b"\n") if not out_file.direct else len(arrays.frames))
+        if arrays is not None and npz_file is not None:
+            arrays.save(npz_file.temp, cfg.num_joints)
+    except OSError as exc:
+        out_file.discard()
+        if npz_file is not None:
+            npz_file.discard()
+        raise ValueError(f"--out/--npz: writing failed after {index[0]} frames: {exc.strerror or exc} "
+                         f"({exc.filename or args.out}); {args.out} is left as it was") from None
+    except BaseException:
+        out_file.discard()
+        if npz_file is not None:
+            npz_file.discard()
+        raise
+    finally:
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
+        if progress is not None:
+            progress.close()
+    out_file.commit()
+    if npz_file is not None:
+        npz_file.commit()
+    outputs = f"{args.out}" + (f", {args.npz}" if args.npz else "")
+    if interrupted is not None:
+        kept = len(done) + index[0]
+        print(f"fastervoxelpose infer: interrupted after {index[0]} of {count} frames; {outputs} hold the {kept} "
+              "frames done (continue with --resume)", file=sys.stderr)
+        return EXIT_TERMINATED if isinstance(interrupted, Terminated) else EXIT_INTERRUPTED
+    assert stats is not None
     print(stats.text())
-    print(f"wrote {args.out}" + (f", {args.npz}" if args.npz else "") +
-          (f", {len(written)} pictures in {pictures}" if written else ""))
-    return 0
+    print(f"wrote {outputs}" + (f", {len(written)} pictures in {pictures}" if written else ""))
+    return EXIT_OK
+
+
+def check_resumed(done: list[dict[str, Any]], cfg: Any, out: str) -> None:
+    """The frames ``--resume`` keeps were written by this model (skeleton and joint count)."""
+    for doc in done:
+        for p in doc.get("people", []):
+            joints = p.get("joints") if isinstance(p, dict) else None
+            if (not isinstance(joints, list) or len(joints) != cfg.num_joints or p.get("skeleton") != cfg.skeleton
+                    or "score" not in p or "id" not in p):
+                raise ValueError(f"--resume: {out} frame {doc['frame']}: expected people of {cfg.skeleton} with "
+                                 f"{cfg.num_joints} joints (this --model), got "
+                                 f"{p.get('skeleton') if isinstance(p, dict) else p!r}: resume with the model that "
+                                 "wrote it, or write to another --out")
+
+
+def replay_tracker(done: list[dict[str, Any]], cfg: Any, tracking: Any) -> Any:
+    """A :class:`~fastervoxelpose.tracking.PoseTracker` fed with the frames ``--resume`` keeps, so
+    that ids continue; a warning when the replay does not give back the ids in the file (the
+    file's joints are rounded to 0.1 mm and its roots are not stored)."""
+    from .tracking import PoseTracker, model_skeleton
+
+    tracker = PoseTracker(model_skeleton(cfg.skeleton, cfg.num_joints), tracking)
+    mismatched = 0
+    for doc in done:
+        people = doc.get("people", [])
+        poses = np.array([p["joints"] for p in people], dtype=np.float64).reshape(len(people), cfg.num_joints, 3)
+        scores = np.array([p["score"] for p in people], dtype=np.float64)
+        ids = tracker.update(poses, None, scores, frame=doc["frame"])
+        mismatched += sum(a != p.get("id") for a, p in zip(ids, people))
+    if mismatched:
+        log.warning("--resume: replaying the %d frames kept gave %d ids that differ from the file's; ids after the "
+                    "resume may not continue the earlier ones", len(done), mismatched)
+    return tracker

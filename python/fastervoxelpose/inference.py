@@ -4,8 +4,9 @@ Sources of 2D evidence (each yields :class:`FrameInput` one frame at a time, rea
 demand):
 
 * :func:`openpose_frames` -- OpenPose JSON folders, one sub-folder per camera (matched to the rig
-  by camera name, else in rig order), one file per frame; frames are matched by the trailing
-  number of the file names (``cam01.0080.json`` -> 80).
+  by camera name, else in natural order), one file per frame; frame numbers by
+  :func:`fastervoxelpose.keypoints.frame_numbers` (the number in the file names that changes from
+  file to file: ``cam01.0080.json`` -> 80).
 * :func:`coco_frames` -- a COCO keypoint file whose ``images`` carry the camera and the frame
   (``"camera"``/``"frame"`` fields, or a ``file_name`` like ``<camera>/<frame>.jpg``).
 * :func:`voxelpose_frames` -- the VoxelPose / mmpose 2D prediction pickle (``"{cam}_{frame}"``).
@@ -34,6 +35,8 @@ import logging
 import os
 import re
 import time
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence  # noqa: F401
@@ -43,8 +46,8 @@ import torch
 
 from .cameras import CameraRig
 from .geometry import HeatmapGeometry
-from .keypoints import (OpenPoseFolders, frame_number, heatmaps_from_keypoints, read_coco_keypoints,
-                        read_voxelpose_predictions)
+from .keypoints import (OpenPoseFolders, check_keypoint_skeleton, frame_number, frame_numbers,
+                        heatmaps_from_keypoints, read_coco_keypoints, read_voxelpose_predictions)
 from .models import FasterVoxelPose
 from .onnx_backend import OnnxModel
 from .skeletons import get_skeleton
@@ -146,10 +149,13 @@ class JsonlWriter:
                 line = line[self._file.write(line) or 0:]
             if self._fsync:
                 os.fsync(self._file.fileno())
-        except OSError:
-            os.ftruncate(self._file.fileno(), self._size)
-            self._file.seek(self._size)
-            raise
+        except BaseException:  # OSError (disk full), or Ctrl-C between two partial writes
+            try:  # cut back to the last whole line; a device (/dev/full) cannot be truncated
+                os.ftruncate(self._file.fileno(), self._size)
+                self._file.seek(self._size)
+            except OSError:
+                pass
+            raise  # the write's own error (ENOSPC, EFBIG), never the truncate's
         self._size = self._file.tell()
 
     def close(self) -> None:
@@ -364,23 +370,49 @@ def _norm(name: str) -> str:
     return re.sub(r"(?<=[a-z])0+(?=\d)", "", name)  # cam01 ~ cam_1 ~ cam1
 
 
+def natural_key(name: str) -> list[Any]:
+    """Sort key that orders numbers by value: ``view2`` before ``view10``."""
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
+
+
 def match_folders(root: str | Path, rig: CameraRig) -> list[Path]:
     """The per-camera sub-folders of ``root`` in rig order: matched by camera name (case, ``_``,
-    a ``_json`` suffix and leading zeros ignored), else, when there are exactly as many folders
-    as cameras, in sorted order."""
+    a ``_json`` suffix and leading zeros ignored). When no folder is named after a camera and
+    there are exactly as many folders as cameras, they are taken in natural order (``view2``
+    before ``view10``), with a warning that lists the pairing.
+
+    Raises:
+        FileNotFoundError: ``root`` is not a folder.
+        ValueError: no sub-folders; some folders named after cameras and others not (a typo would
+            otherwise swap cameras silently); or names that match no camera and a count that
+            differs from the rig's.
+    """
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"--keypoints: {root} is not a folder")
-    subs = sorted(p for p in root.iterdir() if p.is_dir())
+    subs = sorted((p for p in root.iterdir() if p.is_dir()), key=lambda p: natural_key(p.name))
     if not subs:
         raise ValueError(f"--keypoints: {root} holds no per-camera sub-folders")
-    by_name = {_norm(p.name): p for p in subs}
+    by_name: dict[str, Path] = {}
+    for p in subs:
+        if _norm(p.name) in by_name:
+            raise ValueError(f"--keypoints: {root}: sub-folders {by_name[_norm(p.name)].name!r} and {p.name!r} name "
+                             "the same camera")
+        by_name[_norm(p.name)] = p
     names = rig.names
-    if all(n and _norm(n) in by_name for n in names):
+    matched = [n for n in names if n and _norm(n) in by_name]
+    if len(matched) == len(names):
         return [by_name[_norm(n)] for n in names]
+    if matched:
+        unmatched = [n for n in names if n not in matched]
+        spare = [p.name for p in subs if p not in {by_name[_norm(n)] for n in matched}]
+        raise ValueError(f"--keypoints: {root}: cameras {unmatched} have no sub-folder named after them "
+                         f"(sub-folders left: {spare}); {len(matched)} of {len(names)} cameras match by name, so "
+                         "rig order cannot be assumed: rename the folders after the cameras")
     if len(subs) == len(rig):
-        log.info("keypoints: folders %s do not match the camera names %s; using rig order",
-                 [p.name for p in subs], names)
+        log.warning("--keypoints: the folders %s are named after no camera %s: pairing them in natural order (%s); "
+                    "name the folders after the cameras to be sure", [p.name for p in subs], names,
+                    ", ".join(f"{p.name}->{n or i}" for i, (p, n) in enumerate(zip(subs, names))))
         return subs
     raise ValueError(f"--keypoints: {root} has {len(subs)} sub-folders {[p.name for p in subs]} for {len(rig)} "
                      f"cameras {names}: name them after the cameras or give one per camera")
@@ -397,21 +429,53 @@ def _render(model: InferenceModel, views: list[np.ndarray], geometry: HeatmapGeo
                                    sigma=sigma, min_score=min_score).astype(np.float32, copy=False)
 
 
+#: Frames read before inference to check that the keypoints are in the ``--skeleton`` given.
+SKELETON_CHECK_FRAMES = 5
+
+
 def openpose_frames(root: str | Path, rig: CameraRig, model: InferenceModel, skeleton: str = "body25",
                     geometry: HeatmapGeometry | None = None, sigma: float = 3.0, min_score: float = 0.1,
-                    first: int | None = None, last: int | None = None,
-                    limit: int | None = None) -> tuple[int, Iterator[FrameInput]]:
-    """(frame count, iterator of frames) from OpenPose JSON folders under ``root``."""
+                    first: int | None = None, last: int | None = None, limit: int | None = None,
+                    frame_pattern: str | None = None) -> tuple[int, Iterator[FrameInput]]:
+    """(frame count, iterator of frames) from OpenPose JSON folders under ``root``; frame numbers
+    by :func:`fastervoxelpose.keypoints.frame_numbers` (``frame_pattern`` overrides the rule). The
+    first :data:`SKELETON_CHECK_FRAMES` frames are read at once to check that the detections are
+    in ``skeleton`` (:func:`~fastervoxelpose.keypoints.check_keypoint_skeleton`: BODY_25 and
+    BODY_25B have the same joint count)."""
     sk = get_skeleton(skeleton)
-    folders = OpenPoseFolders.open(match_folders(root, rig), joints=sk.num_joints)
+    folders = OpenPoseFolders.open(match_folders(root, rig), joints=sk.num_joints, frame_pattern=frame_pattern)
     frames = _select(folders.frames, first, last, limit)
     geo = geometry or model.config.heatmap_geometry
+    sample = [people for f in frames[:SKELETON_CHECK_FRAMES] for people in folders.read(f)]
+    check_keypoint_skeleton(sample, sk.name, KEYPOINT_SKELETONS)
+    check_keypoints_in_images(sample, rig, where="--keypoints")
 
     def gen() -> Iterator[FrameInput]:
         for f in frames:
             views = folders.read(f)
             yield FrameInput(f, _render(model, views, geo, sk.name, sigma, min_score), views, sk.name)
     return len(frames), gen()
+
+
+def check_keypoints_in_images(people: Sequence[np.ndarray], rig: CameraRig, where: str) -> None:
+    """Warns when detected joints fall outside the rig's image size: the ``--image-size`` or
+    the rig's image size is wrong (or width and height are swapped). ``people`` is a list of
+    ``(P, J, 3)`` arrays cycling over the rig's views (frame 0 views 0..V-1, frame 1 ...)."""
+    outside, total, worst = 0, 0, (0.0, 0.0)
+    for i, p in enumerate(people):
+        size = rig[i % len(rig)].image_size
+        if size is None or not len(p):
+            continue
+        xy = p[..., :2][p[..., 2] > 0]
+        total += len(xy)
+        bad = (xy[:, 0] > 1.02 * size[0]) | (xy[:, 1] > 1.02 * size[1]) | (xy < -0.02 * np.array(size)).any(1)
+        outside += int(bad.sum())
+        if bad.any():
+            worst = (max(worst[0], float(xy[:, 0].max())), max(worst[1], float(xy[:, 1].max())))
+    if total and outside > 0.05 * total:
+        log.warning("%s: %d of %d detected joints lie outside the rig's images %s (up to x = %.0f, y = %.0f): is "
+                    "the image size right (width and height swapped, --image-size)?", where, outside, total,
+                    rig.image_sizes[0], *worst)
 
 
 def _coco_camera_frame(image: dict[str, Any], names: list[str], path: Path) -> tuple[int, int] | None:
@@ -492,22 +556,52 @@ def _table_frames(table: dict[int, dict[int, np.ndarray]], rig: CameraRig, model
 def npz_frames(path: str | Path, rig: CameraRig, model: InferenceModel, first: int | None = None,
                last: int | None = None, limit: int | None = None
                ) -> tuple[int, HeatmapGeometry, Iterator[FrameInput]]:
-    """(frame count, heatmap geometry, frames) from a heatmaps ``.npz`` (see module doc)."""
+    """(frame count, heatmap geometry, frames) from a heatmaps ``.npz`` (see module doc).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not an npz (empty, truncated, an ``.npy``), missing or mis-shaped arrays,
+            non-finite heatmaps, values far outside [0, 1] (0-255 images), repeated frame numbers.
+    """
     path = Path(path)
-    with np.load(path) as z:
+    if not path.is_file():
+        raise FileNotFoundError(f"--heatmaps: {path} {'is not a file' if path.exists() else 'does not exist'}")
+    expected = "an .npz with heatmaps (F, V, J, H, W), image_size (2,) and image_to_heatmap (2, 3)"
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"--heatmaps: {path}: expected {expected}; it is not readable as one "
+                         f"({type(exc).__name__}: {exc})") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise ValueError(f"--heatmaps: {path}: expected {expected}, got a single array {getattr(z, 'shape', '')} "
+                         "(an .npy file): save the arrays with np.savez")
+    with z:
         for key in ("heatmaps", "image_size", "image_to_heatmap"):
             if key not in z:
-                raise ValueError(f"{path}: lacks array {key!r} (needs heatmaps (F, V, J, H, W), image_size (2,), "
-                                 "image_to_heatmap (2, 3))")
-        heatmaps = z["heatmaps"]
-        image_size = (int(z["image_size"][0]), int(z["image_size"][1]))
-        affine = np.asarray(z["image_to_heatmap"], dtype=np.float64)
-        numbers = z["frames"].astype(int).tolist() if "frames" in z else list(range(len(heatmaps)))
+                raise ValueError(f"--heatmaps: {path}: lacks array {key!r} (needs heatmaps (F, V, J, H, W), "
+                                 "image_size (2,), image_to_heatmap (2, 3))")
+        try:
+            heatmaps = z["heatmaps"]
+            size_array = np.asarray(z["image_size"]).ravel()
+            affine = np.asarray(z["image_to_heatmap"], dtype=np.float64)
+            numbers = z["frames"].astype(int).tolist() if "frames" in z else list(range(len(heatmaps)))
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as exc:
+            raise ValueError(f"--heatmaps: {path}: truncated or corrupt npz ({type(exc).__name__}: {exc})") from None
     J, V = model.config.num_joints, len(rig)
     if heatmaps.ndim != 5 or heatmaps.shape[1] != V or heatmaps.shape[2] != J:
-        raise ValueError(f"{path}: heatmaps: expected (F, V={V}, J={J}, H, W), got {heatmaps.shape}")
+        raise ValueError(f"--heatmaps: {path}: heatmaps: expected (F, V={V}, J={J}, H, W), got {heatmaps.shape}")
+    if not np.issubdtype(heatmaps.dtype, np.floating):
+        raise ValueError(f"--heatmaps: {path}: heatmaps: expected floats in [0, 1], got {heatmaps.dtype}")
+    if size_array.shape != (2,) or affine.shape != (2, 3):
+        raise ValueError(f"--heatmaps: {path}: expected image_size (2,) and image_to_heatmap (2, 3), got "
+                         f"{size_array.shape} and {affine.shape}")
     if len(numbers) != len(heatmaps):
-        raise ValueError(f"{path}: frames: expected {len(heatmaps)} numbers, got {len(numbers)}")
+        raise ValueError(f"--heatmaps: {path}: frames: expected {len(heatmaps)} numbers, got {len(numbers)}")
+    if len(set(numbers)) != len(numbers):
+        raise ValueError(f"--heatmaps: {path}: frames: frame numbers repeat ({len(numbers) - len(set(numbers))} "
+                         "duplicates)")
+    check_heatmap_values(heatmaps, f"--heatmaps: {path}")
+    image_size = (int(size_array[0]), int(size_array[1]))
     H, W = heatmaps.shape[3:]
     geometry = HeatmapGeometry(image_size, (W, H), affine)
     index = {f: i for i, f in enumerate(numbers)}
@@ -520,14 +614,38 @@ def npz_frames(path: str | Path, rig: CameraRig, model: InferenceModel, first: i
     return len(frames), geometry, gen()
 
 
+def check_heatmap_values(heatmaps: np.ndarray, where: str) -> None:
+    """Heatmaps must be finite and in [0, 1] (the model's training range; the core clamps to it).
+    Values above 2 are an error (0-255 images), small excursions (a network's output) a warning.
+
+    Raises:
+        ValueError: a NaN or inf value, or values far outside [0, 1].
+    """
+    if not heatmaps.size:
+        return
+    finite = np.isfinite(heatmaps)
+    if not finite.all():
+        frame = int(np.argwhere(~finite)[0][0])
+        raise ValueError(f"{where}: heatmaps: {int((~finite).sum())} values are NaN or inf (first in frame index "
+                         f"{frame})")
+    lo, hi = float(heatmaps.min()), float(heatmaps.max())
+    if hi > 2.0 or lo < -1.0:
+        hint = " (8-bit images? divide by 255)" if hi > 2.0 else ""
+        raise ValueError(f"{where}: heatmaps: expected values in [0, 1], got [{lo:g}, {hi:g}]{hint}")
+    if hi > 1.0 or lo < 0.0:
+        outside = int(((heatmaps > 1.0) | (heatmaps < 0.0)).sum())
+        log.warning("%s: heatmaps: %d values lie outside [0, 1] (range [%g, %g]) and are clamped to it", where,
+                    outside, lo, hi)
+
+
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
 
 
 def image_frames(root: str | Path, rig: CameraRig, model: InferenceModel, backbone: Any,
-                 first: int | None = None, last: int | None = None, limit: int | None = None
-                 ) -> tuple[int, HeatmapGeometry, Iterator[FrameInput]]:
+                 first: int | None = None, last: int | None = None, limit: int | None = None,
+                 frame_pattern: str | None = None) -> tuple[int, HeatmapGeometry, Iterator[FrameInput]]:
     """(frame count, heatmap geometry, frames) from images: one sub-folder per camera (matched as
-    :func:`match_folders`), frames matched by the trailing number of the file names, turned into
+    :func:`match_folders`), frames matched by :func:`~fastervoxelpose.keypoints.frame_numbers`, turned into
     heatmaps by ``backbone`` (a :class:`fastervoxelpose.backbone.PoseResNet` with the model's
     joints) at input = 4 x the model's heatmap size. Frames keep their images (``FrameInput.images``)."""
     import cv2
@@ -535,10 +653,10 @@ def image_frames(root: str | Path, rig: CameraRig, model: InferenceModel, backbo
     folders = match_folders(root, rig)
     files = []
     for folder in folders:
-        by_frame = {frame_number(p): p for p in sorted(folder.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES}
-        if not by_frame:
+        names = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
+        if not names:
             raise ValueError(f"--images: {folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
-        files.append(by_frame)
+        files.append(frame_numbers(names, frame_pattern))
     common = sorted(set(files[0]).intersection(*files[1:]))
     frames = _select(common, first, last, limit)
     if getattr(backbone, "num_joints", None) != model.config.num_joints:
@@ -594,15 +712,20 @@ def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | RootTra
 def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameInput],
                   on_result: Callable[[FrameResult, FrameInput], None] | None = None,
                   track: bool = True, progress: Any = None,
-                  tracker_config: TrackerConfig | None = None) -> InferenceStats:
+                  tracker_config: TrackerConfig | None = None,
+                  tracker: PoseTracker | None = None) -> InferenceStats:
     """Runs ``model`` (torch, or the ONNX networks in an :class:`OnnxModel`) on each frame as it
     arrives and calls ``on_result(result, frame_input)`` (which may keep ``result.output``, the
     :class:`PoseOutput` or :class:`OnnxOutput`, for pictures). ``track`` gives ids with a
     :class:`~fastervoxelpose.tracking.PoseTracker` (``tracker_config``, default
-    :data:`STREAM_TRACKING`); frame numbers must then increase. Returns the timing statistics."""
+    :data:`STREAM_TRACKING`), or ``tracker`` when given (e.g. one that has seen earlier frames);
+    frame numbers must then increase. Returns the timing statistics."""
     stats = InferenceStats()
-    tracker = PoseTracker(model_skeleton(model.config.skeleton, model.config.num_joints),
-                          tracker_config or STREAM_TRACKING) if track else None
+    if track and tracker is None:
+        tracker = PoseTracker(model_skeleton(model.config.skeleton, model.config.num_joints),
+                              tracker_config or STREAM_TRACKING)
+    elif not track:
+        tracker = None
     start = time.perf_counter()
     it = iter(frames)
     if isinstance(model, FasterVoxelPose):
@@ -646,7 +769,22 @@ class PoseArrays:
         self.scores.append(np.array([p.score for p in result.people]))
         self.ids.append(np.array([-1 if p.id is None else p.id for p in result.people]))
 
+    def add_json(self, doc: dict[str, Any]) -> None:
+        """Adds a frame read back from a poses JSONL line (``--resume``)."""
+        people = doc["people"]
+        self.frames.append(int(doc["frame"]))
+        self.poses.append(np.array([p["joints"] for p in people], dtype=np.float64) if people
+                          else np.zeros((0, 0, 3)))
+        self.scores.append(np.array([p["score"] for p in people], dtype=np.float64))
+        self.ids.append(np.array([-1 if p["id"] is None else p["id"] for p in people], dtype=np.int64))
+
+    def keep(self, count: int) -> None:
+        """Keeps the first ``count`` frames (those a file written alongside holds)."""
+        for name in ("frames", "poses", "scores", "ids"):
+            del getattr(self, name)[count:]
+
     def save(self, path: str | Path, num_joints: int) -> None:
+        """Writes the ``.npz`` to exactly ``path`` (no ``.npz`` suffix added)."""
         K = max([len(s) for s in self.scores] + [1])
         F = len(self.frames)
         poses = np.full((F, K, num_joints, 3), np.nan, dtype=np.float32)
@@ -658,4 +796,5 @@ class PoseArrays:
             poses[i, :len(s)] = p
             scores[i, :len(s)] = s
             ids[i, :len(s)] = d
-        np.savez_compressed(path, frames=np.array(self.frames, dtype=np.int64), poses=poses, scores=scores, ids=ids)
+        with open(path, "wb") as f:
+            np.savez_compressed(f, frames=np.array(self.frames, dtype=np.int64), poses=poses, scores=scores, ids=ids)

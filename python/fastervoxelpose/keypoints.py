@@ -60,16 +60,74 @@ def read_openpose_json(path: str | Path, joints: int | None = 25) -> np.ndarray:
     return np.stack(people) if people else np.zeros((0, J, 3))
 
 
+_DIGITS = re.compile(r"\d+")
 _FRAME_NUMBER = re.compile(r"(\d+)(?!.*\d)")
 
 
-def frame_number(path: str | Path) -> int:
-    """The frame number of an OpenPose file: the last group of digits in the name
-    (``cam02.0080.json`` -> 80, ``video_000000000080_keypoints.json`` -> 80)."""
-    m = _FRAME_NUMBER.search(Path(path).name)
+def frame_number(path: str | Path, pattern: str | None = None) -> int:
+    """The frame number of one file name: the group of ``pattern`` (a regular expression with
+    one capture group, searched in the name), else the last group of digits in the name
+    (``cam02.0080.json`` -> 80). For the files of a folder use :func:`frame_numbers`, which
+    finds the group that changes from file to file."""
+    name = Path(path).name
+    if pattern is not None:
+        m = _compile_frame_pattern(pattern).search(name)
+        if m is None:
+            raise ValueError(f"--frame-pattern: {pattern!r} does not match the file name {name!r}")
+        return int(m.group(1))
+    m = _FRAME_NUMBER.search(name)
     if m is None:
         raise ValueError(f"{path}: no frame number in the file name")
     return int(m.group(1))
+
+
+def _compile_frame_pattern(pattern: str) -> re.Pattern[str]:
+    try:
+        rx = re.compile(pattern)
+    except re.error as exc:
+        raise ValueError(f"--frame-pattern: {pattern!r} is not a regular expression ({exc})") from None
+    if rx.groups != 1:
+        raise ValueError(f"--frame-pattern: expected a regular expression with exactly one capture group "
+                         f"around the frame number (e.g. 'frame_(\\d+)'), got {pattern!r} with {rx.groups} groups")
+    return rx
+
+
+def frame_numbers(paths: Sequence[str | Path], pattern: str | None = None) -> dict[int, Path]:
+    """``{frame number: path}`` for the files of one folder (one camera).
+
+    The rule: the name of each file is split into its groups of digits, counted from the end
+    of the name; the frame number is the one group that differs between the files
+    (``frame_0003_body25.json`` -> 3: ``25`` is the same in every file; ``cam01.0080.json`` ->
+    80). With one file, or when no group differs, it is the last group. ``pattern`` (a regular
+    expression with one capture group, searched in each name) overrides the rule.
+
+    Raises:
+        ValueError: a name without digits (or not matching ``pattern``), several groups that
+            differ (pass ``pattern``), or two files with the same frame number.
+    """
+    files = [Path(p) for p in sorted(paths, key=str)]
+    if pattern is not None:
+        numbers = [frame_number(p, pattern) for p in files]
+    else:
+        groups = [_DIGITS.findall(p.name) for p in files]
+        for p, g in zip(files, groups):
+            if not g:
+                raise ValueError(f"{p}: no frame number in the file name (pass --frame-pattern)")
+        shared = min(len(g) for g in groups)
+        varying = [k for k in range(1, shared + 1) if len({int(g[-k]) for g in groups}) > 1]
+        if len(varying) > 1:
+            raise ValueError(f"{files[0].parent}: the file names have {len(varying)} numbers that change from file "
+                             f"to file ({files[0].name!r}, {files[-1].name!r}): say which one is the frame with "
+                             f"--frame-pattern (e.g. '_(\\d+)\\.json$')")
+        k = varying[0] if varying else 1
+        numbers = [int(g[-k]) for g in groups]
+    out: dict[int, Path] = {}
+    for n, p in zip(numbers, files):
+        if n in out:
+            raise ValueError(f"{p.parent}: {out[n].name!r} and {p.name!r} both have frame number {n} "
+                             "(pass --frame-pattern to say where the frame number is)")
+        out[n] = p
+    return out
 
 
 @dataclass(frozen=True)
@@ -83,15 +141,19 @@ class OpenPoseFolders:
     joints: int = 25
 
     @classmethod
-    def open(cls, folders: Sequence[str | Path], joints: int = 25) -> "OpenPoseFolders":
+    def open(cls, folders: Sequence[str | Path], joints: int = 25,
+             frame_pattern: str | None = None) -> "OpenPoseFolders":
+        """Opens one folder per camera; frame numbers by :func:`frame_numbers` (``frame_pattern``
+        overrides the rule)."""
         paths = tuple(Path(f) for f in folders)
         files = []
         for folder in paths:
             if not folder.is_dir():
                 raise ValueError(f"{folder}: not a folder of OpenPose JSON files")
-            by_frame = {frame_number(p): p for p in sorted(folder.glob("*.json"))}
-            if not by_frame:
+            names = sorted(folder.glob("*.json"))
+            if not names:
                 raise ValueError(f"{folder}: holds no .json files")
+            by_frame = frame_numbers(names, frame_pattern)
             files.append(by_frame)
         common = set(files[0]).intersection(*files[1:])
         dropped = set().union(*files) - common
@@ -159,8 +221,15 @@ def read_voxelpose_predictions(path: str | Path) -> dict[tuple[int, int], np.nda
     ``{(cam, frame): (P, 17, 3)}`` in original-image pixels (score 1 when the file has none).
 
     Pickles run code when loaded: read only files from a trusted source."""
-    with open(path, "rb") as f:
-        doc = pickle.load(f)  # noqa: S301 - trusted files only, see the docstring
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"--predictions: {path} {'is not a file' if Path(path).exists() else 'does not exist'}")
+    try:
+        with open(path, "rb") as f:
+            doc = pickle.load(f)  # noqa: S301 - trusted files only, see the docstring
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError, IndexError,
+            KeyError) as exc:
+        raise ValueError(f"--predictions: {path}: expected a VoxelPose/mmpose 2D prediction pickle, it is not "
+                         f"readable as a pickle ({type(exc).__name__}: {exc})") from None
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: expected a dict keyed '{{cam}}_{{frame}}', got {type(doc).__name__}")
     out: dict[tuple[int, int], np.ndarray] = {}
@@ -169,10 +238,15 @@ def read_voxelpose_predictions(path: str | Path) -> dict[tuple[int, int], np.nda
         if m is None:
             raise ValueError(f"{path}: key {key!r}: expected '{{cam}}_{{frame}}'")
         arrays = []
+        if not isinstance(people, (list, tuple)):
+            raise ValueError(f"{path}: [{key!r}]: expected a list of people, got {type(people).__name__}")
         for i, person in enumerate(people):
             if not isinstance(person, dict) or "pred" not in person:
                 raise ValueError(f"{path}: [{key!r}][{i}] lacks field 'pred'")
-            pred = np.asarray(person["pred"], dtype=np.float64)
+            try:
+                pred = np.asarray(person["pred"], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: [{key!r}][{i}]['pred']: expected numbers") from None
             if pred.ndim != 2 or pred.shape[1] not in (2, 3):
                 raise ValueError(f"{path}: [{key!r}][{i}]['pred']: expected (J, 2) or (J, 3), got {pred.shape}")
             if pred.shape[1] == 2:
@@ -213,3 +287,61 @@ def heatmaps_from_keypoints(views: Sequence[np.ndarray], geometries: Sequence[He
         pixels.append(p)
         amplitude.append(s if use_scores else (s > 0).astype(np.float64))
     return render_heatmaps(pixels, geometries, sigma, amplitude=amplitude)
+
+
+# --- which skeleton the detections are in ----------------------------------------------------------
+#: A person's eyes lie within this share of its joints' bounding-box diagonal from its nose.
+_EYE_TO_NOSE_MAX = 0.08
+
+
+def skeleton_fit(people: np.ndarray, skeleton: str | Skeleton, min_score: float = 0.1) -> np.ndarray:
+    """For each detected person ``(P, J, 3)`` read as ``skeleton``: whether its eyes lie next to
+    its nose (within :data:`_EYE_TO_NOSE_MAX` of the person's size, the diagonal of the bounding
+    box of all its joints), as in every real body. Reading BODY_25 data as BODY_25B (or back)
+    puts the neck, shoulders or ankles where the eyes should be. Returns ``(P,)`` floats: 1 fits,
+    0 does not, NaN when the nose or both eyes are missing."""
+    sk = get_skeleton(skeleton)
+    people = np.asarray(people, dtype=np.float64)
+    nose, eyes = sk.index("nose"), [sk.index("l_eye"), sk.index("r_eye")]
+    out = np.full(len(people), np.nan)
+    for p, person in enumerate(people):
+        ok = person[:, 2] > min_score
+        if ok.sum() < 5 or not ok[nose] or not ok[eyes].any():
+            continue
+        xy = person[ok, :2]
+        size = float(np.linalg.norm(xy.max(0) - xy.min(0)))
+        if size <= 0:
+            continue
+        dist = max(float(np.linalg.norm(person[e, :2] - person[nose, :2])) for e in eyes if ok[e])
+        out[p] = float(dist <= _EYE_TO_NOSE_MAX * size)
+    return out
+
+
+def check_keypoint_skeleton(people: Sequence[np.ndarray], skeleton: str, alternatives: Sequence[str],
+                            where: str = "--skeleton") -> None:
+    """Raises when detections ``people`` (a list of ``(P, J, 3)``, e.g. several frames and views)
+    clearly are in one of ``alternatives`` rather than ``skeleton`` (same joint count): fewer
+    than 30 % of the people fit ``skeleton`` by :func:`skeleton_fit` and more than 70 % fit the
+    other, over at least 3 people. Too few people to judge: no error.
+
+    Raises:
+        ValueError: naming ``where``, the skeleton given and the one the data fit.
+    """
+    J = get_skeleton(skeleton).num_joints
+    batch = [np.asarray(p, dtype=np.float64) for p in people if len(p)]
+    if not batch:
+        return
+    stacked = np.concatenate(batch)
+    given = skeleton_fit(stacked, skeleton)
+    judged = ~np.isnan(given)
+    if judged.sum() < 3 or given[judged].mean() >= 0.3:
+        return
+    for other in alternatives:
+        if other == skeleton or get_skeleton(other).num_joints != J:
+            continue
+        fit = skeleton_fit(stacked, other)
+        ok = ~np.isnan(fit)
+        if ok.sum() >= 3 and fit[ok].mean() > 0.7:
+            raise ValueError(f"{where}: the keypoints do not look like {skeleton} ({100 * given[judged].mean():.0f} % "
+                             f"of {int(judged.sum())} people have their eyes next to their nose when read as "
+                             f"{skeleton}, {100 * fit[ok].mean():.0f} % as {other}): pass --skeleton {other}")

@@ -171,8 +171,13 @@ class OnnxModel:
             path = self.folder / f"{name}.onnx"
             if not path.exists():
                 raise FileNotFoundError(f"folder: {path} does not exist (write it with 'fastervoxelpose export onnx')")
-            self.sessions[name] = ort.InferenceSession(str(path), options,
-                                                       providers=list(providers or ["CPUExecutionProvider"]))
+            try:
+                self.sessions[name] = ort.InferenceSession(str(path), options,
+                                                           providers=list(providers or ["CPUExecutionProvider"]))
+            except Exception as exc:  # onnxruntime's own types (InvalidProtobuf, Fail, ...), not a public base
+                first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                raise ValueError(f"folder: {path}: not a readable ONNX model ({type(exc).__name__}: {first[:200]}); "
+                                 "write the folder again with 'fastervoxelpose export onnx'") from None
         self._tables: OrderedDict[tuple, tuple[Any, Any, np.ndarray | None]] = OrderedDict()
 
     def adapt(self, space: Space | None = None, geometry: HeatmapGeometry | None = None,

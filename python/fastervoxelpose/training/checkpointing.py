@@ -56,7 +56,21 @@ def list_checkpoints(run_dir: str | Path) -> list[tuple[int, Path]]:
 
 
 def latest_checkpoint(run_dir: str | Path) -> Path | None:
+    """The checkpoint ``latest.json`` names (the last one written); the newest complete one, with
+    a warning, when ``latest.json`` is missing, unreadable or names a folder that is gone."""
     found = list_checkpoints(run_dir)
+    pointer = Path(run_dir) / "checkpoints" / "latest.json"
+    if pointer.exists():
+        try:
+            named = json.loads(pointer.read_text())["path"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            log.warning("%s: unreadable (%s); using the newest complete checkpoint", pointer, exc)
+        else:
+            for _, folder in found:
+                if folder.name == named:
+                    return folder
+            log.warning("%s names %r, which is not a complete checkpoint; using the newest complete one",
+                        pointer, named)
     return found[-1][1] if found else None
 
 

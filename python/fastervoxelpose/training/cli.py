@@ -8,7 +8,7 @@ import logging
 import yaml  # type: ignore[import-untyped]
 
 from .config import load_config
-from .loop import Trainer
+from .loop import Trainer, refuse_existing_run
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     if args.output:  # relative to the working directory, not the config file
         from pathlib import Path
         cfg.run.output_dir = str(Path(args.output).resolve())
+    if not args.resume:
+        refuse_existing_run(cfg.run.output_dir)  # before building the data sets
     try:
         result = Trainer(cfg).train(resume=args.resume)
     finally:

@@ -43,7 +43,7 @@ from ..checkpoints import save_checkpoint
 from ..config import ModelConfig
 from ..evaluation import batches, evaluate_samples
 from ..models import FasterVoxelPose, PoseTargets
-from .checkpointing import latest_checkpoint, load_training_checkpoint, save_training_checkpoint
+from .checkpointing import latest_checkpoint, list_checkpoints, load_training_checkpoint, save_training_checkpoint
 from .config import TrainingConfig, build_model_config
 from .data import build_datasets, collate
 
@@ -163,6 +163,21 @@ class TrainResult:
     final_path: Path
     last_losses: dict[str, float]
     validation: list[dict[str, float]]
+
+
+def refuse_existing_run(out: str | Path) -> None:
+    """A fresh run into a folder that holds another run's checkpoints or logs would mix the two.
+
+    Raises:
+        ValueError: ``out`` holds complete checkpoints, ``train.csv`` or ``val.csv``.
+    """
+    out = Path(out)
+    found = list_checkpoints(out)
+    logs = [name for name in ("train.csv", "val.csv") if (out / name).exists()]
+    if found or logs:
+        what = f"checkpoints up to step {found[-1][0]}" if found else " and ".join(logs)
+        raise ValueError(f"run.output_dir (--output): {out} already holds a training run ({what}): pass --resume to "
+                         "continue it, or choose another --output")
 
 
 class Trainer:
@@ -375,6 +390,8 @@ class Trainer:
     def train(self, resume: bool = False) -> TrainResult:
         cfg, r = self.cfg, self.cfg.run
         main = self.is_main
+        if not resume:
+            refuse_existing_run(self.out)
         if main:
             self.out.mkdir(parents=True, exist_ok=True)
             (self.out / "config.yaml").write_text(cfg.to_yaml())
