@@ -283,11 +283,12 @@ CASES: list[Case] = [
                            "--track-min-hits", "3"), "right", check=first_frame_ids_null),
     # 9. no tracebacks
     Case("--out is a folder", lambda e: e.infer(out=str(e.root)), "error", "is a folder; expected a file path"),
-    Case("--out not writable", lambda e: e.infer(out="/sys/fastervoxelpose-test.jsonl"), "error", "--out: "),
+    Case("--out not writable", lambda e: e.infer(out="/sys/fastervoxelpose-test.jsonl"), "error",
+         "--out: /sys/fastervoxelpose-test.jsonl: cannot write next to it"),
     Case("--out under a file", lambda e: e.infer(out=str(e.rig) + "/poses.jsonl"), "error", "is a file, not a folder"),
-    Case("empty npz", lambda e: e.infer("--heatmaps", _write(e, "empty.npz", b"")), "error", "--heatmaps: "),
+    Case("empty npz", lambda e: e.infer("--heatmaps", _write(e, "empty.npz", b"")), "error", "it is not readable as one"),
     Case("truncated npz", lambda e: e.infer("--heatmaps", _write(e, "cut.npz", Path(_npz(e, "full.npz")).read_bytes()[:5000])),
-         "error", "--heatmaps: "),
+         "error", "it is not readable as one"),
     Case(".npy for --heatmaps", lambda e: e.infer("--heatmaps", str(_npy(e))), "error", "(an .npy file)"),
     Case("--predictions not a pickle", lambda e: e.infer("--predictions", _write(e, "p.pkl", "hello")), "error",
          "not readable as a pickle"),
@@ -296,7 +297,8 @@ CASES: list[Case] = [
     Case("--device cuda without a GPU", lambda e: e.infer("--device", "cuda"), "error", "--device: cuda needs a CUDA GPU"),
     Case("broken YAML", lambda e: e.infer("--config", _config(e, "broken.yaml", "sigma: [1, 2\nrig: x\n")), "error",
          "not valid YAML at line"),
-    Case("full disk", lambda e: e.infer(out="/dev/full"), "error", "No space left on device"),
+    Case("full disk", lambda e: e.infer(out="/dev/full"), "error",
+         "--out/--npz: writing failed after 0 frames: No space left on device (/dev/full)"),
     # 10. quiet nonsense
     Case("heatmaps 0-255", lambda e: e.infer("--heatmaps", _npz(e, "hm255.npz", 255.0)), "error", "divide by 255"),
     Case("heatmaps slightly above 1", lambda e: e.infer("--heatmaps", _npz(e, "hm11.npz", 1.1), "--max-frames", "1"),
@@ -309,7 +311,7 @@ CASES: list[Case] = [
     Case("--keypoint-min-score 2", lambda e: e.infer("--keypoint-min-score", "2"), "error", "--keypoint-min-score"),
     Case("--track-min-hits 0", lambda e: e.infer("--track-min-hits", "0"), "error", "--track-min-hits"),
     Case("--image-size 0 0", lambda e: e.infer("--image-size", "0", "0"), "error", "--image-size"),
-    Case("--pictures is a file", lambda e: e.infer("--pictures", str(e.rig)), "error", "--pictures: "),
+    Case("--pictures is a file", lambda e: e.infer("--pictures", str(e.rig)), "error", "is a file; expected a folder"),
     Case("--config value of the wrong type", lambda e: e.infer("--config", _config(e, "t.yaml", "sigma: abc\n")),
          "error", "t.yaml: sigma: expected float"),
     Case("--config list of the wrong length", lambda e: e.infer("--config", _config(e, "l.yaml", "space-center: [1, 2]\n")),
@@ -324,24 +326,66 @@ CASES: list[Case] = [
     Case("keypoints outside the images", lambda e: e.infer("--image-size", "1000", "1100"), "warning",
          "lie outside the rig's images"),
     Case("--resume with another model's output", lambda e: e.infer("--resume", out=_foreign_jsonl(e)), "error",
-         "--resume: "),
+         "expected people of coco17 with 17 joints"),
     Case("onnx folder in the working directory: 'export onnx' is still the sub-command",
          lambda e: ["export", "onnx", "--out", str(e.path("exp"))], "error", "export onnx: --model NAME"),
     # cases that need a setup or a library call
     Case("10 cameras: view2 before view10", None, "right", call=lambda e: _ten_views(e)),
     Case("a run that fails keeps the old --out", lambda e: e.infer("--max-frames", "7", kp=e.path("kp_broken")),
-         "error", "not valid JSON", setup=lambda e, mp: e.out.write_text("precious\n")),
+         "error", "not valid JSON (Expecting value: line 1 column 13 (char 12)) (at frame 7; ", setup=lambda e, mp: e.out.write_text("precious\n")),
     Case("Ctrl-C: valid JSONL and npz up to the last frame, exit 130", lambda e: e.infer("--npz", str(e.path("out/p.npz"))),
          "right", "interrupted after 1 of 2 frames", check=lambda e, out: _interrupted_outputs(e),
          setup=lambda e, mp: _interrupt_after(mp, 1), exit_code=130),
     Case("--resume continues an interrupted run", lambda e: e.infer("--resume", "--min-score", "-1"), "right",
          setup=lambda e, mp: _interrupted_run(e, mp), check=lambda e, out: _same_as_straight(e)),
+    Case("--resume after a SIGKILL continues from the temporary file", lambda e: e.infer("--resume", "--min-score", "-1"),
+         "right", setup=lambda e, mp: _killed_run(e), check=lambda e, out: (_same_as_straight(e), _no_partials(e))),
+    Case("a killed run's temporary file is reported", lambda e: e.infer("--min-score", "-1"), "warning",
+         "left by an infer run that was killed; --resume continues", setup=lambda e, mp: _killed_run(e)),
     Case("train into an existing --output without --resume", lambda e: _train_argv(e), "error",
          "already holds a training run", setup=lambda e, mp: _train_once(e)),
     Case("--resume follows latest.json", None, "right", call=lambda e: _latest_json(e)),
     Case("a full disk: the write's error, not the truncate's", None, "error", "No space left on device",
          call=lambda e: _write_to_dev_full()),
+    Case("a real SIGTERM: valid JSONL and npz, one line, exit 143", None, "right", call=lambda e: _real_sigterm(e)),
 ]
+
+
+def _real_sigterm(e: Env) -> None:
+    """``infer`` in a child process, SIGTERM once 2 frames are in its temporary output."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = e.path("out/term.jsonl")
+    argv = e.infer("--npz", str(e.path("out/term.npz")), "--max-frames", "40", out=str(out),
+                   kp=data_path(*P2S_POSE))
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "python")}
+    proc = subprocess.Popen([sys.executable, "-m", "fastervoxelpose", *argv], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    try:
+        while True:
+            parts = list(out.parent.glob(".term.jsonl.partial-*"))
+            if parts and parts[0].read_bytes().count(b"\n") >= 2:
+                break
+            assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.stderr else ""
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    lines = [line for line in err.splitlines() if line.strip() and "rig check" not in line]
+    assert len(lines) == 1 and "interrupted after" in lines[0] and "--resume" in lines[0], err
+    frames = frames_of(out)
+    assert len(frames) >= 2 and out.read_text().endswith("\n")
+    with np.load(e.path("out/term.npz")) as z:
+        assert z["frames"].tolist() == frames
+    assert not list(out.parent.glob(".*partial*"))
 
 
 def _ten_views(e: Env) -> None:
@@ -382,6 +426,24 @@ def _interrupted_run(e: Env, monkeypatch: Any) -> None:
         _interrupt_after(mp, 1)
         assert main(e.infer("--min-score", "-1")) == 130
     assert frames_of(e.out) == [0]
+
+
+def _killed_run(e: Env) -> None:
+    """What a SIGKILL after frame 0 leaves: the temporary file of a process that is gone, with
+    frame 0 and the torn start of frame 1."""
+    import subprocess
+    import sys
+
+    first = e.path("out/first.jsonl")
+    assert main(e.infer("--min-score", "-1", "--max-frames", "1", out=str(first))) == 0
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    partial = e.out.parent / f".{e.out.name}.partial-{int(dead.stdout)}"
+    partial.write_text(first.read_text() + '{"frame":1,"peo')
+    first.unlink()
+
+
+def _no_partials(e: Env) -> None:
+    assert not list(e.out.parent.glob(".*partial*"))
 
 
 def _same_as_straight(e: Env) -> None:
@@ -498,6 +560,7 @@ def test_bad_input(case: Case, prepared: Env, capsys, caplog, monkeypatch) -> No
         assert rc == 2, (rc, out, err)
         lines = [line for line in err.splitlines() if line.strip()]
         assert len(lines) == 1 and lines[0].startswith(f"fastervoxelpose {argv[0]}: error: "), err
+        print(f"[{case.name}] {lines[0]}")
         assert case.expect in lines[0], lines[0]
         assert _snapshot(prepared.root) == before, "an error changed or created files"  # nothing written
     elif case.outcome == "warning":
@@ -517,3 +580,12 @@ def test_the_table_has_every_class() -> None:
     counts = {k: sum(c.outcome == k for c in CASES) for k in ("error", "warning", "right")}
     assert sum(counts.values()) == len(CASES) and all(counts.values()), counts
     assert len({c.name for c in CASES}) == len(CASES)
+
+
+def test_reliability_doc_lists_the_suite() -> None:
+    """docs/RELIABILITY.md gives the count per class of this table."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "RELIABILITY.md").read_text()
+    counts = {k: sum(c.outcome == k for c in CASES) for k in ("error", "warning", "right")}
+    assert f"one table of {len(CASES)} cases" in text
+    for label, key in (("error", "error"), ("warning", "warning"), ("right answer", "right")):
+        assert f"**{label}** ({counts[key]})" in text, (label, counts[key])

@@ -84,15 +84,15 @@ def typed_option(action: argparse.Action, value: Any, where: str) -> Any:
             raise ValueError(f"{where}: expected {'a list of ' if many else ''}"
                              f"{getattr(action.type, '__name__', 'text')} values, got {value!r}")
         converted: Any = item
-        if action.type is not None:
-            if action.type in (int, float) and isinstance(item, bool):
+        kind: Any = action.type
+        if callable(kind):
+            if kind in (int, float) and isinstance(item, bool):
                 raise ValueError(f"{where}: expected a number, got {item!r}")
             try:
-                converted = action.type(item)  # type: ignore[misc]
+                converted = kind(item)
             except (TypeError, ValueError):
-                raise ValueError(f"{where}: expected {action.type.__name__ if hasattr(action.type, '__name__') else 'a value'}"
-                                 f", got {item!r}") from None
-            if action.type is int and isinstance(item, float) and item != converted:
+                raise ValueError(f"{where}: expected {getattr(kind, '__name__', 'a value')}, got {item!r}") from None
+            if kind is int and isinstance(item, float) and item != converted:
                 raise ValueError(f"{where}: expected a whole number, got {item!r}")
         elif not isinstance(item, (str, int, float)):
             raise ValueError(f"{where}: expected text, got {item!r}")
@@ -116,7 +116,7 @@ def check_finite(option: str, value: float | Sequence[float] | None, low: float 
     ``low_open``)."""
     if value is None:
         return
-    values = list(value) if isinstance(value, (list, tuple)) else [value]
+    values: list[float] = list(value) if isinstance(value, (list, tuple)) else [value]  # type: ignore[list-item]
     for v in values:
         ok = math.isfinite(v) and (v > low if low_open else v >= low) and v <= high
         if not ok:

@@ -264,25 +264,58 @@ def check_rig_for_inference(rig: Any, space: Space, rig_arg: str) -> None:
                          f" (full report: fastervoxelpose calib check --rig {rig_arg})")
 
 
-def resumed_frames(args: argparse.Namespace) -> list[dict[str, Any]]:
-    """The frames of an interrupted run that ``--resume`` keeps (empty without ``--resume``)."""
+def killed_partials(out: str | Path) -> list[Path]:
+    """Temporary outputs of ``out`` left by ``infer`` runs that were killed (SIGKILL, a crash of
+    the machine): ``.<name>.partial-<pid>`` whose process is gone, newest first."""
+    import os
+
+    out = Path(out)
+    found = []
+    for p in out.parent.glob(f".{out.name}.partial-*"):
+        pid = p.name.rsplit("-", 1)[-1]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+            continue  # a run still writing it
+        except ProcessLookupError:
+            found.append(p)
+        except PermissionError:
+            continue
+    return sorted(found, key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def resumed_frames(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[Path]]:
+    """The frames of an interrupted run that ``--resume`` keeps (none without ``--resume``):
+    those of ``--out``, or of a temporary output left by a killed run when it is newer; and the
+    killed runs' temporary files (removed once the new output is in place). Without ``--resume``
+    a killed run's file is reported and left alone."""
     from .inference import read_jsonl
 
-    if not args.resume:
-        return []
     out = Path(args.out)
-    if not out.is_file():
+    partials = killed_partials(out)
+    if not args.resume:
+        if partials:
+            log.warning("%s: left by an infer run that was killed; --resume continues from it", partials[0])
+        return [], []
+    source = out if out.is_file() else None
+    if partials and (source is None or partials[0].stat().st_mtime > out.stat().st_mtime):
+        source = partials[0]
+    if source is None:
         log.warning("--resume: %s does not exist yet; starting from the first frame", out)
-        return []
+        return [], partials
     try:
-        docs = read_jsonl(out)
+        docs = read_jsonl(source)
     except (UnicodeDecodeError, ValueError) as exc:
-        raise ValueError(f"--resume: {out} is not a poses JSONL written by infer ({exc})") from None
+        raise ValueError(f"--resume: {source} is not a poses JSONL written by infer ({exc})") from None
     frames = [d.get("frame") if isinstance(d, dict) else None for d in docs]
-    if any(not isinstance(f, int) for f in frames) or any(b <= a for a, b in zip(frames, frames[1:])):
-        raise ValueError(f"--resume: {out} is not a poses JSONL written by infer (frame numbers missing or not "
+    numbers = [f for f in frames if isinstance(f, int)]
+    if len(numbers) != len(frames) or any(b <= a for a, b in zip(numbers, numbers[1:])):
+        raise ValueError(f"--resume: {source} is not a poses JSONL written by infer (frame numbers missing or not "
                          "increasing)")
-    return docs
+    if source != out:
+        log.info("--resume: continuing from %s, left by a killed run (%d frames)", source, len(docs))
+    return docs, partials
 
 
 def _install_sigterm() -> Any:
@@ -326,7 +359,7 @@ def run(args: argparse.Namespace) -> int:
     model, origin = load_backend(args)
     space = build_space(model, args.space_center, args.space_size)
     check_rig_for_inference(rig, space or model.config.space, args.rig)
-    done = resumed_frames(args)
+    done, leftovers = resumed_frames(args)
     first, limit = args.first, args.max_frames
     if done:
         first = max(done[-1]["frame"] + 1, args.first if args.first is not None else done[-1]["frame"] + 1)
@@ -429,12 +462,15 @@ def run(args: argparse.Namespace) -> int:
             arrays.keep(out_file.temp.read_bytes().count(b"\n") if not out_file.direct else len(arrays.frames))
         if arrays is not None and npz_file is not None:
             arrays.save(npz_file.temp, cfg.num_joints)
-    except OSError as exc:
+    except (OSError, ValueError) as exc:
         out_file.discard()
         if npz_file is not None:
             npz_file.discard()
+        kept = "" if out_file.direct else f"; {args.out}{' and ' + args.npz if args.npz else ''} left as they were"
+        if isinstance(exc, ValueError):
+            raise ValueError(f"{exc} (at frame {len(done) + index[0] + 1}{kept})") from None
         raise ValueError(f"--out/--npz: writing failed after {index[0]} frames: {exc.strerror or exc} "
-                         f"({exc.filename or args.out}); {args.out} is left as it was") from None
+                         f"({exc.filename or args.out}){kept}") from None
     except BaseException:
         out_file.discard()
         if npz_file is not None:
@@ -448,10 +484,12 @@ def run(args: argparse.Namespace) -> int:
     out_file.commit()
     if npz_file is not None:
         npz_file.commit()
+    for leftover in leftovers:  # a killed run's frames are now in --out
+        leftover.unlink(missing_ok=True)
     outputs = f"{args.out}" + (f", {args.npz}" if args.npz else "")
     if interrupted is not None:
-        kept = len(done) + index[0]
-        print(f"fastervoxelpose infer: interrupted after {index[0]} of {count} frames; {outputs} hold the {kept} "
+        total = len(done) + index[0]
+        print(f"fastervoxelpose infer: interrupted after {index[0]} of {count} frames; {outputs} hold the {total} "
               "frames done (continue with --resume)", file=sys.stderr)
         return EXIT_TERMINATED if isinstance(interrupted, Terminated) else EXIT_INTERRUPTED
     assert stats is not None
