@@ -120,8 +120,19 @@ def env(tmp_path_factory) -> Env:
     # a file that breaks at frame 6, after frames 0-5 were written (the skeleton check reads frames 0-4)
     _copy_frames(src, root / "kp_broken", lambda v, i: f"cam0{v + 1}.{i:04d}.json", frames=7)
     (root / "kp_broken" / "cam02_json" / "cam02.0006.json").write_text("{\"people\": [")
-    # rigs
+    # the same detections as COCO-17 JSON, frames in file names '<camera>/frame_0000_body25.jpg'
     rig = load_rig(e.rig)
+    images, anns = [], []
+    for v, folder in enumerate(sorted(e.kp.iterdir())):
+        for i in range(FRAMES):
+            images.append({"id": len(images), "file_name": f"{rig.names[v]}/frame_{i:04d}_body25.jpg"})
+            for person in json.loads((folder / f"cam0{v + 1}.{i:04d}.json").read_text())["people"]:
+                k = np.asarray(person["pose_keypoints_2d"], dtype=float).reshape(25, 3)[:17]
+                anns.append({"image_id": images[-1]["id"], "keypoints": k.ravel().tolist(), "score": 1.0})
+    (root / "coco.json").write_text(json.dumps({"images": images, "annotations": anns}))
+    images[1]["file_name"] = images[0]["file_name"].replace("frame_0000", "frame_000")  # camera 0 frame 0 twice
+    (root / "coco_dup.json").write_text(json.dumps({"images": images, "annotations": anns}))
+    # rigs
     _rig_json(CameraRig(rig.cameras[:1]), root / "one_camera.json")
     flip = np.diag([1.0, -1.0, -1.0])  # 180 deg about the camera's x axis: the camera looks the other way
     _rig_json(rig, root / "away.json", lambda c: dataclasses.replace(c, R=flip @ c.R))
@@ -252,6 +263,12 @@ CASES: list[Case] = [
     # 4. frame numbers
     Case("frame_0000_body25.json names", lambda e: e.infer(kp=e.path("kp_suffix")), "right",
          check=out_frames([0, 1])),
+    Case("COCO file names frame_0000_body25.jpg", lambda e: e.infer("--coco", str(e.path("coco.json")),
+                                                                  "--skeleton", "coco17"),
+         "right", check=out_frames([0, 1])),
+    Case("COCO: two images of one camera and frame", lambda e: e.infer("--coco", str(e.path("coco_dup.json")),
+                                                                       "--skeleton", "coco17"),
+         "error", "'frame_0000_body25.jpg' and 'frame_000_body25.jpg' both have frame number"),
     Case("two files, one frame number", lambda e: e.infer(kp=e.path("kp_dup")), "error", "both have frame number 0"),
     Case("two numbers change", lambda e: e.infer(kp=e.path("kp_two")), "error", "--frame-pattern"),
     Case("--frame-pattern picks the number", lambda e: e.infer("--frame-pattern", r"take(\d+)", kp=e.path("kp_two")),

@@ -389,7 +389,7 @@ def run(args: argparse.Namespace) -> int:
                                             **opts)
         elif args.coco:
             count, frames = coco_frames(args.coco, rig, model, "coco17" if args.skeleton == "body25" else args.skeleton,
-                                        min_score=args.keypoint_min_score, **opts)
+                                        min_score=args.keypoint_min_score, frame_pattern=args.frame_pattern, **opts)
         else:
             count, frames = voxelpose_frames(args.predictions, rig, model, **opts)
     adapt_model(model, geometry, space, args.min_score)

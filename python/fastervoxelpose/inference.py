@@ -8,7 +8,8 @@ demand):
   :func:`fastervoxelpose.keypoints.frame_numbers` (the number in the file names that changes from
   file to file: ``cam01.0080.json`` -> 80).
 * :func:`coco_frames` -- a COCO keypoint file whose ``images`` carry the camera and the frame
-  (``"camera"``/``"frame"`` fields, or a ``file_name`` like ``<camera>/<frame>.jpg``).
+  (``"camera"``/``"frame"`` fields, or a ``file_name`` like ``<camera>/<frame>.jpg``, numbered per
+  camera as OpenPose files are).
 * :func:`voxelpose_frames` -- the VoxelPose / mmpose 2D prediction pickle (``"{cam}_{frame}"``).
 * :func:`npz_frames` -- precomputed heatmaps: an ``.npz`` with ``heatmaps`` ``(F, V, J, H, W)``
   and the heatmap geometry (``image_size`` ``(2,)`` and ``image_to_heatmap`` ``(2, 3)``),
@@ -46,7 +47,7 @@ import torch
 
 from .cameras import CameraRig
 from .geometry import HeatmapGeometry
-from .keypoints import (OpenPoseFolders, check_keypoint_skeleton, frame_number, frame_numbers,
+from .keypoints import (OpenPoseFolders, check_keypoint_skeleton, frame_numbers,
                         heatmaps_from_keypoints, read_coco_keypoints, read_voxelpose_predictions)
 from .models import FasterVoxelPose
 from .onnx_backend import OnnxModel
@@ -478,19 +479,16 @@ def check_keypoints_in_images(people: Sequence[np.ndarray], rig: CameraRig, wher
                     rig.image_sizes[0], *worst)
 
 
-def _coco_camera_frame(image: dict[str, Any], names: list[str], path: Path) -> tuple[int, int] | None:
+def _coco_camera_frame(image: dict[str, Any], names: list[str], path: Path) -> tuple[int, int | None] | None:
+    """(camera index, frame number) of a COCO image; the frame is None when it must come from
+    the ``file_name`` (numbered per camera by :func:`~fastervoxelpose.keypoints.frame_numbers`)."""
     cam: Any = image.get("camera", image.get("cam"))
     frame: Any = image.get("frame", image.get("frame_id"))
     fname = str(image.get("file_name", ""))
     if cam is None and fname:
         parts = Path(fname).parts
         cam = parts[-2] if len(parts) >= 2 else None
-    if frame is None and fname:
-        try:
-            frame = frame_number(fname)
-        except ValueError:
-            frame = None
-    if cam is None or frame is None:
+    if cam is None or (frame is None and not fname):
         return None
     if isinstance(cam, str) and cam in names:
         index = names.index(cam)
@@ -503,27 +501,42 @@ def _coco_camera_frame(image: dict[str, Any], names: list[str], path: Path) -> t
             raise ValueError(f"{path}: image {image.get('id')!r}: camera {cam!r} is not a rig camera {names}") from None
     if not 0 <= index < len(names):
         raise ValueError(f"{path}: image {image.get('id')!r}: camera index {index} outside the rig's {len(names)}")
-    return index, int(frame)
+    return index, None if frame is None else int(frame)
 
 
 def coco_frames(path: str | Path, rig: CameraRig, model: InferenceModel, skeleton: str = "coco17",
                 geometry: HeatmapGeometry | None = None, sigma: float = 3.0, min_score: float = 0.1,
-                first: int | None = None, last: int | None = None,
-                limit: int | None = None) -> tuple[int, Iterator[FrameInput]]:
-    """Frames from a COCO keypoint file with ``images`` naming camera and frame (see module doc)."""
+                first: int | None = None, last: int | None = None, limit: int | None = None,
+                frame_pattern: str | None = None) -> tuple[int, Iterator[FrameInput]]:
+    """Frames from a COCO keypoint file with ``images`` naming camera and frame (see module doc).
+    Frames from file names follow :func:`~fastervoxelpose.keypoints.frame_numbers` per camera
+    (``frame_pattern`` overrides the rule); two images of one camera and frame are an error."""
     path = Path(path)
+    by_id = read_coco_keypoints(path)  # names the file for any malformed content
     doc = json.loads(path.read_text())
-    if not isinstance(doc, dict) or "images" not in doc:
+    if not isinstance(doc, dict) or not isinstance(doc.get("images"), list):
         raise ValueError(f"{path}: --coco needs a COCO file with 'images' (each naming its camera and frame)")
-    by_id = read_coco_keypoints(path)
     sk = get_skeleton(skeleton)
-    table: dict[int, dict[int, np.ndarray]] = {}
+    placed: list[tuple[dict[str, Any], int, int | None]] = []
     for image in doc["images"]:
-        cf = _coco_camera_frame(image, rig.names, path)
+        cf = _coco_camera_frame(image, rig.names, path) if isinstance(image, dict) else None
         if cf is None:
-            raise ValueError(f"{path}: image {image.get('id')!r} names no camera/frame ('camera' and 'frame' "
-                             "fields, or file_name '<camera>/<frame>.jpg')")
-        table.setdefault(cf[1], {})[cf[0]] = by_id.get(image["id"], np.zeros((0, sk.num_joints, 3)))
+            raise ValueError(f"{path}: image {image.get('id') if isinstance(image, dict) else image!r} names no "
+                             "camera/frame ('camera' and 'frame' fields, or file_name '<camera>/<frame>.jpg')")
+        placed.append((image, cf[0], cf[1]))
+    numbered: dict[tuple[int, str], int] = {}
+    for cam in sorted({c for _, c, f in placed if f is None}):
+        names = [str(im["file_name"]) for im, c, f in placed if c == cam and f is None]
+        numbered.update({(cam, str(p)): n for n, p in frame_numbers(names, frame_pattern).items()})
+    table: dict[int, dict[int, np.ndarray]] = {}
+    seen: dict[tuple[int, int], Any] = {}
+    for image, cam, frame in placed:
+        number = frame if frame is not None else numbered[(cam, str(Path(str(image["file_name"]))))]
+        if (cam, number) in seen:
+            raise ValueError(f"{path}: images {seen[(cam, number)]!r} and {image.get('id')!r} are both camera "
+                             f"{rig.names[cam] or cam} frame {number}")
+        seen[(cam, number)] = image.get("id")
+        table.setdefault(number, {})[cam] = by_id.get(image["id"], np.zeros((0, sk.num_joints, 3)))
     return _table_frames(table, rig, model, sk.name, geometry, sigma, min_score, first, last, limit)
 
 
@@ -545,6 +558,8 @@ def _table_frames(table: dict[int, dict[int, np.ndarray]], rig: CameraRig, model
     J = get_skeleton(source).num_joints
     frames = _select(sorted(table), first, last, limit)
     geo = geometry or model.config.heatmap_geometry
+    check_keypoints_in_images([table[f].get(v, np.zeros((0, J, 3))) for f in frames[:SKELETON_CHECK_FRAMES]
+                               for v in range(len(rig))], rig, where="2D detections")
 
     def gen() -> Iterator[FrameInput]:
         for f in frames:
