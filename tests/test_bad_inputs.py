@@ -339,6 +339,17 @@ CASES: list[Case] = [
          "NaN or inf"),
     Case("npz frames repeat", lambda e: e.infer("--heatmaps", _npz(e, "hmdup.npz", frames=[3, 3])), "error",
          "frame numbers repeat"),
+    Case("--first after the last frame", lambda e: e.infer("--first", "50"), "error", "no frames to process"),
+    Case("--out with a trailing slash", lambda e: e.infer(out=str(e.root / "newdir") + "/"), "error",
+         "is a folder; expected a file path"),
+    Case("--resume onto a file that is not JSONL", lambda e: e.infer("--resume", out=_write(e, "bin.jsonl", b"\x00\xff\n")),
+         "error", "is not a poses JSONL written by infer"),
+    Case("--config with an unknown option", lambda e: e.infer("--config", _config(e, "u.yaml", "sigmaa: 3\n")), "error",
+         "unknown option 'sigmaa'"),
+    Case("--config that does not exist", lambda e: e.infer("--config", str(e.path("nope.yaml"))), "error",
+         "nope.yaml does not exist"),
+    Case("NaN keypoint coordinates are missing joints", lambda e: e.infer(kp=_nan_keypoints(e)), "right",
+         check=out_frames([0, 1])),
     Case("an empty camera folder", lambda e: e.infer(kp=_empty_camera(e)), "error", "holds no .json files"),
     Case("keypoints outside the images", lambda e: e.infer("--image-size", "1000", "1100"), "warning",
          "lie outside the rig's images"),
@@ -517,6 +528,18 @@ def _empty_camera(e: Env) -> Path:
         shutil.copytree(e.kp, root)
         for f in (root / "cam03_json").iterdir():
             f.unlink()
+    return root
+
+
+def _nan_keypoints(e: Env) -> Path:
+    """The nose of a person with NaN pixels and score 0.9 (Python's JSON reads and writes NaN)."""
+    root = e.path("kp_nan")
+    if not root.exists():
+        shutil.copytree(e.kp, root)
+        f = root / "cam01_json" / "cam01.0000.json"
+        doc = json.loads(f.read_text())
+        doc["people"][0]["pose_keypoints_2d"][:3] = [float("nan"), float("nan"), 0.9]
+        f.write_text(json.dumps(doc))
     return root
 
 
