@@ -427,7 +427,11 @@ def run(args: argparse.Namespace) -> int:
         progress = tqdm(total=count, unit="frame", file=sys.stderr)
     index = [0]
     out_file = PendingFile(args.out, "--out")
-    npz_file = PendingFile(args.npz, "--npz") if args.npz else None
+    try:
+        npz_file = PendingFile(args.npz, "--npz") if args.npz else None
+    except ValueError:
+        out_file.discard()
+        raise
     previous_term = _install_sigterm()
     interrupted: KeyboardInterrupt | None = None
     stats = None
