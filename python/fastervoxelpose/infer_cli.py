@@ -446,15 +446,16 @@ def run(args: argparse.Namespace) -> int:
                 if arrays is not None:
                     arrays.add(result)  # before the line: an interrupt leaves arrays >= lines, trimmed below
                 writer.write(result.to_json())
+                done_here = index[0]
+                index[0] += 1  # frames written, for the interruption line
                 if args.rerun:
                     from .viz import log_rerun
                     log_rerun(rig, result.frame, np.stack([p.joints for p in result.people]) if result.people
                               else np.zeros((0, cfg.num_joints, 3)), cfg.skeleton)
-                if picture_wanted(index[0]):
+                if picture_wanted(done_here):
                     from .viz import frame_pictures
                     assert pictures is not None
                     written.extend(frame_pictures(model, rig, item, result, pictures, images=item.images))
-                index[0] += 1
                 result.output = None
 
             try:
