@@ -176,6 +176,11 @@ class StreamOutputs:
         text += f", Butterworth {config.cutoff_hz:g} Hz order {config.order}"
         return text + (f" (shorter than {shortest} frames, left unfiltered: {' '.join(short)})" if short else "")
 
+    def keep_done(self, doc: dict[str, Any]) -> None:
+        """A frame that ``--resume`` kept from the earlier run: its people go into the exports."""
+        if self.args.export:
+            self.raw.append(doc)
+
     def on_result(self, result: Any, item: Any) -> None:
         """Keeps the raw tracks (exports), then smooths ``result.people`` in place (``--smooth``)
         and draws/logs the frame; call before the JSONL line is written."""
