@@ -11,9 +11,12 @@ __all__ = [
     "Heatmaps",
     "Rig",
     "SamplingTable",
+    "get_num_threads",
     "person_planes",
     "project_points",
+    "requested_num_threads",
     "required_table_bytes",
+    "set_num_threads",
 ]
 
 PACKED_CAMERA_LEN: int
@@ -89,3 +92,9 @@ def person_planes(
     memory_limit_bytes: int,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float64], float]: ...
 def required_table_bytes(voxels: tuple[int, int, int], num_views: int) -> int: ...
+def set_num_threads(threads: int | None) -> None:
+    """Threads of the kernels' pool (``None``: ``RAYON_NUM_THREADS``, else one per core);
+    process-wide, inherited by forked children (each process builds its own pool)."""
+
+def requested_num_threads() -> int | None: ...
+def get_num_threads() -> int: ...

@@ -10,6 +10,7 @@ pub mod camera;
 pub mod error;
 pub mod heatmaps;
 pub mod person;
+pub mod pool;
 pub mod sampling;
 pub mod simd;
 pub mod space;

@@ -4,7 +4,7 @@
 use numpy::ndarray::{Array, IxDyn};
 use numpy::prelude::*;
 use numpy::{PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArray4};
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
 use crate::backproject;
@@ -12,6 +12,7 @@ use crate::camera::{Camera, PACKED_CAMERA_LEN};
 use crate::error::CoreError;
 use crate::heatmaps::{self, Layout};
 use crate::person::{self, Bounds, Cube, Proposal};
+use crate::pool;
 use crate::sampling::Aggregation;
 use crate::space::Space;
 use crate::table;
@@ -19,6 +20,15 @@ use crate::views;
 
 fn value_error(e: CoreError) -> PyErr {
     PyValueError::new_err(e.to_string())
+}
+
+fn pool_error(e: rayon::ThreadPoolBuildError) -> PyErr {
+    PyRuntimeError::new_err(format!("could not start the volume core's threads: {e}"))
+}
+
+/// Runs `op` on the module's thread pool (see `pool.rs`) with the GIL released.
+fn run_detached<R: Send>(py: Python<'_>, op: impl FnOnce() -> R + Send) -> PyResult<R> {
+    py.detach(|| pool::install(op)).map_err(pool_error)
 }
 
 fn contiguous<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
@@ -114,11 +124,10 @@ impl Heatmaps {
             true => Layout::ChannelLast,
             false => Layout::ChannelFirst,
         };
-        let inner = py
-            .detach(|| {
-                heatmaps::Heatmaps::prepare(data, shape, layout, &rig.inner, memory_limit_bytes)
-            })
-            .map_err(value_error)?;
+        let inner = run_detached(py, || {
+            heatmaps::Heatmaps::prepare(data, shape, layout, &rig.inner, memory_limit_bytes)
+        })?
+        .map_err(value_error)?;
         Ok(Self { inner })
     }
 
@@ -194,9 +203,10 @@ impl SamplingTable {
         let space = Space::new(space_size, space_center, voxels).map_err(value_error)?;
         let aggregation = Aggregation::parse(aggregation).map_err(value_error)?;
         let rig = &rig.inner;
-        let table = py
-            .detach(|| table::SamplingTable::build(rig, space, aggregation, memory_limit_bytes))
-            .map_err(value_error)?;
+        let table = run_detached(py, || {
+            table::SamplingTable::build(rig, space, aggregation, memory_limit_bytes)
+        })?
+        .map_err(value_error)?;
         Ok(Self { table })
     }
 
@@ -219,9 +229,8 @@ impl SamplingTable {
         heatmaps: &Heatmaps,
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         let hm = &heatmaps.inner;
-        let out = py
-            .detach(|| backproject::volume(&self.table, hm))
-            .map_err(value_error)?;
+        let out =
+            run_detached(py, || backproject::volume(&self.table, hm))?.map_err(value_error)?;
         let [x, y, z] = self.table.space.voxels;
         to_numpy(py, out, &[hm.joints, x, y, z])
     }
@@ -233,9 +242,7 @@ impl SamplingTable {
         heatmaps: &Heatmaps,
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         let hm = &heatmaps.inner;
-        let out = py
-            .detach(|| backproject::bev(&self.table, hm))
-            .map_err(value_error)?;
+        let out = run_detached(py, || backproject::bev(&self.table, hm))?.map_err(value_error)?;
         let [x, y, _] = self.table.space.voxels;
         to_numpy(py, out, &[hm.joints, x, y])
     }
@@ -258,8 +265,7 @@ impl SamplingTable {
             .chunks_exact(2)
             .map(|c| [c[0], c[1]])
             .collect();
-        let out = py
-            .detach(|| backproject::columns(&self.table, hm, &cells))
+        let out = run_detached(py, || backproject::columns(&self.table, hm, &cells))?
             .map_err(value_error)?;
         to_numpy(
             py,
@@ -327,19 +333,18 @@ fn person_planes<'py>(
         size_mm: cube_size_mm,
         voxels: cube_voxels,
     };
-    let out = py
-        .detach(|| {
-            person::person_planes(
-                &rig.inner,
-                aggregation,
-                hm,
-                &proposals,
-                cube,
-                bounds,
-                memory_limit_bytes,
-            )
-        })
-        .map_err(value_error)?;
+    let out = run_detached(py, || {
+        person::person_planes(
+            &rig.inner,
+            aggregation,
+            hm,
+            &proposals,
+            cube,
+            bounds,
+            memory_limit_bytes,
+        )
+    })?
+    .map_err(value_error)?;
     let k = proposals.len();
     Ok((
         to_numpy(py, out.planes, &[k, 3, hm.joints, cube_voxels, cube_voxels])?,
@@ -355,6 +360,33 @@ fn required_table_bytes(voxels: [usize; 3], num_views: usize) -> PyResult<usize>
     Ok(table::SamplingTable::required_bytes(&space, num_views))
 }
 
+/// Sets the threads of the volume core's kernels; `None` = the default (`RAYON_NUM_THREADS`,
+/// else one per core). Process-wide; inherited by forked children.
+#[pyfunction]
+#[pyo3(signature = (threads))]
+fn set_num_threads(threads: Option<usize>) -> PyResult<()> {
+    let threads = match threads {
+        None => None,
+        Some(n) => Some(std::num::NonZeroUsize::new(n).ok_or_else(|| {
+            PyValueError::new_err("threads: expected a positive integer or None, got 0")
+        })?),
+    };
+    pool::set_num_threads(threads);
+    Ok(())
+}
+
+/// The threads asked for with `set_num_threads` (`None`: the default).
+#[pyfunction]
+fn requested_num_threads() -> Option<usize> {
+    pool::requested_num_threads().map(std::num::NonZeroUsize::get)
+}
+
+/// The threads the volume core's kernels run on now.
+#[pyfunction]
+fn get_num_threads() -> PyResult<usize> {
+    pool::num_threads().map_err(pool_error)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Rig>()?;
@@ -363,6 +395,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(project_points, m)?)?;
     m.add_function(wrap_pyfunction!(person_planes, m)?)?;
     m.add_function(wrap_pyfunction!(required_table_bytes, m)?)?;
+    m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(requested_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
     m.add("PACKED_CAMERA_LEN", PACKED_CAMERA_LEN)?;
     Ok(())
 }
