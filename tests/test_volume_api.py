@@ -36,17 +36,14 @@ def test_bad_heatmaps_name_the_argument_expected_and_actual(setup, backend):
         (heatmaps[:2], r"heatmaps: expected 3 views .* got shape \(2, 30, 40, 5\)"),
         (heatmaps[:, :, :39], r"heatmaps: expected \(V=3, H=30, W=40, J\) or .* got shape \(3, 30, 39, 5\)"),
         (heatmaps[0], r"heatmaps: expected 4 dimensions"),
-        (heatmaps.astype(np.float16), r"heatmaps: expected float32 values, got float16"),
-        (heatmaps.astype(np.int32), r"heatmaps: expected float32 values, got int32"),
+        (heatmaps.astype(np.int32), r"heatmaps: expected float32 \(float16, bfloat16 and float64 are converted\) "
+                                    r"values, got int32"),
         (heatmaps.tolist(), r"heatmaps: expected a numpy array or torch tensor, got list"),
         (np.zeros((3, 30, 40, 0), np.float32), r"heatmaps: expected"),
     ]
     for bad, message in cases:
         with pytest.raises(ValueError, match=message):
             vb.bev(bad)
-    if backend == "rust":
-        with pytest.raises(ValueError, match="rust backend takes float32, got float64"):
-            vb.bev(heatmaps.astype(np.float64))
     for value in (np.nan, np.inf, -np.inf):
         poisoned = np.ones_like(heatmaps)
         poisoned[:, 10:20, 10:30] = value  # the middle of every heatmap is sampled

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, Literal, Sequence
@@ -35,7 +36,7 @@ from torch import nn
 
 from ..cameras import CameraRig
 from ..config import ModelConfig
-from ..volume import PreparedHeatmaps, VolumeBuilder
+from ..volume import NoGradientWarning, PreparedHeatmaps, VolumeBuilder
 from .networks import BirdsEyeNet, BirdsEyeOutput, HeightNet, PlaneNet, WeightNet
 from .ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from .proposals import height_from_heatmap, top_k_peaks
@@ -141,6 +142,7 @@ class FasterVoxelPose(nn.Module):
         self.weight_net = WeightNet()
         self._builders: OrderedDict[tuple, VolumeBuilder] = OrderedDict()
         self._bf16 = False
+        self._warned_no_gradient = False
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickling and ``copy.deepcopy`` leave the per-rig volume builders behind (they hold
@@ -261,6 +263,12 @@ class FasterVoxelPose(nn.Module):
         device = self._device()
         hm, resolved = self._check_heatmaps(heatmaps, rig, layout)
         builder = self._builder(rig, device)
+        if hm.requires_grad and not self._warned_no_gradient:
+            self._warned_no_gradient = True
+            warnings.warn("heatmaps require grad, but the back-projection is not differentiable w.r.t. the heatmaps: "
+                          "no gradient reaches them (train the 2D network with its own 2D loss). Pass "
+                          "heatmaps.detach() to silence this warning (given once per model)", NoGradientWarning,
+                          stacklevel=3)
         batch = hm.detach().to(self._volume_device(builder, device), torch.float32)
         # Each frame is checked and converted for the volume core once, for all of its kernels.
         frames = [builder.prepare(batch[b], layout=resolved) for b in range(batch.shape[0])]

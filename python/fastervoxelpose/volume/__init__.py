@@ -4,8 +4,9 @@ box-masked person planes. Two backends with one meaning: ``"rust"`` (the fast CP
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
-from typing import Any, Literal, Sequence
+from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
 import torch
@@ -16,10 +17,11 @@ from ..cameras import CameraRig
 from ..coverage import coverage_maps, image_masks
 from ..geometry import HeatmapGeometry
 from ..space import Space
-from ._inputs import Layout, as_channel_first_tensor, as_float32_numpy, resolve_heatmaps
+from ._inputs import HeatmapInput, Layout, as_channel_first_tensor, as_float32_numpy, resolve_heatmaps
 from .torch_backend import TorchBackend
 
-__all__ = ["VolumeBuilder", "PersonPlanes", "PreparedHeatmaps", "DEFAULT_MEMORY_LIMIT_BYTES", "MAX_ABS_HEATMAP_VALUE"]
+__all__ = ["VolumeBuilder", "PersonPlanes", "PreparedHeatmaps", "PreparedBatch", "NoGradientWarning",
+           "DEFAULT_MEMORY_LIMIT_BYTES", "MAX_ABS_HEATMAP_VALUE"]
 
 #: Default cap on one sampling table or one kernel output (2 GiB).
 DEFAULT_MEMORY_LIMIT_BYTES = 2 << 30
@@ -36,13 +38,18 @@ Backend = Literal["rust", "torch"]
 Array = Any  # numpy array or torch tensor, matching the heatmaps' type
 
 
+class NoGradientWarning(UserWarning):
+    """Heatmaps that require grad were given to the Rust backend, whose outputs carry no gradient."""
+
+
 @dataclass(frozen=True)
 class PersonPlanes:
     """Max-projections of each proposal's box-masked cube.
 
     ``planes`` is ``(K, 3, J, N, N)``: index 0 = xy (max over z; axes x, y), 1 = xz (max over y;
     axes x, z), 2 = yz (max over x; axes y, z). Voxel ``(i, j, k)`` of cube ``p`` sits at
-    ``origins[p] + (i, j, k) * spacing_mm`` in world mm."""
+    ``origins[p] + (i, j, k) * spacing_mm`` in world mm. For a batch of heatmaps, ``planes`` is
+    ``(B, K, 3, J, N, N)`` and ``origins`` ``(B, K, 3)``."""
 
     planes: Array
     origins: np.ndarray
@@ -55,12 +62,14 @@ class PreparedHeatmaps:
     (:meth:`VolumeBuilder.prepare`); pass it to every kernel of that frame instead of the array.
 
     For the Rust backend this is a padded, cache-line-aligned channel-last copy with tiny values
-    flushed (``nbytes`` of it); for the torch backend, the channel-first tensor."""
+    flushed (``nbytes`` of it); for the torch backend, the channel-first tensor (float32, or
+    float64 for float64 heatmaps). ``dtype`` is the caller's: outputs are returned in it."""
 
     data: Any  # _core.Heatmaps (rust) or a channel-first torch.Tensor (torch)
     joints: int
     is_torch: bool
     backend: Backend
+    dtype: Any  # np.dtype or torch.dtype of the caller's heatmaps
 
     @property
     def nbytes(self) -> int:
@@ -68,6 +77,33 @@ class PreparedHeatmaps:
         if isinstance(self.data, torch.Tensor):
             return self.data.element_size() * self.data.numel()
         return int(self.data.nbytes)
+
+
+@dataclass(frozen=True)
+class PreparedBatch:
+    """A batch of frames ``(B, V, ...)`` prepared by :meth:`VolumeBuilder.prepare`: one
+    :class:`PreparedHeatmaps` per frame; every kernel returns its per-frame outputs stacked."""
+
+    frames: tuple[PreparedHeatmaps, ...]
+
+    @property
+    def backend(self) -> Backend:
+        return self.frames[0].backend
+
+    @property
+    def joints(self) -> int:
+        return self.frames[0].joints
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the prepared copies."""
+        return sum(frame.nbytes for frame in self.frames)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+Prepared = PreparedHeatmaps | PreparedBatch
 
 
 class VolumeBuilder:
@@ -84,12 +120,17 @@ class VolumeBuilder:
         memory_limit_bytes: requests whose table or output would exceed this fail with a
             ``ValueError`` before allocating.
 
-    Heatmaps may be numpy arrays or torch tensors, ``(V, H, W, J)`` or ``(V, J, H, W)``, with
-    values finite and of magnitude <= ``MAX_ABS_HEATMAP_VALUE``; outputs are of the input's kind
-    (torch in, torch out, on the input's device for the torch backend). Every kernel also takes
-    the :class:`PreparedHeatmaps` of :meth:`prepare`: a frame used by several kernels (bird's-eye
-    map, columns, planes) is then checked and converted once. Thread-safe: the table and prepared
-    heatmaps are read-only once built.
+    Heatmaps may be numpy arrays or torch tensors, ``(V, H, W, J)`` or ``(V, J, H, W)``, or a
+    batch ``(B, V, ...)`` of either (every output then gains the leading batch axis), float32,
+    float16, bfloat16 or float64, with values finite and of magnitude <= ``MAX_ABS_HEATMAP_VALUE``.
+    Outputs are of the input's kind and dtype (torch in, torch out, on the input's device for the
+    torch backend). The Rust backend computes in float32 on the CPU: other dtypes are converted
+    first, and a tensor on another device is refused (never copied behind the caller's back).
+    Every kernel also takes the :class:`PreparedHeatmaps` (or :class:`PreparedBatch`) of
+    :meth:`prepare`: a frame used by several kernels (bird's-eye map, columns, planes) is then
+    checked and converted once. Thread-safe: the table and prepared heatmaps are read-only once
+    built. Picklable (the rig, space and geometry travel; the table is rebuilt on unpickling) and
+    safe to use in forked worker processes.
     """
 
     def __init__(self, rig: CameraRig, space: Space, geometry: HeatmapGeometry | Sequence[HeatmapGeometry], *,
@@ -121,6 +162,19 @@ class VolumeBuilder:
             self._check_memory(table_bytes, f"the sampling grid of {space.voxels} voxels x {len(rig)} views")
             self._torch = TorchBackend(rig, space, self.views, aggregation)
         self._coverage: np.ndarray | None = None
+        self._warned_no_gradient = False
+
+    def __getstate__(self) -> dict[str, Any]:
+        """What pickling keeps: the arguments and the coverage maps; the Rust objects are rebuilt."""
+        return {"rig": self.rig, "space": self.space, "geometry": self.views, "aggregation": self.aggregation,
+                "backend": self.backend, "memory_limit_bytes": self.memory_limit_bytes, "coverage": self._coverage}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        coverage = state.pop("coverage")
+        rig, space, geometry = state.pop("rig"), state.pop("space"), state.pop("geometry")
+        self.__init__(rig, space, geometry, **state)  # type: ignore[misc]
+        self._coverage = coverage
 
     @property
     def table_nbytes(self) -> int:
@@ -128,37 +182,65 @@ class VolumeBuilder:
         return self._table.nbytes if self.backend == "rust" else 0
 
     # --- kernels --------------------------------------------------------------------------------
-    def prepare(self, heatmaps: Array, *, layout: Layout = "auto") -> PreparedHeatmaps:
-        """Checks one frame's heatmaps and converts them for this builder's backend, once."""
-        if isinstance(heatmaps, PreparedHeatmaps):
+    def prepare(self, heatmaps: Array | Prepared, *, layout: Layout = "auto") -> Prepared:
+        """Checks one frame's heatmaps (or a batch's) and converts them for this builder's
+        backend, once: a :class:`PreparedHeatmaps`, or a :class:`PreparedBatch` for ``(B, V, ...)``.
+
+        Raises:
+            ValueError: bad heatmaps (type, dtype, shape, values), or a tensor on a device other
+                than the CPU given to the Rust backend.
+        """
+        if isinstance(heatmaps, (PreparedHeatmaps, PreparedBatch)):
             if heatmaps.backend != self.backend:
                 raise ValueError(f"heatmaps: prepared for the {heatmaps.backend} backend, this builder uses "
                                  f"{self.backend}")
             return heatmaps
         hm = resolve_heatmaps(heatmaps, len(self.rig), self.heatmap_size, layout)
+        if hm.is_torch:
+            self._check_tensor(hm.data)
+        if hm.batched:
+            return PreparedBatch(tuple(self._prepare_frame(hm.frame(b)) for b in range(hm.data.shape[0])))
+        return self._prepare_frame(hm)
+
+    def _prepare_frame(self, hm: HeatmapInput) -> PreparedHeatmaps:
         if self.backend == "rust":
             prepared = _core.Heatmaps(self._core_rig, as_float32_numpy(hm), hm.channel_last, self.memory_limit_bytes)
         else:
-            prepared = as_channel_first_tensor(hm, None)
+            prepared = as_channel_first_tensor(hm)
             if not bool((prepared.abs() <= MAX_ABS_HEATMAP_VALUE).all()):  # NaN fails the comparison too
                 raise ValueError(f"heatmaps: expected finite values of magnitude <= {MAX_ABS_HEATMAP_VALUE:g}, "
                                  "got NaN, Inf or larger values")
-        return PreparedHeatmaps(prepared, hm.joints, hm.is_torch, self.backend)
+        return PreparedHeatmaps(prepared, hm.joints, hm.is_torch, self.backend, hm.dtype)
 
-    def volume(self, heatmaps: Array | PreparedHeatmaps, *, layout: Layout = "auto") -> Array:
-        """The full volume ``(J, X, Y, Z)`` (parity/debug path: the fast paths never store it)."""
-        hm = self.prepare(heatmaps, layout=layout)
-        self._check_memory(hm.joints * self.space.num_voxels * 4, "the volume")
-        if self.backend == "rust":
-            return _like(hm, self._table.volume(hm.data))
-        return _like(hm, self._torch.volume(hm.data))
+    def _check_tensor(self, tensor: torch.Tensor) -> None:
+        """The Rust backend refuses tensors off the CPU and warns (once) that it drops gradients."""
+        if self.backend != "rust":
+            return
+        if tensor.device.type != "cpu":
+            raise ValueError(f"heatmaps: expected a CPU tensor for the rust backend (a CPU-only kernel), got one on "
+                             f"{tensor.device}; build the VolumeBuilder with backend='torch' to run on "
+                             f"{tensor.device}, or pass heatmaps.cpu() to copy them to the host")
+        if tensor.requires_grad and not self._warned_no_gradient:
+            self._warned_no_gradient = True
+            warnings.warn("heatmaps require grad, but the rust backend runs outside autograd: its outputs carry no "
+                          "gradient. Build the VolumeBuilder with backend='torch' (differentiable through "
+                          "grid_sample) to backpropagate to the heatmaps, or pass heatmaps.detach() to silence this "
+                          "warning (given once per builder)", NoGradientWarning, stacklevel=4)
 
-    def bev(self, heatmaps: Array | PreparedHeatmaps, *, layout: Layout = "auto") -> Array:
-        """The bird's-eye map ``(J, X, Y)``: max over z of the volume, which is never stored."""
+    def volume(self, heatmaps: Array | Prepared, *, layout: Layout = "auto") -> Array:
+        """The full volume ``(J, X, Y, Z)``, or ``(B, J, X, Y, Z)`` for a batch (parity/debug path:
+        the fast paths never store it)."""
         hm = self.prepare(heatmaps, layout=layout)
-        if self.backend == "rust":
-            return _like(hm, self._table.bev(hm.data))
-        return _like(hm, self._torch.bev(hm.data))
+        self._check_memory(_frames(hm) * hm.joints * self.space.num_voxels * 4, "the volume")
+        return _per_frame(hm, lambda frame, _: _like(frame, self._table.volume(frame.data) if self.backend == "rust"
+                                                     else self._torch.volume(frame.data)))
+
+    def bev(self, heatmaps: Array | Prepared, *, layout: Layout = "auto") -> Array:
+        """The bird's-eye map ``(J, X, Y)``, or ``(B, J, X, Y)`` for a batch: max over z of the
+        volume, which is never stored."""
+        hm = self.prepare(heatmaps, layout=layout)
+        return _per_frame(hm, lambda frame, _: _like(frame, self._table.bev(frame.data) if self.backend == "rust"
+                                                     else self._torch.bev(frame.data)))
 
     def coverage(self) -> np.ndarray:
         """The rig's coverage maps ``(2, X, Y)`` float32 (:func:`fastervoxelpose.coverage.coverage_maps`),
@@ -172,10 +254,16 @@ class VolumeBuilder:
             self._coverage = coverage
         return self._coverage
 
-    def columns(self, heatmaps: Array | PreparedHeatmaps, cells: Any, *, layout: Layout = "auto") -> Array:
-        """Height columns ``(K, J, Z)`` of the volume at ``(K, 2)`` integer cells ``(ix, iy)``."""
+    def columns(self, heatmaps: Array | Prepared, cells: Any, *, layout: Layout = "auto") -> Array:
+        """Height columns ``(K, J, Z)`` of the volume at ``(K, 2)`` integer cells ``(ix, iy)``.
+
+        For a batch, ``cells`` is ``(K, 2)`` (the same cells in every frame) or ``(B, K, 2)``, and
+        the columns ``(B, K, J, Z)``."""
         hm = self.prepare(heatmaps, layout=layout)
         cells_array = np.asarray(cells.cpu() if isinstance(cells, torch.Tensor) else cells)
+        if isinstance(hm, PreparedBatch) and cells_array.ndim == 3:
+            check_shape(cells_array, "cells", (len(hm), None, 2))
+            return _per_frame(hm, lambda frame, b: self.columns(frame, cells_array[b]))
         if cells_array.size == 0:
             cells_array = cells_array.reshape(0, 2)
         check_shape(cells_array, "cells", (None, 2))
@@ -187,11 +275,11 @@ class VolumeBuilder:
             k = int(np.flatnonzero(bad)[0])
             raise ValueError(f"cells[{k}]: expected 0 <= ix < {nx} and 0 <= iy < {ny}, got {tuple(int(v) for v in cells_array[k])}")
         cells_array = np.ascontiguousarray(cells_array, dtype=np.int64)
-        if self.backend == "rust":
-            return _like(hm, self._table.columns(hm.data, cells_array))
-        return _like(hm, self._torch.columns(hm.data, cells_array))
+        return _per_frame(hm, lambda frame, _: _like(frame, self._table.columns(frame.data, cells_array)
+                                                     if self.backend == "rust"
+                                                     else self._torch.columns(frame.data, cells_array)))
 
-    def person_planes(self, heatmaps: Array | PreparedHeatmaps, centres: Any, box_sizes: Any, *, cube_size_mm: float = 2000.0,
+    def person_planes(self, heatmaps: Array | Prepared, centres: Any, box_sizes: Any, *, cube_size_mm: float = 2000.0,
                       cube_voxels: int = 64, clip_to_space: bool = False, layout: Layout = "auto") -> PersonPlanes:
         """Planes of each proposal's cube (``PersonPlanes``).
 
@@ -201,8 +289,14 @@ class VolumeBuilder:
                 outside the box in x or y are zero (the full height is kept, as the reference).
             cube_size_mm, cube_voxels: the cube's edge and voxels per axis (centres include edges).
             clip_to_space: also zero the voxels outside ``space`` (the reference does this).
+
+        For a batch, ``centres`` and ``box_sizes`` are ``(K, 3)`` and ``(K, 2)`` (the same cubes in
+        every frame) or ``(B, K, 3)`` and ``(B, K, 2)``; planes and origins gain the batch axis.
         """
         hm = self.prepare(heatmaps, layout=layout)
+        if isinstance(hm, PreparedBatch):
+            return self._batch_person_planes(hm, centres, box_sizes, cube_size_mm=cube_size_mm,
+                                             cube_voxels=cube_voxels, clip_to_space=clip_to_space)
         centres_array = _proposal_array(centres, "centres", 3)
         boxes = _proposal_array(box_sizes, "box_sizes", 2)
         if len(boxes) != len(centres_array):
@@ -225,6 +319,15 @@ class VolumeBuilder:
         planes, origins, spacing = self._torch.person_planes(hm.data, centres_array, boxes, size, n,
                                                              bounds)
         return PersonPlanes(_like(hm, planes), origins, spacing)
+
+    def _batch_person_planes(self, batch: PreparedBatch, centres: Any, box_sizes: Any,
+                             **cube: Any) -> PersonPlanes:
+        centres_array = _batch_proposals(centres, "centres", len(batch), 3)
+        boxes = _batch_proposals(box_sizes, "box_sizes", len(batch), 2)
+        results = [self.person_planes(frame, centres_array[b], boxes[b], **cube) for b, frame in enumerate(batch.frames)]
+        planes = [r.planes for r in results]
+        stacked = torch.stack(planes) if isinstance(planes[0], torch.Tensor) else np.stack(planes)
+        return PersonPlanes(stacked, np.stack([r.origins for r in results]), results[0].spacing_mm)
 
     # --- helpers --------------------------------------------------------------------------------
     def _check_memory(self, nbytes: int, what: str) -> None:
@@ -257,8 +360,37 @@ def _proposal_array(value: Any, name: str, width: int) -> np.ndarray:
     return np.ascontiguousarray(as_float_array(array, name, (None, width)))
 
 
+def _batch_proposals(value: Any, name: str, batch: int, width: int) -> np.ndarray:
+    """Per-frame proposals ``(B, K, width)`` from ``(K, width)`` (shared by every frame) or
+    ``(B, K, width)``."""
+    try:
+        array = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected numbers of shape (K, {width}) or (B={batch}, K, {width}), "
+                         f"got {type(value).__name__}") from exc
+    if array.ndim == 3:
+        check_shape(array, name, (batch, None, width))
+        return array
+    return np.broadcast_to(array, (batch, *array.shape))  # the same proposals in every frame
+
+
+def _frames(hm: Prepared) -> int:
+    return len(hm) if isinstance(hm, PreparedBatch) else 1
+
+
+def _per_frame(hm: Prepared, kernel: Callable[[PreparedHeatmaps, int], Array]) -> Array:
+    """``kernel(frame, index)`` for one frame, or its outputs over a batch stacked on a new first axis."""
+    if isinstance(hm, PreparedHeatmaps):
+        return kernel(hm, 0)
+    outputs = [kernel(frame, b) for b, frame in enumerate(hm.frames)]
+    return torch.stack(outputs) if isinstance(outputs[0], torch.Tensor) else np.stack(outputs)
+
+
 def _like(hm: PreparedHeatmaps, result: np.ndarray | torch.Tensor) -> Array:
-    """Returns ``result`` as the caller's kind: numpy in -> numpy out, torch in -> torch out."""
+    """Returns ``result`` as the caller's kind and dtype: numpy in -> numpy out, torch in -> torch
+    out (float16, bfloat16 and float64 heatmaps give outputs of their dtype)."""
     if hm.is_torch:
-        return torch.from_numpy(result) if isinstance(result, np.ndarray) else result
-    return result.cpu().numpy() if isinstance(result, torch.Tensor) else result
+        tensor = torch.from_numpy(result) if isinstance(result, np.ndarray) else result
+        return tensor if tensor.dtype == hm.dtype else tensor.to(hm.dtype)
+    array = result.cpu().numpy() if isinstance(result, torch.Tensor) else result
+    return array if array.dtype == hm.dtype else array.astype(hm.dtype)
