@@ -196,7 +196,7 @@ class VolumeBuilder:
                                  f"{self.backend}")
             return heatmaps
         hm = resolve_heatmaps(heatmaps, len(self.rig), self.heatmap_size, layout)
-        if hm.is_torch:
+        if isinstance(hm.data, torch.Tensor):
             self._check_tensor(hm.data)
         if hm.batched:
             return PreparedBatch(tuple(self._prepare_frame(hm.frame(b)) for b in range(hm.data.shape[0])))
@@ -204,13 +204,14 @@ class VolumeBuilder:
 
     def _prepare_frame(self, hm: HeatmapInput) -> PreparedHeatmaps:
         if self.backend == "rust":
-            prepared = _core.Heatmaps(self._core_rig, as_float32_numpy(hm), hm.channel_last, self.memory_limit_bytes)
-        else:
-            prepared = as_channel_first_tensor(hm)
-            if not bool((prepared.abs() <= MAX_ABS_HEATMAP_VALUE).all()):  # NaN fails the comparison too
-                raise ValueError(f"heatmaps: expected finite values of magnitude <= {MAX_ABS_HEATMAP_VALUE:g}, "
-                                 "got NaN, Inf or larger values")
-        return PreparedHeatmaps(prepared, hm.joints, hm.is_torch, self.backend, hm.dtype)
+            core_heatmaps = _core.Heatmaps(self._core_rig, as_float32_numpy(hm), hm.channel_last,
+                                           self.memory_limit_bytes)
+            return PreparedHeatmaps(core_heatmaps, hm.joints, hm.is_torch, self.backend, hm.dtype)
+        tensor = as_channel_first_tensor(hm)
+        if not bool((tensor.abs() <= MAX_ABS_HEATMAP_VALUE).all()):  # NaN fails the comparison too
+            raise ValueError(f"heatmaps: expected finite values of magnitude <= {MAX_ABS_HEATMAP_VALUE:g}, "
+                             "got NaN, Inf or larger values")
+        return PreparedHeatmaps(tensor, hm.joints, hm.is_torch, self.backend, hm.dtype)
 
     def _check_tensor(self, tensor: torch.Tensor) -> None:
         """The Rust backend refuses tensors off the CPU and warns (once) that it drops gradients."""
@@ -316,9 +317,8 @@ class VolumeBuilder:
                 self._core_rig, hm.data, centres_array, boxes, size, n, self.aggregation,
                 None if bounds is None else np.ascontiguousarray(bounds), self.memory_limit_bytes)
             return PersonPlanes(_like(hm, planes), origins, spacing)
-        planes, origins, spacing = self._torch.person_planes(hm.data, centres_array, boxes, size, n,
-                                                             bounds)
-        return PersonPlanes(_like(hm, planes), origins, spacing)
+        torch_planes, origins, spacing = self._torch.person_planes(hm.data, centres_array, boxes, size, n, bounds)
+        return PersonPlanes(_like(hm, torch_planes), origins, spacing)
 
     def _batch_person_planes(self, batch: PreparedBatch, centres: Any, box_sizes: Any,
                              **cube: Any) -> PersonPlanes:

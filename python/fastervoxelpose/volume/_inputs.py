@@ -90,11 +90,9 @@ def as_float32_numpy(hm: HeatmapInput) -> np.ndarray:
     converted (one copy, on the CPU). The Rust core transposes a channel-first frame itself while
     preparing it. A tensor must be on the CPU (the caller checks, to name the backend)."""
     if isinstance(hm.data, torch.Tensor):
-        data = hm.data.detach()
-        data = (data if data.dtype == torch.float32 else data.to(torch.float32)).numpy()
-    else:
-        data = hm.data.astype(np.float32, copy=False)
-    return np.ascontiguousarray(data)
+        tensor = hm.data.detach()
+        return np.ascontiguousarray((tensor if tensor.dtype == torch.float32 else tensor.to(torch.float32)).numpy())
+    return np.ascontiguousarray(hm.data.astype(np.float32, copy=False))
 
 
 def torch_compute_dtype(dtype: np.dtype | torch.dtype) -> torch.dtype:
