@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite: setup (idempotent), Rust format check, clippy with -D warnings, Rust unit
-# tests, then pytest. CI (.ci/run) calls exactly this script.
+# tests, pytest, then the wheel: built, installed in a fresh venv without Rust, smoke-tested
+# (scripts/wheel_smoke.sh; SKIP_WHEEL_SMOKE=1 skips it locally). CI (.ci/run) calls exactly this script.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -13,3 +14,5 @@ echo "== cargo test"
 cargo test --release --quiet
 echo "== pytest"
 .venv/bin/python -m pytest -q "$@"
+echo "== wheel"
+bash scripts/wheel_smoke.sh
