@@ -191,3 +191,13 @@ def test_benchmarks_note_libgomps_long_spin_only_when_it_is_on(monkeypatch):
     assert "can slow a frame" in (long_spin_note("a frame") or "")
     monkeypatch.setenv("OMP_WAIT_POLICY", "PASSIVE")
     assert long_spin_note("a frame") is None
+
+
+def test_bench_embed_reports_dtypes_batch_and_pickle(tmp_path, capsys):
+    assert main(["bench", "embed", "--repeats", "1", "--json", str(tmp_path / "e.json")]) == 0
+    out = capsys.readouterr().out
+    for case in ("float32 frame", "float16 numpy frame", "bfloat16 torch frame", "float64 torch frame",
+                 "conversion alone", "batch of 4", "unpickle a builder", "a pickled builder:"):
+        assert case in out
+    report = json.loads((tmp_path / "e.json").read_text())
+    assert len(report["rows"]) == 13 and report["table_mib"] > 1 and 0 < report["pickle_kib"] < 64
