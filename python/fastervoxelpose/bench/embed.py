@@ -22,6 +22,7 @@ from ..geometry import HeatmapGeometry
 from ..parallel import get_num_threads
 from ..space import Space
 from ..volume import VolumeBuilder
+from ..volume._inputs import HeatmapInput, as_float32_numpy
 from .common import flushes_denormals, machine_summary, panoptic_rig, scene_heatmaps, scene_poses, write_json
 
 #: Frames of the batch case.
@@ -71,9 +72,8 @@ def embed_benchmark(repeats: int = 20) -> tuple[list[EmbedRow], dict[str, Any]]:
     calls: dict[str, Callable[[], object]] = {"bev float32": lambda: builder.bev(heatmaps)}
     for name, frame in frames.items():
         calls[f"bev {name}"] = lambda frame=frame: builder.bev(frame)
-        convert = (lambda frame=frame: frame.float().numpy()) if isinstance(frame, torch.Tensor) else (
-            lambda frame=frame: frame.astype(np.float32))
-        calls[f"convert {name}"] = convert
+        frame_input = HeatmapInput(frame, channel_last=True, is_torch=isinstance(frame, torch.Tensor))
+        calls[f"convert {name}"] = lambda frame_input=frame_input: as_float32_numpy(frame_input)  # what the builder does
     calls[f"bev batch of {BATCH}"] = lambda: builder.bev(batch)
     calls[f"bev {BATCH} frames one by one"] = lambda: [builder.bev(frame) for frame in batch]
     calls["unpickle (table rebuilt)"] = lambda: pickle.loads(blob)

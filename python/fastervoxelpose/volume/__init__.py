@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Any, Callable, Literal, Sequence
+from typing import Any, Callable, Iterator, Literal, Sequence
 
 import numpy as np
 import torch
@@ -102,12 +102,35 @@ class PreparedBatch:
     def __len__(self) -> int:
         return len(self.frames)
 
+    def __iter__(self) -> Iterator[PreparedHeatmaps]:
+        return iter(self.frames)
+
+
+@dataclass(frozen=True)
+class _FramesOnDemand:
+    """A raw batch given straight to a kernel: each frame is prepared when the kernel reaches it,
+    so that only one prepared copy is alive at a time (and still in cache for the kernel)."""
+
+    builder: VolumeBuilder
+    heatmaps: HeatmapInput
+
+    @property
+    def joints(self) -> int:
+        return self.heatmaps.joints
+
+    def __len__(self) -> int:
+        return int(self.heatmaps.data.shape[0])
+
+    def __iter__(self) -> Iterator[PreparedHeatmaps]:
+        return (self.builder._prepare_frame(self.heatmaps.frame(b)) for b in range(len(self)))
+
 
 Prepared = PreparedHeatmaps | PreparedBatch
+Frames = PreparedHeatmaps | PreparedBatch | _FramesOnDemand
 
 
 class VolumeBuilder:
-    """Builds voxel evidence from one frame of multi-view heatmaps.
+    """Builds voxel evidence from one frame (or a batch of frames) of multi-view heatmaps.
 
     Args:
         rig: the cameras, in the order of the heatmaps' view axis.
@@ -190,6 +213,12 @@ class VolumeBuilder:
             ValueError: bad heatmaps (type, dtype, shape, values), or a tensor on a device other
                 than the CPU given to the Rust backend.
         """
+        frames = self._frames(heatmaps, layout)
+        return PreparedBatch(tuple(frames)) if isinstance(frames, _FramesOnDemand) else frames
+
+    def _frames(self, heatmaps: Array | Prepared, layout: Layout) -> Frames:
+        """The kernels' input: one prepared frame, a prepared batch, or a raw batch whose frames
+        are prepared one at a time."""
         if isinstance(heatmaps, (PreparedHeatmaps, PreparedBatch)):
             if heatmaps.backend != self.backend:
                 raise ValueError(f"heatmaps: prepared for the {heatmaps.backend} backend, this builder uses "
@@ -198,9 +227,7 @@ class VolumeBuilder:
         hm = resolve_heatmaps(heatmaps, len(self.rig), self.heatmap_size, layout)
         if isinstance(hm.data, torch.Tensor):
             self._check_tensor(hm.data)
-        if hm.batched:
-            return PreparedBatch(tuple(self._prepare_frame(hm.frame(b)) for b in range(hm.data.shape[0])))
-        return self._prepare_frame(hm)
+        return _FramesOnDemand(self, hm) if hm.batched else self._prepare_frame(hm)
 
     def _prepare_frame(self, hm: HeatmapInput) -> PreparedHeatmaps:
         if self.backend == "rust":
@@ -231,15 +258,15 @@ class VolumeBuilder:
     def volume(self, heatmaps: Array | Prepared, *, layout: Layout = "auto") -> Array:
         """The full volume ``(J, X, Y, Z)``, or ``(B, J, X, Y, Z)`` for a batch (parity/debug path:
         the fast paths never store it)."""
-        hm = self.prepare(heatmaps, layout=layout)
-        self._check_memory(_frames(hm) * hm.joints * self.space.num_voxels * 4, "the volume")
+        hm = self._frames(heatmaps, layout)
+        self._check_memory(_frame_count(hm) * hm.joints * self.space.num_voxels * 4, "the volume")
         return _per_frame(hm, lambda frame, _: _like(frame, self._table.volume(frame.data) if self.backend == "rust"
                                                      else self._torch.volume(frame.data)))
 
     def bev(self, heatmaps: Array | Prepared, *, layout: Layout = "auto") -> Array:
         """The bird's-eye map ``(J, X, Y)``, or ``(B, J, X, Y)`` for a batch: max over z of the
         volume, which is never stored."""
-        hm = self.prepare(heatmaps, layout=layout)
+        hm = self._frames(heatmaps, layout)
         return _per_frame(hm, lambda frame, _: _like(frame, self._table.bev(frame.data) if self.backend == "rust"
                                                      else self._torch.bev(frame.data)))
 
@@ -260,9 +287,9 @@ class VolumeBuilder:
 
         For a batch, ``cells`` is ``(K, 2)`` (the same cells in every frame) or ``(B, K, 2)``, and
         the columns ``(B, K, J, Z)``."""
-        hm = self.prepare(heatmaps, layout=layout)
+        hm = self._frames(heatmaps, layout)
         cells_array = np.asarray(cells.cpu() if isinstance(cells, torch.Tensor) else cells)
-        if isinstance(hm, PreparedBatch) and cells_array.ndim == 3:
+        if not isinstance(hm, PreparedHeatmaps) and cells_array.ndim == 3:
             check_shape(cells_array, "cells", (len(hm), None, 2))
             return _per_frame(hm, lambda frame, b: self.columns(frame, cells_array[b]))
         if cells_array.size == 0:
@@ -294,8 +321,8 @@ class VolumeBuilder:
         For a batch, ``centres`` and ``box_sizes`` are ``(K, 3)`` and ``(K, 2)`` (the same cubes in
         every frame) or ``(B, K, 3)`` and ``(B, K, 2)``; planes and origins gain the batch axis.
         """
-        hm = self.prepare(heatmaps, layout=layout)
-        if isinstance(hm, PreparedBatch):
+        hm = self._frames(heatmaps, layout)
+        if not isinstance(hm, PreparedHeatmaps):
             return self._batch_person_planes(hm, centres, box_sizes, cube_size_mm=cube_size_mm,
                                              cube_voxels=cube_voxels, clip_to_space=clip_to_space)
         centres_array = _proposal_array(centres, "centres", 3)
@@ -320,11 +347,11 @@ class VolumeBuilder:
         torch_planes, origins, spacing = self._torch.person_planes(hm.data, centres_array, boxes, size, n, bounds)
         return PersonPlanes(_like(hm, torch_planes), origins, spacing)
 
-    def _batch_person_planes(self, batch: PreparedBatch, centres: Any, box_sizes: Any,
+    def _batch_person_planes(self, batch: PreparedBatch | _FramesOnDemand, centres: Any, box_sizes: Any,
                              **cube: Any) -> PersonPlanes:
         centres_array = _batch_proposals(centres, "centres", len(batch), 3)
         boxes = _batch_proposals(box_sizes, "box_sizes", len(batch), 2)
-        results = [self.person_planes(frame, centres_array[b], boxes[b], **cube) for b, frame in enumerate(batch.frames)]
+        results = [self.person_planes(frame, centres_array[b], boxes[b], **cube) for b, frame in enumerate(batch)]
         planes = [r.planes for r in results]
         stacked = torch.stack(planes) if isinstance(planes[0], torch.Tensor) else np.stack(planes)
         return PersonPlanes(stacked, np.stack([r.origins for r in results]), results[0].spacing_mm)
@@ -374,15 +401,15 @@ def _batch_proposals(value: Any, name: str, batch: int, width: int) -> np.ndarra
     return np.broadcast_to(array, (batch, *array.shape))  # the same proposals in every frame
 
 
-def _frames(hm: Prepared) -> int:
-    return len(hm) if isinstance(hm, PreparedBatch) else 1
+def _frame_count(hm: Frames) -> int:
+    return 1 if isinstance(hm, PreparedHeatmaps) else len(hm)
 
 
-def _per_frame(hm: Prepared, kernel: Callable[[PreparedHeatmaps, int], Array]) -> Array:
+def _per_frame(hm: Frames, kernel: Callable[[PreparedHeatmaps, int], Array]) -> Array:
     """``kernel(frame, index)`` for one frame, or its outputs over a batch stacked on a new first axis."""
     if isinstance(hm, PreparedHeatmaps):
         return kernel(hm, 0)
-    outputs = [kernel(frame, b) for b, frame in enumerate(hm.frames)]
+    outputs = [kernel(frame, b) for b, frame in enumerate(hm)]
     return torch.stack(outputs) if isinstance(outputs[0], torch.Tensor) else np.stack(outputs)
 
 

@@ -91,8 +91,11 @@ def as_float32_numpy(hm: HeatmapInput) -> np.ndarray:
     preparing it. A tensor must be on the CPU (the caller checks, to name the backend)."""
     if isinstance(hm.data, torch.Tensor):
         tensor = hm.data.detach()
-        return np.ascontiguousarray((tensor if tensor.dtype == torch.float32 else tensor.to(torch.float32)).numpy())
-    return np.ascontiguousarray(hm.data.astype(np.float32, copy=False))
+    elif hm.data.dtype == np.float16 and hm.data.flags.writeable:  # torch warns on read-only arrays
+        tensor = torch.from_numpy(hm.data)  # torch converts float16 ~8x faster than numpy (bench embed)
+    else:
+        return np.ascontiguousarray(hm.data.astype(np.float32, copy=False))
+    return np.ascontiguousarray((tensor if tensor.dtype == torch.float32 else tensor.to(torch.float32)).numpy())
 
 
 def torch_compute_dtype(dtype: np.dtype | torch.dtype) -> torch.dtype:
