@@ -4,6 +4,7 @@ Rust thread count, the batch axis, dtypes, devices and gradients."""
 from __future__ import annotations
 
 import copy
+import os
 import pickle
 import warnings
 
@@ -87,15 +88,17 @@ def test_an_unused_builder_made_before_the_fork_works_in_the_workers():
 
 
 def test_spawned_dataloader_workers_unpickle_the_builder_and_match_the_main_process_over_20_epochs():
-    # A spawned worker starts from scratch (imports torch: ~5-15 s on this 2-core machine), so the
-    # two workers are started once and the loader is run 20 times over them.
+    # A loader with 2 fresh spawn workers takes 13-17 s to start on this 2-core machine (each worker
+    # imports torch), so by default its workers are started once and it runs 20 times over them;
+    # FVP_TEST_SPAWN_LOADERS=20 starts 20 fresh loaders (~5 minutes).
     builder = make_builder()
     bev, planes = main_process_results(builder)
-    loader = DataLoader(BevDataset(builder), batch_size=2, num_workers=2, multiprocessing_context="spawn",
-                        persistent_workers=True, timeout=120)
-    for epoch in range(20):
-        got_bev, got_planes, _ = load_all(loader)
-        assert torch.equal(got_bev, bev) and torch.equal(got_planes, planes), f"epoch {epoch}"
+    for run in range(int(os.environ.get("FVP_TEST_SPAWN_LOADERS", "1"))):
+        loader = DataLoader(BevDataset(builder), batch_size=2, num_workers=2, multiprocessing_context="spawn",
+                            persistent_workers=True, timeout=120)
+        for epoch in range(20):
+            got_bev, got_planes, _ = load_all(loader)
+            assert torch.equal(got_bev, bev) and torch.equal(got_planes, planes), f"loader {run}, epoch {epoch}"
 
 
 class PoseDataset(Dataset):
