@@ -74,7 +74,7 @@ def test_any_heatmap_stack_gives_a_bev_or_a_named_error(builders, backend, case)
     hm = _heatmaps(views, h, w, joints, last, dtype, poison, torch_input, strided, seed)
     vb = builders[backend]
     shape_ok = views == V and (h, w) == (H, W) and joints > 0
-    dtype_ok = dtype == "float32" or (dtype == "float64" and backend == "torch")
+    dtype_ok = dtype in ("float32", "float64", "float16")  # the last two converted (returned in their dtype)
     try:
         bev = vb.bev(hm)
     except ValueError as exc:
@@ -83,6 +83,7 @@ def test_any_heatmap_stack_gives_a_bev_or_a_named_error(builders, backend, case)
         return
     assert shape_ok and dtype_ok and poison is None
     assert tuple(bev.shape) == (joints, 5, 6) and isinstance(bev, torch.Tensor) == torch_input
+    assert bev.dtype == hm.dtype
     values = np.asarray(bev)
     assert np.all(np.isfinite(values)) and values.min() >= 0 and values.max() <= 1
 

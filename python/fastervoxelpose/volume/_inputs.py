@@ -92,7 +92,7 @@ def as_float32_numpy(hm: HeatmapInput) -> np.ndarray:
     if isinstance(hm.data, torch.Tensor):
         tensor = hm.data.detach()
     elif hm.data.dtype == np.float16 and hm.data.flags.writeable:  # torch warns on read-only arrays
-        tensor = torch.from_numpy(hm.data)  # torch converts float16 ~8x faster than numpy (bench embed)
+        tensor = torch.from_numpy(hm.data)  # torch converts float16 ~6x faster than numpy
     else:
         return np.ascontiguousarray(hm.data.astype(np.float32, copy=False))
     return np.ascontiguousarray((tensor if tensor.dtype == torch.float32 else tensor.to(torch.float32)).numpy())
