@@ -18,7 +18,7 @@ import logging
 import math
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Iterator
+from typing import TYPE_CHECKING, Any, Iterable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -27,13 +27,14 @@ from .cameras import CameraRig
 from .metrics import PCP3D, PanopticAP, detection_metrics
 from .models import FasterVoxelPose
 from .models.training import box_targets, root_positions
+from .refine import REFINE_MODES, HeatmapEvidence, Refiner, check_mode
 from .skeletons import coco17_to_shelf14
 
 if TYPE_CHECKING:  # imported lazily at run time: the training package imports this module
     from .training.config import TrainingConfig
     from .training.data import SceneDataset
 
-__all__ = ["evaluate_samples", "evaluate_shelf_campus", "heldout_scenes", "batches", "format_table", "finite_or_none", "add_arguments", "run"]
+__all__ = ["evaluate_samples", "evaluate_stages", "evaluate_shelf_campus", "heldout_scenes", "batches", "format_table", "finite_or_none", "add_arguments", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -53,21 +54,43 @@ def batches(dataset: Any, batch_size: int) -> Iterator[list[dict[str, Any]]]:
 
 @torch.no_grad()
 def evaluate_samples(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[list[dict[str, Any]]],
-                     pcp_head: str | None = "shelf", rank_by: str = "scores") -> dict[str, float]:
+                     pcp_head: str | None = "shelf", rank_by: str = "scores", refine: str = "none",
+                     heatmap_peak_offset: float = 0.5) -> dict[str, float]:
     """Metrics of ``model`` over batches of samples (see the module docstring).
 
     Args:
         pcp_head: the head rule of the PCP3D conversion for COCO-17 models, None to skip PCP.
         rank_by: the AP ranking score, ``"scores"`` (the detector's, this model's output score)
             or ``"joint_confidence"`` (the reference's JLN mean softmax peak).
+        refine: the poses of the network alone (``"none"``, the default here: training's
+            validation measures the network), or verified / refined with the samples' heatmaps
+            (``"verify"``, ``"full"``; :mod:`fastervoxelpose.refine`).
+        heatmap_peak_offset: see :class:`fastervoxelpose.refine.HeatmapEvidence` (0.5: heatmaps
+            rendered the reference's way, as the synthetic and Panoptic samples are).
     """
+    return evaluate_stages(model, rig, samples, (refine,), pcp_head, rank_by, heatmap_peak_offset)[refine]
+
+
+@torch.no_grad()
+def evaluate_stages(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[list[dict[str, Any]]],
+                    stages: Sequence[str] = REFINE_MODES, pcp_head: str | None = "shelf", rank_by: str = "scores",
+                    heatmap_peak_offset: float = 0.5) -> dict[str, dict[str, float]]:
+    """:func:`evaluate_samples` for several refinement ``stages`` (``"none"``, ``"verify"``,
+    ``"full"``) from one network run per batch: ``{stage: metrics}``."""
+    for stage in stages:
+        check_mode(stage, "refine")
     was_training = model.training
     model.eval()
     cfg = model.config
-    ap = PanopticAP()
-    pcp = PCP3D(num_actors=1, head=pcp_head, average_actors=(0,)) if (cfg.skeleton == "coco17" and pcp_head) else None
-    pred_roots, gt_roots, pred_boxes, gt_boxes = [], [], [], []
+    refiner = Refiner(rig, cfg.skeleton) if any(s != "none" for s in stages) else None
+    aps = {s: PanopticAP() for s in stages}
+    pcps = {s: PCP3D(num_actors=1, head=pcp_head, average_actors=(0,)) for s in stages} \
+        if (cfg.skeleton == "coco17" and pcp_head) else None
+    pred_roots: dict[str, list[np.ndarray]] = {s: [] for s in stages}
+    pred_boxes: dict[str, list[np.ndarray]] = {s: [] for s in stages}
+    gt_roots, gt_boxes = [], []
     frames, seconds = 0, 0.0
+    refine_seconds = {s: 0.0 for s in stages}
     try:
         for chunk in samples:
             hm = torch.from_numpy(np.stack([s["heatmaps"] for s in chunk]))
@@ -81,28 +104,43 @@ def evaluate_samples(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[l
                 valid = out.valid[b].cpu().numpy()
                 poses = out.poses[b].cpu().numpy()[valid]
                 score = getattr(out, rank_by)[b].cpu().numpy()[valid]
-                ap.add_frame(poses, score, gt, vis)
-                if pcp is not None and pcp_head is not None:
-                    gt14, _ = coco17_to_shelf14(gt, head=pcp_head)
-                    pcp.add_frame(poses, gt14, [0] * n)
+                roots = out.roots[b].cpu().numpy()[valid]
+                boxes = out.boxes[b].cpu().numpy()[valid]
+                gt14 = coco17_to_shelf14(gt, head=pcp_head)[0] if pcps is not None and pcp_head is not None else None
+                evidence = HeatmapEvidence(np.asarray(s["heatmaps"]), cfg.heatmap_geometry, heatmap_peak_offset)
+                for stage in stages:
+                    t1 = time.perf_counter()
+                    if stage == "none" or refiner is None:
+                        p, sc, keep = poses, score, np.arange(len(poses))
+                    else:
+                        r = refiner(poses, score, evidence, stage)
+                        p, sc, keep = r.poses, r.scores, r.index
+                    refine_seconds[stage] += time.perf_counter() - t1
+                    aps[stage].add_frame(p, sc, gt, vis)
+                    if pcps is not None and gt14 is not None:
+                        pcps[stage].add_frame(p, gt14, [0] * n)
+                    pred_roots[stage].append(roots[keep])
+                    pred_boxes[stage].append(boxes[keep])
                 gt_t = torch.as_tensor(gt, dtype=torch.float32)
-                roots = root_positions(gt_t, cfg.root_joints)
-                boxes = box_targets(gt_t, roots, torch.as_tensor(vis, dtype=torch.float32), cfg.box_margin_mm,
-                                    cfg.cube_size_mm, cfg.visibility_threshold) * cfg.cube_size_mm
-                pred_roots.append(out.roots[b].cpu().numpy()[valid])
-                pred_boxes.append(out.boxes[b].cpu().numpy()[valid])
-                gt_roots.append(roots.numpy())
-                gt_boxes.append(boxes.numpy())
+                groots = root_positions(gt_t, cfg.root_joints)
+                gboxes = box_targets(gt_t, groots, torch.as_tensor(vis, dtype=torch.float32), cfg.box_margin_mm,
+                                     cfg.cube_size_mm, cfg.visibility_threshold) * cfg.cube_size_mm
+                gt_roots.append(groots.numpy())
+                gt_boxes.append(gboxes.numpy())
                 frames += 1
     finally:
         model.train(was_training)
-    result = ap.compute()
-    if pcp is not None:
-        result["pcp3d"] = float(pcp.compute()["average"])  # type: ignore[arg-type]
-    det = detection_metrics(pred_roots, gt_roots, pred_boxes, gt_boxes)
-    result.update({f"hdn_{k}": v for k, v in det.items()})
-    result["model_ms_per_frame"] = 1000.0 * seconds / max(frames, 1)
-    return result
+    results: dict[str, dict[str, float]] = {}
+    for stage in stages:
+        result = aps[stage].compute()
+        if pcps is not None:
+            result["pcp3d"] = float(pcps[stage].compute()["average"])  # type: ignore[arg-type]
+        det = detection_metrics(pred_roots[stage], gt_roots, pred_boxes[stage], gt_boxes)
+        result.update({f"hdn_{k}": v for k, v in det.items()})
+        result["model_ms_per_frame"] = 1000.0 * seconds / max(frames, 1)
+        result["refine_ms_per_frame"] = 1000.0 * refine_seconds[stage] / max(frames, 1)
+        results[stage] = result
+    return results
 
 
 @torch.no_grad()
@@ -184,6 +222,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--adapt", action="store_true",
                         help="synthetic data: point each model at the config's capture space (regridded to the model's "
                              "voxel spacing) and heatmap geometry, e.g. the 'universal' model on any rig")
+    parser.add_argument("--refine", default="full", choices=REFINE_MODES + ("all",),
+                        help="synthetic/panoptic: the network's poses verified and refined with the heatmaps (full, "
+                             "the default), verified only (verify), alone (none), or all three from one network run "
+                             "(all: one row per stage)")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     parser.add_argument("--json", dest="json_out",
@@ -228,6 +270,7 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     results: dict[str, dict[str, Any]] = {}
+    stages = REFINE_MODES if getattr(args, "refine", "full") == "all" else (getattr(args, "refine", "full"),)
     for name in args.model:
         model, meta = _load(name)
         if args.min_score is not None:
@@ -244,7 +287,7 @@ def run(args: argparse.Namespace) -> int:
             rig, ds = heldout_scenes(model, tcfg, args.scenes, args.seed, clean=args.clean,
                                      adapt=getattr(args, "adapt", False))
             head = "campus" if tcfg.model.preset == "campus" else "shelf"
-            metrics = evaluate_samples(model, rig, batches(ds, args.batch_size), pcp_head=head)
+            staged = evaluate_stages(model, rig, batches(ds, args.batch_size), stages, pcp_head=head)
         elif args.data == "panoptic":
             from .datasets import PanopticSequence
             if not args.root:
@@ -253,7 +296,7 @@ def run(args: argparse.Namespace) -> int:
             geo = [model.config.heatmap_geometry] * len(seq.rig)
             samples = ({"heatmaps": seq.heatmaps(f, geo), "poses": f.poses_mm, "visibility": f.visibility,
                         "num_people": len(f.poses_mm)} for f in seq)
-            metrics = evaluate_samples(model, seq.rig, batches(samples, args.batch_size), pcp_head=None)
+            staged = evaluate_stages(model, seq.rig, batches(samples, args.batch_size), stages, pcp_head=None)
         else:
             from .datasets import ShelfCampus
             if not (args.actors_gt and args.calibration and args.predictions):
@@ -263,14 +306,16 @@ def run(args: argparse.Namespace) -> int:
                 raise ValueError(f"--model: {name} expects heatmaps {model.config.heatmap_geometry.heatmap_size}, "
                                  f"{args.data} gives {real.geometries()[0].heatmap_size}")
             pcp = evaluate_shelf_campus(model, real, batch_size=args.batch_size)
-            metrics = {"pcp3d": pcp["average"], **{f"pcp_{k}": v for k, v in pcp["groups"].items()},  # type: ignore[union-attr]
-                       "recall@500": pcp["recall@500"], "pcp_per_actor": pcp["pcp_per_actor"],
-                       "frames": float(len(real))}
-        metrics["eval_seconds"] = time.perf_counter() - t0
-        results[name] = metrics
+            staged = {"none": {"pcp3d": pcp["average"], **{f"pcp_{k}": v for k, v in pcp["groups"].items()},  # type: ignore[union-attr]
+                               "recall@500": pcp["recall@500"], "pcp_per_actor": pcp["pcp_per_actor"],
+                               "frames": float(len(real))}}
+        for stage, metrics in staged.items():
+            metrics["eval_seconds"] = time.perf_counter() - t0
+            metrics["refine"] = stage
+            results[name if len(staged) == 1 else f"{name} [{stage}]"] = metrics
     print(format_table(results, [k for k in TABLE_KEYS if any(k in m for m in results.values())]))
     if args.json_out:
         doc = {"data": args.data, "scenes": args.scenes, "seed": args.seed, "clean": bool(args.clean),
-               "results": results}
+               "refine": getattr(args, "refine", "full"), "results": results}
         Path(args.json_out).write_text(json.dumps(finite_or_none(doc), indent=1, allow_nan=False))
     return 0

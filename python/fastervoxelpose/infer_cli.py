@@ -31,6 +31,7 @@ import torch
 from .inference import (KEYPOINT_SKELETONS, STREAM_TRACKING, InferenceModel, JsonlWriter, PoseArrays, adapt_model,
                         coco_frames, image_frames, load_model, load_onnx_model, npz_frames, onnx_providers,
                         openpose_frames, rig_geometry, run_inference, voxelpose_frames)
+from .refine import REFINE_MODES
 from .space import Space
 
 log = logging.getLogger(__name__)
@@ -113,6 +114,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--first", type=int, help="first frame number")
     parser.add_argument("--last", type=int, help="last frame number")
     parser.add_argument("--max-frames", type=int, help="at most this many frames")
+    parser.add_argument("--refine", default="full", choices=REFINE_MODES,
+                        help="multi-view verification and refinement of the network's poses with the 2D evidence: "
+                             "full (default: ghosts dropped, joints re-triangulated, per-joint confidence), verify "
+                             "(ghosts dropped, the network's joints), none (the network alone)")
     parser.add_argument("--no-track", action="store_true", help="write id null instead of track ids")
     parser.add_argument("--track-min-hits", type=int, default=STREAM_TRACKING.min_hits,
                         help="frames that confirm a track; its id is null before (default: %(default)s; 1: ids "
@@ -279,7 +284,7 @@ def run(args: argparse.Namespace) -> int:
             result.output = None
 
         stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress,
-                              tracker_config=tracking)
+                              tracker_config=tracking, refine=args.refine)
     if progress is not None:
         progress.close()
     if arrays is not None:

@@ -47,6 +47,7 @@ from .keypoints import (OpenPoseFolders, frame_number, heatmaps_from_keypoints, 
                         read_voxelpose_predictions)
 from .models import FasterVoxelPose
 from .onnx_backend import OnnxModel
+from .refine import Evidence, RefineConfig, Refiner, check_mode, frame_evidence
 from .skeletons import get_skeleton
 from .space import Space
 from .tracking import PoseTracker, TrackerConfig, model_skeleton
@@ -54,7 +55,8 @@ from .tracking import PoseTracker, TrackerConfig, model_skeleton
 __all__ = ["FrameInput", "Person", "FrameResult", "InferenceStats", "JsonlWriter", "RootTracker",
            "InferenceModel", "checkpoint_path", "load_model", "ONNX_FILES", "onnx_providers", "load_onnx_model",
            "adapt_model", "match_folders", "openpose_frames", "coco_frames", "voxelpose_frames",
-           "npz_frames", "image_frames", "output_array", "run_inference", "read_jsonl"]
+           "npz_frames", "image_frames", "output_array", "frame_evidence_of", "frame_people", "run_inference",
+           "read_jsonl"]
 
 log = logging.getLogger(__name__)
 
@@ -89,10 +91,16 @@ class Person:
     score: float
     skeleton: str
     joints: np.ndarray  # (J, 3) world mm
+    #: (J, 2) per joint the views it was re-triangulated from (0: the network's joint) and the RMS
+    #: reprojection error over them in pixels (NaN for 0 views); None without refinement
+    confidence: np.ndarray | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {"id": self.id, "score": round(float(self.score), 4), "skeleton": self.skeleton,
-                "joints": [[round(float(v), 1) for v in j] for j in self.joints]}
+        doc = {"id": self.id, "score": round(float(self.score), 4), "skeleton": self.skeleton,
+               "joints": [[round(float(v), 1) for v in j] for j in self.joints]}
+        if self.confidence is not None:
+            doc["confidence"] = [[int(n), round(float(r), 2) if np.isfinite(r) else None] for n, r in self.confidence]
+        return doc
 
 
 @dataclass
@@ -111,6 +119,7 @@ class InferenceStats:
     people: int = 0
     input_s: float = 0.0   # reading files and rendering heatmaps
     model_s: float = 0.0   # the model's forward
+    refine_s: float = 0.0  # verification, refinement and tracking
     total_s: float = 0.0
 
     @property
@@ -572,14 +581,43 @@ def output_array(x: Any) -> np.ndarray:
     return (t.float() if t.is_floating_point() else t).numpy()
 
 
+def frame_evidence_of(model: InferenceModel, item: Any) -> Evidence | None:
+    """The 2D evidence of a frame for the refinement: a :class:`FrameInput`'s detections (keypoint
+    sources), else its heatmaps (or ``item`` itself: heatmaps ``(V, H, W, J)`` or ``(V, J, H, W)``)
+    in the model's heatmap geometry; None for anything else."""
+    detections, source = (item.detections, item.source_skeleton) if isinstance(item, FrameInput) else (None, None)
+    heatmaps = item.heatmaps if isinstance(item, FrameInput) else item
+    J = model.config.num_joints
+    if isinstance(heatmaps, torch.Tensor):
+        heatmaps = heatmaps.detach().cpu().numpy()
+    if isinstance(heatmaps, np.ndarray) and heatmaps.ndim == 4 and J in (heatmaps.shape[1], heatmaps.shape[-1]):
+        heatmaps = heatmaps if heatmaps.shape[-1] == J else np.moveaxis(heatmaps, 1, -1)
+    else:
+        heatmaps = None
+    return frame_evidence(model.config.skeleton, model.config.heatmap_geometry, heatmaps, detections, source)
+
+
 def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | RootTracker | None,
-                 frame: int | None = None) -> list[Person]:
-    """The valid people of a batch-of-one output, best first, with the tracker's ids."""
+                 frame: int | None = None, refiner: Refiner | None = None, evidence: Evidence | None = None,
+                 refine: str = "full") -> list[Person]:
+    """The valid people of a batch-of-one output, best first, with the tracker's ids; with a
+    ``refiner`` and the frame's ``evidence``, verified and refined first (``refine``: ``"full"``,
+    ``"verify"`` or ``"none"``, :mod:`fastervoxelpose.refine`)."""
     valid = output_array(out.valid[0])
     scores = output_array(out.scores[0])
     poses = output_array(out.poses[0])
     roots = output_array(out.roots[0])
     keep = [k for k in np.argsort(-scores) if valid[k]]
+    confidence: list[np.ndarray | None] = [None] * len(keep)
+    if refiner is not None and evidence is not None and refine != "none" and keep:
+        result = refiner(poses[keep], scores[keep], evidence, refine)
+        keep = [keep[i] for i in result.index]
+        poses = poses.copy()
+        poses[keep] = result.poses
+        if result.refined:
+            confidence = [np.stack([result.views[i], result.residual_px[i]], axis=1) for i in range(len(keep))]
+        else:
+            confidence = [None] * len(keep)
     ids: list[int | None]
     if isinstance(tracker, PoseTracker):
         ids = tracker.update(poses[keep].reshape(len(keep), poses.shape[-2], 3),
@@ -588,18 +626,24 @@ def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | RootTra
         ids = list(tracker.assign(roots[keep]))
     else:
         ids = [None] * len(keep)
-    return [Person(ids[i], float(scores[k]), model.config.skeleton, poses[k]) for i, k in enumerate(keep)]
+    return [Person(ids[i], float(scores[k]), model.config.skeleton, poses[k], confidence[i])
+            for i, k in enumerate(keep)]
 
 
 def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameInput],
                   on_result: Callable[[FrameResult, FrameInput], None] | None = None,
                   track: bool = True, progress: Any = None,
-                  tracker_config: TrackerConfig | None = None) -> InferenceStats:
+                  tracker_config: TrackerConfig | None = None, refine: str = "full",
+                  refine_config: RefineConfig | None = None) -> InferenceStats:
     """Runs ``model`` (torch, or the ONNX networks in an :class:`OnnxModel`) on each frame as it
     arrives and calls ``on_result(result, frame_input)`` (which may keep ``result.output``, the
-    :class:`PoseOutput` or :class:`OnnxOutput`, for pictures). ``track`` gives ids with a
-    :class:`~fastervoxelpose.tracking.PoseTracker` (``tracker_config``, default
+    :class:`PoseOutput` or :class:`OnnxOutput`, for pictures). The poses are verified and refined
+    with each frame's 2D evidence (``refine``: ``"full"``, ``"verify"``, or ``"none"`` for the
+    network's poses alone; ``refine_config``, :mod:`fastervoxelpose.refine`). ``track`` gives ids
+    with a :class:`~fastervoxelpose.tracking.PoseTracker` (``tracker_config``, default
     :data:`STREAM_TRACKING`); frame numbers must then increase. Returns the timing statistics."""
+    check_mode(refine)
+    refiner = Refiner(rig, model.config.skeleton, refine_config) if refine != "none" else None
     stats = InferenceStats()
     tracker = PoseTracker(model_skeleton(model.config.skeleton, model.config.num_joints),
                           tracker_config or STREAM_TRACKING) if track else None
@@ -619,7 +663,10 @@ def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameI
         t2 = time.perf_counter()
         stats.input_s += t1 - t0
         stats.model_s += t2 - t1
-        result = FrameResult(item.frame, frame_people(model, out, tracker, item.frame), out)
+        evidence = frame_evidence_of(model, item) if refiner is not None else None
+        people = frame_people(model, out, tracker, item.frame, refiner, evidence, refine)
+        stats.refine_s += time.perf_counter() - t2
+        result = FrameResult(item.frame, people, out)
         stats.frames += 1
         stats.people += len(result.people)
         if on_result is not None:
@@ -633,18 +680,24 @@ def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameI
 @dataclass
 class PoseArrays:
     """Collects results for the optional ``.npz``: poses ``(F, K, J, 3)`` (NaN padding), scores,
-    ids (-1 padding) and frame numbers."""
+    ids (-1 padding), frame numbers and the per-joint confidence of the refinement,
+    ``confidence_views`` ``(F, K, J)`` (0: the network's joint) and ``confidence_residual_px``
+    (NaN where not re-triangulated)."""
 
     frames: list[int] = field(default_factory=list)
     poses: list[np.ndarray] = field(default_factory=list)
     scores: list[np.ndarray] = field(default_factory=list)
     ids: list[np.ndarray] = field(default_factory=list)
+    confidence: list[np.ndarray] = field(default_factory=list)
 
     def add(self, result: FrameResult) -> None:
         self.frames.append(result.frame)
         self.poses.append(np.stack([p.joints for p in result.people]) if result.people else np.zeros((0, 0, 3)))
         self.scores.append(np.array([p.score for p in result.people]))
         self.ids.append(np.array([-1 if p.id is None else p.id for p in result.people]))
+        J = len(result.people[0].joints) if result.people else 0
+        self.confidence.append(np.stack([p.confidence if p.confidence is not None else np.full((J, 2), np.nan)
+                                         for p in result.people]) if result.people else np.zeros((0, 0, 2)))
 
     def save(self, path: str | Path, num_joints: int) -> None:
         K = max([len(s) for s in self.scores] + [1])
@@ -652,10 +705,15 @@ class PoseArrays:
         poses = np.full((F, K, num_joints, 3), np.nan, dtype=np.float32)
         scores = np.full((F, K), np.nan, dtype=np.float32)
         ids = np.full((F, K), -1, dtype=np.int64)
-        for i, (p, s, d) in enumerate(zip(self.poses, self.scores, self.ids)):
+        views = np.zeros((F, K, num_joints), dtype=np.int64)
+        residual = np.full((F, K, num_joints), np.nan, dtype=np.float32)
+        for i, (p, s, d, c) in enumerate(zip(self.poses, self.scores, self.ids, self.confidence)):
             if not len(s):
                 continue
             poses[i, :len(s)] = p
             scores[i, :len(s)] = s
             ids[i, :len(s)] = d
-        np.savez_compressed(path, frames=np.array(self.frames, dtype=np.int64), poses=poses, scores=scores, ids=ids)
+            views[i, :len(s)] = np.nan_to_num(c[..., 0]).astype(np.int64)
+            residual[i, :len(s)] = c[..., 1]
+        np.savez_compressed(path, frames=np.array(self.frames, dtype=np.int64), poses=poses, scores=scores, ids=ids,
+                            confidence_views=views, confidence_residual_px=residual)

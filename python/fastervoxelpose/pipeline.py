@@ -37,9 +37,10 @@ import numpy as np
 import torch
 
 from .cameras import CameraRig
-from .inference import STREAM_TRACKING, FrameInput, Person, frame_people
+from .inference import STREAM_TRACKING, FrameInput, Person, frame_evidence_of, frame_people
 from .models import FasterVoxelPose
 from .models.faster_voxelpose import PoseOutput, PreparedInput
+from .refine import Evidence, RefineConfig, Refiner, check_mode
 from .tracking import PoseTracker, TrackerConfig, model_skeleton
 
 __all__ = ["Pipeline", "PipelineResult", "PipelineStats", "FrameFeed"]
@@ -135,6 +136,7 @@ class _Prepared:
     prepared: PreparedInput
     arrival_s: float
     prepare_s: float
+    evidence: Evidence | None = None
 
 
 @dataclass
@@ -172,11 +174,15 @@ class Pipeline:
         queue_size: prepared frames that may wait for the networks (memory bound).
         warm_up: run one empty frame at construction (builds the sampling tables).
         stop_timeout_s: how long stopping a run waits for a worker blocked in the source.
+        refine: verify and refine the poses with each frame's 2D evidence (``"full"``, the
+            default; ``"verify"``; ``"none"``: the network's poses alone), :mod:`fastervoxelpose.refine`.
+        refine_config: the refinement's :class:`~fastervoxelpose.refine.RefineConfig`.
     """
 
     def __init__(self, model: FasterVoxelPose, rig: CameraRig, *, track: bool = True,
                  tracker_config: TrackerConfig | None = None, overlap: bool = True, queue_size: int = 2,
-                 warm_up: bool = True, stop_timeout_s: float = 5.0):
+                 warm_up: bool = True, stop_timeout_s: float = 5.0, refine: str = "full",
+                 refine_config: RefineConfig | None = None):
         if not isinstance(model, FasterVoxelPose):
             raise ValueError(f"model: expected a FasterVoxelPose, got {type(model).__name__}")
         if not isinstance(rig, CameraRig):
@@ -190,6 +196,8 @@ class Pipeline:
         self.stop_timeout_s = float(stop_timeout_s)
         self.tracker = PoseTracker(model_skeleton(model.config.skeleton, model.config.num_joints),
                                    tracker_config or STREAM_TRACKING) if track else None
+        self.refine = check_mode(refine)
+        self.refiner = Refiner(rig, model.config.skeleton, refine_config) if refine != "none" else None
         self.stats = PipelineStats(0, 0.0)
         self._run: _Run | None = None
         self._closed = False
@@ -210,7 +218,7 @@ class Pipeline:
         number = self._frame_number(frame, index)
         prepared = self._prepare(frame)
         t1 = time.perf_counter()
-        return self._finish(_Prepared(index, number, prepared, arrival, t1 - arrival))
+        return self._finish(_Prepared(index, number, prepared, arrival, t1 - arrival, self._evidence(frame)))
 
     def reset(self) -> None:
         """Forgets the tracks (a new sequence); the tables and the model stay warm."""
@@ -295,9 +303,10 @@ class Pipeline:
         try:
             number = self._frame_number(frame, index)
             prepared = self._prepare(frame)
+            evidence = self._evidence(frame)
         except Exception as exc:
             return _Failure(index, number, "geometry", exc)
-        return _Prepared(index, number, prepared, arrival, time.perf_counter() - arrival)
+        return _Prepared(index, number, prepared, arrival, time.perf_counter() - arrival, evidence)
 
     def _worker(self, state: _Run) -> None:
         index = 0
@@ -343,11 +352,14 @@ class Pipeline:
         with torch.no_grad():
             return self.model.prepare(self._heatmaps(frame), self.rig)
 
+    def _evidence(self, frame: Any) -> Evidence | None:
+        return None if self.refiner is None else frame_evidence_of(self.model, frame)
+
     def _finish(self, item: _Prepared) -> PipelineResult:
         t0 = time.perf_counter()
         with torch.no_grad():
             out = self.model(item.prepared, self.rig)
-        people = frame_people(self.model, out, self.tracker, item.frame)
+        people = frame_people(self.model, out, self.tracker, item.frame, self.refiner, item.evidence, self.refine)
         done = time.perf_counter()
         return PipelineResult(item.index, item.frame, people, out, item.arrival_s, done - item.arrival_s,
                               item.prepare_s, done - t0)

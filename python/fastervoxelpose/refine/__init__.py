@@ -1,0 +1,261 @@
+"""Multi-view verification and refinement of the network's poses (after the joint network).
+
+The networks know *who is where*; the 2D evidence of each view knows *where each joint is* far
+more precisely than a voxel. :func:`refine_poses` takes a frame's candidate poses (the model's
+valid detections) and that frame's 2D evidence, and
+
+1. **associates** every pose with every view: the 2D person that matches its reprojection best
+   (keypoints, :class:`KeypointEvidence`) or, per joint, the sub-pixel heatmap peak near the
+   projected joint (heatmaps, :class:`HeatmapEvidence`); see :mod:`.association`;
+2. **verifies** them (:mod:`.verification`): a pose that fewer than two views support, or whose
+   support another pose already explains, is a ghost and is dropped; duplicates are merged (3D
+   non-maximum suppression on whole poses);
+3. **refines** each joint (:mod:`.triangulation`): re-triangulated from its supporting views
+   (confidence-weighted DLT, Gauss-Newton on the reprojection error, robust to one outlier view);
+   where fewer than two views agree the network's joint stays.
+
+Modes (``refine=`` everywhere a model runs, ``--refine`` on the command line): ``"full"`` (the
+default: 1-3), ``"verify"`` (1-2, the network's joints) and ``"none"`` (the network alone).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from ..cameras import CameraRig
+from ..geometry import HeatmapGeometry
+from .association import (HeatmapEvidence, KeypointEvidence, Observations, flip_pairs, heatmap_observations,
+                          keypoint_costs, keypoint_observations, pose_pixels, pose_sizes)
+from .triangulation import RigArrays, triangulate
+from .verification import Selection, select_poses
+
+__all__ = ["REFINE_MODES", "RefineConfig", "RefinedPoses", "KeypointEvidence", "HeatmapEvidence", "Refiner",
+           "refine_poses", "frame_evidence", "check_mode"]
+
+#: The refinement modes, from the most to the least work.
+REFINE_MODES = ("full", "verify", "none")
+
+
+def check_mode(mode: str, name: str = "refine") -> str:
+    """``mode`` if it is one of :data:`REFINE_MODES`, else a ValueError naming ``name``."""
+    if mode not in REFINE_MODES:
+        raise ValueError(f"{name}: expected one of {list(REFINE_MODES)}, got {mode!r}")
+    return mode
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of :func:`refine_poses` (the defaults are the shipped behaviour).
+
+    Attributes:
+        min_views: views that must support a pose (and agree on a joint to re-triangulate it).
+        min_joints: joints a view must share with a pose to support it.
+        association_gate: the largest association cost (median joint distance / the pose's size
+            in the view) of a 2D person.
+        agree_fraction: the reprojection residual up to which a view agrees with a joint, as a
+            fraction of the pose's size in the view ...
+        agree_min_px: ... but never below this many pixels (nor below 2 heatmap pixels).
+        nms_mm: poses closer than this (mean joint distance) are duplicates.
+        min_peak: the smallest heatmap peak that counts as evidence.
+        window_mm: the heatmap search window's half-width, mm at the joint's depth ...
+        max_window: ... at most this many heatmap pixels (and at least 2).
+        wide_factor: a pose with fewer than ``min_views`` views of ``min_joints`` peaks in its
+            windows (the network placed it badly) looks again in windows this many times wider.
+        keypoint_min_score: 2D joints at or below this score are missing.
+        gauss_newton_steps: refinement steps after the DLT.
+    """
+
+    min_views: int = 2
+    min_joints: int = 4
+    association_gate: float = 0.25
+    agree_fraction: float = 0.03
+    agree_min_px: float = 4.0
+    nms_mm: float = 150.0
+    min_peak: float = 0.15
+    window_mm: float = 150.0
+    max_window: int = 10
+    wide_factor: float = 2.5
+    keypoint_min_score: float = 0.1
+    gauss_newton_steps: int = 3
+
+    def __post_init__(self) -> None:
+        for name in ("min_views", "min_joints", "max_window", "gauss_newton_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < (2 if name in ("min_views", "max_window") else 0):
+                raise ValueError(f"{name}: expected an integer >= {2 if name in ('min_views', 'max_window') else 0}, "
+                                 f"got {value!r}")
+        for name in ("association_gate", "agree_fraction", "agree_min_px", "nms_mm", "window_mm", "wide_factor"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}: expected a finite value > 0, got {value!r}")
+
+
+@dataclass
+class RefinedPoses:
+    """The poses that leave :func:`refine_poses`, best first.
+
+    Attributes:
+        poses: ``(N, J, 3)`` world mm.
+        scores: ``(N,)`` the network's scores.
+        index: ``(N,)`` which input pose each is.
+        views: ``(N, J)`` int, the views each joint was triangulated from (0: the network's joint).
+        residual_px: ``(N, J)`` RMS reprojection error over those views, pixels (NaN for 0 views).
+        support: ``(N,)`` the views that support each pose.
+        ghosts, duplicates: input indices dropped as ghosts / duplicates.
+        refined: whether the joints were re-triangulated (mode ``"full"``).
+    """
+
+    poses: np.ndarray
+    scores: np.ndarray
+    index: np.ndarray
+    views: np.ndarray
+    residual_px: np.ndarray
+    support: np.ndarray
+    ghosts: list[int] = field(default_factory=list)
+    duplicates: list[int] = field(default_factory=list)
+    refined: bool = True
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+
+Evidence = KeypointEvidence | HeatmapEvidence
+
+
+def _unrefined(poses: np.ndarray, scores: np.ndarray, index: np.ndarray, V: int) -> RefinedPoses:
+    N, J = poses.shape[:2]
+    return RefinedPoses(poses.copy(), scores.copy(), index, np.zeros((N, J), np.int64), np.full((N, J), np.nan),
+                        np.zeros(N, np.int64), refined=False)
+
+
+class Refiner:
+    """:func:`refine_poses` for one rig, with its camera arrays prepared once (use it per frame)."""
+
+    def __init__(self, rig: CameraRig, skeleton: str, config: RefineConfig | None = None):
+        if not isinstance(rig, CameraRig):
+            raise ValueError(f"rig: expected a CameraRig, got {type(rig).__name__}")
+        self.rig = rig
+        self.cams = RigArrays.from_rig(rig)
+        self.skeleton = skeleton
+        self.pairs = flip_pairs(skeleton)
+        self.config = config or RefineConfig()
+
+    def __call__(self, poses: np.ndarray, scores: np.ndarray, evidence: Evidence | None,
+                 mode: str = "full") -> RefinedPoses:
+        """See :func:`refine_poses`."""
+        check_mode(mode)
+        poses = np.asarray(poses, dtype=np.float64)
+        scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+        if poses.ndim != 3 or poses.shape[-1] != 3 or len(poses) != len(scores):
+            raise ValueError(f"poses, scores: expected (K, J, 3) and (K,), got {poses.shape} and {scores.shape}")
+        V, cfg = len(self.rig), self.config
+        K, J = poses.shape[:2]
+        index = np.arange(K)
+        if mode == "none" or evidence is None or K == 0:
+            return _unrefined(poses, scores, index, V)
+        if evidence.num_views != V:
+            raise ValueError(f"evidence: expected {V} views (the rig's), got {evidence.num_views}")
+        proj, front, depth = pose_pixels(self.cams, poses)
+        size = pose_sizes(proj, front)                                            # (K, V) pixels
+        rematch = None
+        if isinstance(evidence, KeypointEvidence):
+            if evidence.pixels.shape[2] != J:
+                raise ValueError(f"evidence: expected 2D people with {J} joints (the model's), got "
+                                 f"{evidence.pixels.shape[2]}")
+            costs = keypoint_costs(proj, front, evidence, self.pairs, cfg.min_joints)
+            costs = np.where(costs <= cfg.association_gate, costs, np.inf)
+            choice = np.where(np.isfinite(costs).any(axis=2), np.argmin(costs, axis=2), -1)
+            obs = keypoint_observations(proj, front, evidence, choice, self.pairs)
+            min_px = np.full(V, cfg.agree_min_px)
+            P = evidence.pixels.shape[1]
+
+            def rematch(k: int, lost_views: np.ndarray, taken: set[int]) -> Observations:
+                c = costs[k].copy()                                                # (V, P)
+                keys = np.arange(V)[:, None] * P + np.arange(P)[None]
+                c[np.isin(keys, list(taken))] = np.inf
+                pick = np.where(np.isfinite(c).any(axis=1) & lost_views, np.argmin(c, axis=1), -1)
+                return keypoint_observations(proj[k:k + 1], front[k:k + 1], evidence, pick[None], self.pairs)
+        else:
+            hm = np.asarray(evidence.heatmaps)
+            if hm.ndim != 4 or hm.shape[-1] != J:
+                raise ValueError(f"evidence: expected heatmaps (V, H, W, J={J}) channel-last, got {hm.shape}")
+            obs = heatmap_observations(proj, front, depth, self.cams, evidence, cfg.min_peak, cfg.window_mm,
+                                       cfg.max_window)
+            # a pose the network placed badly finds too few of its joints' peaks: look again, wider
+            weak = np.flatnonzero(((obs.weights > 0).sum(axis=2) >= cfg.min_joints).sum(axis=1) < cfg.min_views)
+            if weak.size:
+                wide = heatmap_observations(proj[weak], front[weak], depth[weak], self.cams, evidence, cfg.min_peak,
+                                            cfg.wide_factor * cfg.window_mm, int(cfg.wide_factor * cfg.max_window))
+                for field_name in ("pixels", "weights", "keys"):
+                    getattr(obs, field_name)[weak] = getattr(wide, field_name)
+            # two heatmap pixels, in image pixels: the resolution of a peak
+            min_px = np.array([max(cfg.agree_min_px, 2.0 / abs(float(g.image_to_heatmap[0, 0])))
+                               for g in evidence.geometries()])
+        agree_px = np.maximum(cfg.agree_fraction * size, min_px)                  # (K, V)
+        first = self._triangulate(obs, agree_px)
+        agree = first.used.reshape(K, J, V).transpose(0, 2, 1)
+        order = np.lexsort((-scores, -(obs.weights * agree).sum(axis=(1, 2))))
+        candidates = np.where(np.isfinite(first.points).reshape(K, J, 3), first.points.reshape(K, J, 3), poses)
+        sel: Selection = select_poses(order, obs, agree, candidates, cfg.min_views, cfg.min_joints, cfg.nms_mm,
+                                      rematch)
+        kept = np.array(sel.accepted, dtype=np.int64)
+        support = ((sel.observations.weights > 0).sum(axis=2) >= cfg.min_joints).sum(axis=1)
+        if mode == "verify" or not len(kept):
+            out = _unrefined(poses[kept], scores[kept], kept, V)
+            out.support, out.ghosts, out.duplicates = support, sel.ghosts, sel.duplicates
+            return out
+        final = self._triangulate(sel.observations, agree_px[kept])
+        pts = final.points.reshape(len(kept), J, 3)
+        ok = np.isfinite(pts).all(axis=-1)
+        refined = np.where(ok[..., None], pts, poses[kept])
+        return RefinedPoses(refined, scores[kept], kept, np.where(ok, final.views.reshape(len(kept), J), 0),
+                            np.where(ok, final.rms_px.reshape(len(kept), J), np.nan), support, sel.ghosts,
+                            sel.duplicates, refined=True)
+
+    def _triangulate(self, obs: Observations, agree_px: np.ndarray):  # type: ignore[no-untyped-def]
+        K, V, J = obs.weights.shape
+        pixels = obs.pixels.transpose(0, 2, 1, 3).reshape(K * J, V, 2)
+        weights = obs.weights.transpose(0, 2, 1).reshape(K * J, V)
+        gate = np.repeat(agree_px, J, axis=0)                                    # (K * J, V)
+        return triangulate(self.cams, pixels, weights, gate, self.config.gauss_newton_steps)
+
+
+def refine_poses(poses: np.ndarray, scores: np.ndarray, rig: CameraRig, evidence: Evidence | None,
+                 skeleton: str, mode: str = "full", config: RefineConfig | None = None) -> RefinedPoses:
+    """Verifies and refines one frame's candidate poses with that frame's 2D evidence.
+
+    Args:
+        poses: ``(K, J, 3)`` world mm, the network's valid detections.
+        scores: ``(K,)`` their scores.
+        rig: the cameras.
+        evidence: the frame's :class:`KeypointEvidence` or :class:`HeatmapEvidence` (None: the
+            poses pass unchanged).
+        skeleton: the poses' skeleton name (its left/right pairs are matched both ways).
+        mode: ``"full"``, ``"verify"`` or ``"none"`` (see the package docstring).
+        config: the :class:`RefineConfig`.
+
+    Returns:
+        The :class:`RefinedPoses`, best first.
+
+    Raises:
+        ValueError: a mode not in :data:`REFINE_MODES`, or evidence that does not fit the rig or
+            the skeleton.
+    """
+    return Refiner(rig, skeleton, config)(poses, scores, evidence, mode)
+
+
+def frame_evidence(skeleton: str, geometry: HeatmapGeometry | Sequence[HeatmapGeometry] | None,
+                   heatmaps: np.ndarray | None = None, detections: Sequence[np.ndarray] | None = None,
+                   source_skeleton: str | None = None, min_score: float = 0.1,
+                   peak_offset: float = 0.0) -> Evidence | None:
+    """A frame's evidence: its 2D detections (``(P_v, J_src, 3)`` per view, skeleton
+    ``source_skeleton``) when it has them, else its heatmaps ``(V, H, W, J)`` with their
+    ``geometry``; None when it has neither."""
+    if detections is not None and source_skeleton is not None:
+        return KeypointEvidence.from_detections(detections, source_skeleton, skeleton, min_score)
+    if heatmaps is not None and geometry is not None:
+        return HeatmapEvidence(np.asarray(heatmaps), geometry, peak_offset)
+    return None
