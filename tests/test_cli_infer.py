@@ -66,7 +66,8 @@ def test_infer_pose2sim_openpose_folders(tmp_path, model_path, capsys):
     out, npz = tmp_path / "poses.jsonl", tmp_path / "poses.npz"
     rc = main(["infer", "--rig", str(data_path(*P2S_CALIB)), "--keypoints", str(data_path(*P2S_POSE)),
                "--skeleton", "body25b", "--model", str(model_path), "--out", str(out), "--npz", str(npz),
-               "--first", "40", "--max-frames", "3", "--min-score", "-1", "--no-progress", "--track-min-hits", "1"])
+               "--first", "40", "--max-frames", "3", "--min-score", "-1", "--refine", "none", "--no-progress",
+               "--track-min-hits", "1"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "4 cameras ['cam_01', 'cam_02', 'cam_03', 'cam_04']" in text and "frames/s" in text
@@ -132,7 +133,7 @@ def test_same_evidence_same_poses_across_formats(tmp_path, model_path):
     same detections as COCO JSON, and their rendered heatmaps as npz give identical JSONL."""
     calib = data_path("shelf", "calibration_shelf.json")
     pkl = data_path("shelf", "mmpose_subset", "pred_shelf_maskrcnn_hrnet_coco.pkl")
-    common = ["--rig", str(calib), "--image-size", "1032", "776", "--model", str(model_path), "--min-score", "-1",
+    common = ["--rig", str(calib), "--image-size", "1032", "776", "--model", str(model_path), "--min-score", "-1", "--refine", "none",
               "--keypoint-min-score", "0", "--no-progress"]
     assert main(["infer", "--predictions", str(pkl), "--out", str(tmp_path / "pkl.jsonl"), *common]) == 0
     with open(pkl, "rb") as f:
@@ -243,7 +244,8 @@ def test_rerun_flag_without_rerun_installed(tmp_path, model_path, caplog):
     out = tmp_path / "p.jsonl"
     assert main(["infer", "--rig", str(data_path(*P2S_CALIB)), "--keypoints", str(data_path(*P2S_POSE)),
                  "--skeleton", "body25b", "--model", str(model_path), "--out", str(out), "--max-frames", "2",
-                 "--min-score", "-1", "--rerun", "--pictures", str(tmp_path / "pics"), "--no-progress"]) == 0
+                 "--min-score", "-1", "--refine", "none", "--rerun", "--pictures", str(tmp_path / "pics"),
+                 "--no-progress"]) == 0
     check_jsonl(out, [0, 1])
     assert sorted(p.name for p in (tmp_path / "pics").iterdir()) == [
         "frame_000000_3d.png", "frame_000000_bev.png", "frame_000000_planes.png", "frame_000000_views.png"]
@@ -257,7 +259,7 @@ def test_infer_on_real_panoptic_images_through_the_backbone(tmp_path, capsys):
     out = tmp_path / "p.jsonl"
     assert main(["infer", "--rig", str(root / "camera_parameters.json"), "--rig-cameras", "00_03", "00_06", "00_12",
                  "00_13", "00_23", "--images", str(root), "--model", str(model), "--out", str(out),
-                 "--max-frames", "1", "--min-score", "-1", "--no-progress"]) == 0
+                 "--max-frames", "1", "--min-score", "-1", "--refine", "none", "--no-progress"]) == 0
     assert "heatmaps (120, 64)" in capsys.readouterr().out
     docs = check_jsonl(out, [4500], joints=15, skeleton="panoptic15")  # 00_03_00004500.jpg -> 4500
     assert len(docs[0]["people"]) == 2

@@ -1,7 +1,9 @@
 """``fastervoxelpose demo`` runs end to end from package data only, writing JSONL and pictures;
-with the shipped ``shelf`` model installed, its metrics on held-out mocap people are checked."""
+with the shipped ``universal`` model installed (the default), its metrics on held-out mocap people are checked."""
 
 from __future__ import annotations
+
+import re
 
 import numpy as np
 import pytest
@@ -21,7 +23,7 @@ def test_demo_end_to_end_untrained_small_model(tmp_path, capsys):
     model = tmp_path / "m.safetensors"
     save_checkpoint(FasterVoxelPose(ModelConfig.shelf(cube_voxels=16, max_people=4, min_score=-1.0)), model)
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--model", str(model), "--frames", "2"]) == 0
+    assert main(["demo", "--out", str(out), "--model", str(model), "--frames", "2", "--refine", "none"]) == 0
     text = capsys.readouterr().out
     assert "[shelf]" in text and "AP@25" in text and "MPJPE" in text and "[pose2sim]" in text
     assert "frame  95:" in text  # packaged OpenPose frames 0, 5, ..., 95 numbered from their names
@@ -45,14 +47,22 @@ def test_demo_untrained_fallback_is_labelled(monkeypatch, tmp_path, capsys):
     assert not trained and "UNTRAINED" in origin
 
 
-@pytest.mark.skipif("shelf" not in available_models(), reason="the shipped 'shelf' model is not installed")
-def test_demo_shipped_shelf_model_finds_the_held_out_people(tmp_path, capsys):
+@pytest.mark.skipif("universal" not in available_models(), reason="the shipped 'universal' model is not installed")
+def test_demo_shipped_model_finds_exactly_the_held_out_people(tmp_path, capsys):
+    """The demo's default, the best shipped model, verified and refined: the Shelf part finds the
+    true number of people in every frame."""
     assert main(["demo", "--out", str(tmp_path), "--parts", "shelf", "--frames", "4", "--no-pictures"]) == 0
     text = capsys.readouterr().out
-    assert "shipped model 'shelf'" in text
+    assert "shipped model 'universal'" in text
+    frames = [s for s in text.splitlines() if "people in the scene" in s]
+    assert len(frames) == 4
+    for line in frames:
+        truth, found = re.search(r"(\d+) people in the scene, (\d+) found", line).groups()  # type: ignore[union-attr]
+        assert truth == found, line
     line = next(s for s in text.splitlines() if "metrics over" in s)
     ap150 = float(line.split("AP@150")[1].split()[0])
     mpjpe = float(line.split("MPJPE")[1].split()[0])
-    assert ap150 > 0.5 and mpjpe < 150, line
+    assert ap150 > 0.9 and mpjpe < 10, line
     shelf = read_jsonl(tmp_path / "shelf_poses.jsonl")
-    assert all(np.isfinite(np.asarray(p["joints"])).all() for d in shelf for p in d["people"])
+    assert all(np.isfinite(np.asarray(p["joints"])).all() and len(p["confidence"]) == 17
+               for d in shelf for p in d["people"])

@@ -56,7 +56,7 @@ def infer(out: Path, *extra: str, frames: int = 4) -> list[str]:
     joint path runs on all four), ids from the first frame."""
     return ["infer", "--rig", str(data_path(*P2S_CALIB)), "--keypoints", str(data_path(*P2S_POSE)),
             "--skeleton", "body25b", "--out", str(out), "--first", "40", "--max-frames", str(frames),
-            "--min-score", "-1", "--track-min-hits", "1", "--no-progress", "--threads", "1", *extra]
+            "--min-score", "-1", "--refine", "none", "--track-min-hits", "1", "--no-progress", "--threads", "1", *extra]
 
 
 def assert_same_jsonl(a: list[dict], b: list[dict]) -> None:
@@ -172,9 +172,34 @@ def test_onnx_backend_on_images_through_the_backbone(tmp_path, capsys):
         out = tmp_path / f"{backend}.jsonl"
         assert main(["infer", "--rig", str(root / "camera_parameters.json"), "--rig-cameras", "00_03", "00_06",
                      "00_12", "00_13", "00_23", "--images", str(root), "--backbone", str(tmp_path / "backbone.pth"),
-                     "--model", str(model), "--out", str(out), "--max-frames", "1", "--min-score", "-1",
+                     "--model", str(model), "--out", str(out), "--max-frames", "1", "--min-score", "-1", "--refine", "none",
                      "--no-progress", "--threads", "1", "--backend", backend]) == 0
         docs[backend] = read_jsonl(out)
     capsys.readouterr()
     assert [len(d["people"]) for d in docs["onnx"]] == [2]
     assert_same_jsonl(docs["torch"], docs["onnx"])
+
+
+def test_onnx_and_torch_give_the_same_refined_poses(tmp_path):
+    """The shipped universal model on the real Pose2Sim trial, refined (the default): both backends
+    give the same verified people and the same re-triangulated joints and confidences."""
+    from fastervoxelpose.zoo import available_models
+
+    if "universal" not in available_models():
+        pytest.skip("the shipped 'universal' model is not installed")
+    docs = {}
+    for backend in ("torch", "onnx"):
+        out = tmp_path / f"{backend}.jsonl"
+        assert main(["infer", "--rig", str(data_path(*P2S_CALIB)), "--keypoints", str(data_path(*P2S_POSE)),
+                     "--skeleton", "body25b", "--model", "universal", "--space-center", "-900", "0", "800",
+                     "--space-size", "6000", "6000", "2000", "--out", str(out), "--first", "40", "--max-frames", "3",
+                     "--track-min-hits", "1", "--no-progress", "--threads", "1", "--backend", backend]) == 0
+        docs[backend] = read_jsonl(out)
+    for a, b in zip(docs["torch"], docs["onnx"], strict=True):
+        assert 1 <= len(a["people"]) == len(b["people"]) <= 2
+        for p, q in zip(a["people"], b["people"]):
+            assert p["confidence"] == q["confidence"] or np.allclose(
+                [c[1] or 0 for c in p["confidence"]], [c[1] or 0 for c in q["confidence"]], atol=0.02)
+            assert [c[0] for c in p["confidence"]] == [c[0] for c in q["confidence"]]
+            assert sum(c[0] >= 2 for c in p["confidence"]) >= 10, "most joints re-triangulated"
+            np.testing.assert_allclose(p["joints"], q["joints"], atol=JSONL_MM + 0.05)

@@ -59,7 +59,7 @@ def test_prepare_then_forward_is_forward(model, rig, frames):
 def test_run_matches_the_model_frame_by_frame_in_order(model, rig, frames, overlap):
     expected = reference(model, rig, frames)
     seen = []
-    with Pipeline(model, rig, overlap=overlap, queue_size=1) as pipe:
+    with Pipeline(model, rig, overlap=overlap, queue_size=1, refine="none") as pipe:
         results = list(pipe.run(iter(frames), callback=seen.append))
         stats = pipe.stats
     assert [r.frame for r in results] == [f.frame for f in frames]
@@ -74,7 +74,7 @@ def test_run_matches_the_model_frame_by_frame_in_order(model, rig, frames, overl
 
 
 def test_process_and_tracking_ids(model, rig, frames):
-    with Pipeline(model, rig) as pipe:  # the default: min_hits 3
+    with Pipeline(model, rig, refine="none") as pipe:  # the default: min_hits 3
         one = pipe.process(frames[0].heatmaps, index=0)
         expected = reference(model, rig, frames[:1])[0]
         assert torch.equal(one.output.poses, expected.poses)
@@ -84,7 +84,7 @@ def test_process_and_tracking_ids(model, rig, frames):
     assert ids[0] == ids[1] == [None] * len(ids[0])
     assert sorted(ids[2]) == list(range(len(ids[0])))
     assert one.to_json()["frame"] == 0
-    with Pipeline(model, rig, tracker_config=TrackerConfig(min_hits=1)) as pipe:  # ids from the first frame
+    with Pipeline(model, rig, tracker_config=TrackerConfig(min_hits=1), refine="none") as pipe:  # ids from the first frame
         assert sorted(p.id for p in pipe.process(frames[0]).people) == list(range(len(ids[0])))
 
 
@@ -187,6 +187,8 @@ def test_one_run_at_a_time_and_argument_errors(model, rig, frames):
         it.close()
     with pytest.raises(ValueError, match="queue_size"):
         Pipeline(model, rig, queue_size=0)
+    with pytest.raises(ValueError, match="refine: expected one of"):
+        Pipeline(model, rig, refine="all")
     with pytest.raises(ValueError, match="model"):
         Pipeline("shelf", rig)  # type: ignore[arg-type]
 

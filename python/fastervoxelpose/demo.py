@@ -10,9 +10,10 @@ Two parts, each writing poses JSONL and pictures to ``--out`` (default ``demo_ou
    OpenPose BODY_25B detections of a person balancing on a beam (plus a bystander). No ground
    truth: a per-frame summary.
 
-The model is the shipped ``shelf`` model (``fastervoxelpose.zoo``) when installed, or ``--model
-PATH``. Without either, an **untrained** model is used and every line says so: it shows the
-pipeline, not results.
+The model is the best shipped model for these rigs, ``universal`` (``fastervoxelpose.zoo``; else
+``shelf``), or ``--model NAME|PATH``. Without any, an **untrained** model is used and every line
+says so: it shows the pipeline, not results. The poses are verified and refined with each frame's
+2D evidence (``--refine``, :mod:`fastervoxelpose.refine`).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import torch
 
 from .inference import (FrameInput, JsonlWriter, adapt_model, load_model, openpose_frames, rig_geometry,
                         run_inference)
+from .refine import REFINE_MODES
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +41,13 @@ def _data(*parts: str) -> Path:
     return Path(str(resources.files("fastervoxelpose").joinpath("data", *parts)))
 
 
+#: The shipped models the demo prefers, best first (docs/MODEL_ZOO.md: ``universal`` is ahead of
+#: ``shelf`` on every rig measured).
+DEMO_MODELS = ("universal", "shelf")
+#: The Pose2Sim capture space (docs/cli.md): centre and size, mm.
+POSE2SIM_SPACE = ((-900.0, 0.0, 800.0), (6000.0, 6000.0, 2000.0))
+
+
 def demo_model(spec: str | None) -> tuple[Any, str, bool]:
     """(model, description, trained?)."""
     from .zoo import available_models
@@ -46,16 +55,18 @@ def demo_model(spec: str | None) -> tuple[Any, str, bool]:
     if spec:
         model, origin = load_model(spec)
         return model, origin, True
-    if "shelf" in available_models():
-        model, origin = load_model("shelf")
-        return model, origin, True
+    for name in DEMO_MODELS:
+        if name in available_models():
+            model, origin = load_model(name)
+            return model, origin, True
     from .config import ModelConfig
     from .models import FasterVoxelPose
 
     torch.manual_seed(0)
-    log.warning("demo: no shipped 'shelf' model is installed; using an UNTRAINED model (results are meaningless)")
+    log.warning("demo: no shipped model (%s) is installed; using an UNTRAINED model (results are meaningless)",
+                ", ".join(DEMO_MODELS))
     return (FasterVoxelPose(ModelConfig.shelf(cube_voxels=32)).eval(),
-            "UNTRAINED fallback (no shipped 'shelf' weights installed)", False)
+            f"UNTRAINED fallback (no shipped {' or '.join(DEMO_MODELS)} weights installed)", False)
 
 
 def shelf_scenes(frames: int, seed: int, space: Any) -> list[np.ndarray]:
@@ -95,7 +106,8 @@ def _projections(rig: Any, poses: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-def run_shelf(model: Any, out_dir: Path, frames: int, seed: int, pictures: bool) -> dict[str, Any]:
+def run_shelf(model: Any, out_dir: Path, frames: int, seed: int, pictures: bool, refine: str = "full"
+              ) -> dict[str, Any]:
     from .datasets.frame import heatmaps_from_poses
     from .metrics import PanopticAP
     from .training.data import resolve_rig
@@ -120,11 +132,11 @@ def run_shelf(model: Any, out_dir: Path, frames: int, seed: int, pictures: bool)
                 from .metrics import mpjpe_matrix
                 m = mpjpe_matrix(pred, gt)
                 err = f", MPJPE of the best matches {np.mean(m.min(0)):.0f} mm"
-            lines.append(f"  frame {result.frame:3d}: {len(gt)} people in the scene, {len(result.people)} detected{err}")
+            lines.append(f"  frame {result.frame:3d}: {len(gt)} people in the scene, {len(result.people)} found{err}")
             if pictures and result.frame == 0:
                 frame_pictures(model, rig, item, result, out_dir / "shelf", truth=gt)
             result.output = None
-        stats = run_inference(model, rig, items, on)
+        stats = run_inference(model, rig, items, on, refine=refine)
     print("\n".join(lines))
     metrics = ap.compute()
     print(f"  metrics over {frames} frames: AP@25 {metrics['ap@25']:.3f}  AP@50 {metrics['ap@50']:.3f}  "
@@ -134,14 +146,17 @@ def run_shelf(model: Any, out_dir: Path, frames: int, seed: int, pictures: bool)
     return metrics
 
 
-def run_pose2sim(model: Any, out_dir: Path, pictures: bool) -> int:
+def run_pose2sim(model: Any, out_dir: Path, pictures: bool, refine: str = "full") -> int:
     from .rig_formats import load_rig
+    from .space import Space
     from .viz import frame_pictures
+    from .zoo import adapt_to
 
     base = _data("demo", "pose2sim")
     rig = load_rig(base / "Calib_qualisys.toml")
     geometry = rig_geometry(model, rig)
-    adapt_model(model, geometry)
+    centre, size = POSE2SIM_SPACE
+    adapt_to(model, Space(size, centre, model.config.space.voxels), geometry)
     count, items = openpose_frames(base / "pose", rig, model, "body25b", geometry=geometry)
     lines: list[str] = []
     with JsonlWriter(out_dir / "pose2sim_poses.jsonl") as writer:
@@ -153,7 +168,7 @@ def run_pose2sim(model: Any, out_dir: Path, pictures: bool) -> int:
             if pictures and result.frame == 0:
                 frame_pictures(model, rig, item, result, out_dir / "pose2sim")
             result.output = None
-        stats = run_inference(model, rig, items, on)
+        stats = run_inference(model, rig, items, on, refine=refine)
     print("\n".join(lines))
     print(f"  {stats.text()}")
     return count
@@ -161,7 +176,10 @@ def run_pose2sim(model: Any, out_dir: Path, pictures: bool) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="demo_out", help="output folder (poses JSONL and pictures)")
-    parser.add_argument("--model", help="checkpoint path (default: the shipped 'shelf' model)")
+    parser.add_argument("--model", help="shipped model name or checkpoint path (default: the shipped 'universal' "
+                        "model, else 'shelf')")
+    parser.add_argument("--refine", default="full", choices=REFINE_MODES,
+                        help="verification and refinement with the 2D evidence (default: full; none: the network alone)")
     parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS), help="which parts to run")
     parser.add_argument("--frames", type=int, default=10, help="Shelf frames (scenes of held-out mocap people)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the Shelf scenes")
@@ -189,11 +207,11 @@ def run(args: argparse.Namespace) -> int:
     if "shelf" in args.parts:
         print(f"[shelf] real Shelf calibration (5 cameras, 1032x776), {args.frames} frames of held-out real mocap "
               "people (CMU trial 131_03) rendered as perfect 2D heatmaps")
-        run_shelf(model, out, args.frames, args.seed, pictures)
+        run_shelf(model, out, args.frames, args.seed, pictures, args.refine)
     if "pose2sim" in args.parts:
         print("[pose2sim] real Pose2Sim calibration (4 portrait cameras, 1088x1920) and real OpenPose BODY_25B "
               "detections, 20 frames")
-        run_pose2sim(model, out, pictures)
+        run_pose2sim(model, out, pictures, args.refine)
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
     print(f"wrote to {out}/: {', '.join(files)}")
     print(f"demo done in {time.perf_counter() - t0:.1f} s")

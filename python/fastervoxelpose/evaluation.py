@@ -71,6 +71,25 @@ def evaluate_samples(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[l
     return evaluate_stages(model, rig, samples, (refine,), pcp_head, rank_by, heatmap_peak_offset)[refine]
 
 
+def pose_matches(poses: np.ndarray, scores: np.ndarray, truth: np.ndarray, threshold_mm: float = 500.0) -> int:
+    """How many of a frame's predicted poses ``(K, J, 3)`` match a true person ``(G, J, 3)``
+    within ``threshold_mm`` MPJPE, one to one, best score first (precision@500 = matches over
+    predictions)."""
+    if not len(poses) or not len(truth):
+        return 0
+    errors = np.linalg.norm(poses[:, None] - truth[None], axis=-1)
+    errors = np.where(np.isfinite(errors), errors, np.nan)
+    with np.errstate(invalid="ignore"):
+        mpjpe = np.nanmean(errors, axis=-1)
+    mpjpe = np.where(np.isfinite(mpjpe), mpjpe, np.inf)
+    taken: set[int] = set()
+    for k in np.argsort(-np.asarray(scores), kind="stable"):
+        free = [g for g in np.argsort(mpjpe[k]) if g not in taken and mpjpe[k, g] < threshold_mm]
+        if free:
+            taken.add(int(free[0]))
+    return len(taken)
+
+
 @torch.no_grad()
 def evaluate_stages(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[list[dict[str, Any]]],
                     stages: Sequence[str] = REFINE_MODES, pcp_head: str | None = "shelf", rank_by: str = "scores",
@@ -91,6 +110,8 @@ def evaluate_stages(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[li
     gt_roots, gt_boxes = [], []
     frames, seconds = 0, 0.0
     refine_seconds = {s: 0.0 for s in stages}
+    matched = {s: 0 for s in stages}
+    predicted = {s: 0 for s in stages}
     try:
         for chunk in samples:
             hm = torch.from_numpy(np.stack([s["heatmaps"] for s in chunk]))
@@ -116,6 +137,8 @@ def evaluate_stages(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[li
                         r = refiner(poses, score, evidence, stage)
                         p, sc, keep = r.poses, r.scores, r.index
                     refine_seconds[stage] += time.perf_counter() - t1
+                    matched[stage] += pose_matches(p, sc, gt)
+                    predicted[stage] += len(p)
                     aps[stage].add_frame(p, sc, gt, vis)
                     if pcps is not None and gt14 is not None:
                         pcps[stage].add_frame(p, gt14, [0] * n)
@@ -139,6 +162,7 @@ def evaluate_stages(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[li
         result.update({f"hdn_{k}": v for k, v in det.items()})
         result["model_ms_per_frame"] = 1000.0 * seconds / max(frames, 1)
         result["refine_ms_per_frame"] = 1000.0 * refine_seconds[stage] / max(frames, 1)
+        result["precision@500"] = matched[stage] / predicted[stage] if predicted[stage] else 0.0
         results[stage] = result
     return results
 
@@ -188,7 +212,7 @@ def format_table(rows: dict[str, dict[str, Any]], keys: list[str]) -> str:
         for k in keys:
             v = metrics.get(k, "")
             if isinstance(v, float):
-                pct = k.startswith(("ap@", "recall", "pcp", "mean_ap", "hdn_precision", "hdn_recall", "hdn_box_iou"))
+                pct = k.startswith(("ap@", "recall", "precision", "pcp", "mean_ap", "hdn_precision", "hdn_recall", "hdn_box_iou"))
                 cells.append("inf" if math.isinf(v) else f"{100 * v:.2f}" if pct else f"{v:.2f}")
             else:
                 cells.append(str(v))
@@ -198,7 +222,7 @@ def format_table(rows: dict[str, dict[str, Any]], keys: list[str]) -> str:
     return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in body])
 
 
-TABLE_KEYS = ["pcp3d", "ap@25", "ap@50", "ap@100", "ap@150", "mpjpe@500", "recall@500", "hdn_root_error",
+TABLE_KEYS = ["pcp3d", "ap@25", "ap@50", "ap@100", "ap@150", "mpjpe@500", "recall@500", "precision@500", "hdn_root_error",
               "hdn_precision", "hdn_recall", "hdn_box_iou", "frames"]
 
 

@@ -294,16 +294,19 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
         fig.savefig(paths[-1], dpi=100)
         plt.close(fig)
 
+    # the people that left the model (verified and refined, result.people); the network's
+    # detections are in the bird's-eye and plane pictures above
+    people = np.stack([p.joints for p in result.people]) if result.people else np.zeros((0, cfg.num_joints, 3))
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
-    plot_skeletons_3d(poses, cfg.skeleton, cfg.space, rig, [p.id for p in result.people], ax=ax,
-                      title=f"frame {result.frame}: {len(keep)} people" +
+    plot_skeletons_3d(people, cfg.skeleton, cfg.space, rig, [p.id for p in result.people], ax=ax,
+                      title=f"frame {result.frame}: {len(people)} people" +
                       (" (ground truth dashed)" if truth is not None else ""), truth=truth)
     paths.append(out_dir / f"{stem}_3d.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
-    fig = plot_views(rig, poses, cfg.skeleton, images=images, detections=item.detections,
+    fig = plot_views(rig, people, cfg.skeleton, images=images, detections=item.detections,
                      detection_skeleton=item.source_skeleton)
     over = "images" if images is not None else "2D detections (grey)"
     fig.suptitle(f"frame {result.frame}: 3D poses reprojected (colour) over the {over}", fontsize=9)
@@ -312,7 +315,7 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
     if rerun:
-        log_rerun(rig, result.frame, poses, cfg.skeleton)
+        log_rerun(rig, result.frame, people, cfg.skeleton)
     return paths
 
 

@@ -27,7 +27,7 @@ from .checkpoints import _METADATA_KEY, FORMAT, load_checkpoint, read_checkpoint
 from .models import FasterVoxelPose
 
 __all__ = ["WEIGHTS_DIR", "MODELS", "available_models", "load_model", "model_info", "model_rig", "export_model",
-           "adapt_to", "load_universal", "lineage"]
+           "adapt_to", "load_universal", "lineage", "set_min_score"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 #: Shipped model names -> the packaged rig they were trained for ("universal": randomised rigs;
@@ -127,6 +127,27 @@ def export_model(checkpoint: str | Path, name: str, extra: dict[str, Any] | None
     tmp.replace(path)
     path.chmod(0o644)  # safetensors writes 0600; installed package data must be readable
     (out / f"{name}.json").write_text(json.dumps(doc, indent=1, default=str))
+    return path
+
+
+def set_min_score(name: str, min_score: float, record: dict[str, Any], out_dir: str | Path = WEIGHTS_DIR) -> Path:
+    """Stores a shipped model's default ``min_score`` (``config.min_score``) and how it was chosen
+    (``extra.min_score_choice``, e.g. ``scripts/choose_min_score.py``'s curves) in its metadata
+    and record; the weights are copied unchanged. Returns the path."""
+    from safetensors.torch import load_file
+
+    path = Path(out_dir) / f"{name}.safetensors"
+    if not path.exists():
+        raise FileNotFoundError(f"name: the weights of {name!r} are not installed ({path})")
+    doc = read_checkpoint_metadata(path)
+    doc["config"]["min_score"] = float(min_score)
+    doc["extra"]["min_score_choice"] = record
+    state = load_file(str(path))
+    tmp = path.with_suffix(".tmp")
+    save_file(state, str(tmp), metadata={_METADATA_KEY: json.dumps({**doc, "format": FORMAT})})
+    tmp.replace(path)
+    path.chmod(0o644)
+    (Path(out_dir) / f"{name}.json").write_text(json.dumps(doc, indent=1, default=str))
     return path
 
 

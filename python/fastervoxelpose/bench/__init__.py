@@ -7,6 +7,7 @@
 * ``voxelpose``: the VoxelPose 3D-CNN architecture (untrained) on the same inputs;
 * ``scaling``: people 1..10, cameras x space sizes, JLN cube sizes with MACs and parameters;
 * ``threads``: torch/OpenMP thread settings with and without a competing busy process;
+* ``refine``: the verification and refinement stage per person, against a per-point loop;
 * ``all --out DIR``: every suite, the tables (markdown + JSON) and the PNG plots.
 """
 
@@ -29,6 +30,7 @@ SUITES: dict[str, tuple[str, str]] = {
     "voxelpose": (".voxelpose_baseline", "the VoxelPose 3D-CNN baseline vs Faster VoxelPose, same inputs"),
     "scaling": (".scaling", "people 1..10, cameras x spaces, JLN cube sizes (MACs, parameters, memory)"),
     "threads": (".threads", "torch/OpenMP thread settings with and without a competing busy process"),
+    "refine": (".refine", "verification and refinement cost per person, keypoints and heatmaps, vs a per-point loop"),
     "all": (".report", "every suite, tables (markdown + JSON) and PNG plots into --out"),
 }
 

@@ -177,6 +177,9 @@ class Refiner:
                 keys = np.arange(V)[:, None] * P + np.arange(P)[None]
                 c[np.isin(keys, list(taken))] = np.inf
                 pick = np.where(np.isfinite(c).any(axis=1) & lost_views, np.argmin(c, axis=1), -1)
+                if (pick < 0).all():  # no other 2D person within the gate (a ghost's usual case)
+                    return Observations(np.full((1, V, J, 2), np.nan), np.zeros((1, V, J)),
+                                        np.full((1, V, J), -1, np.int64))
                 return keypoint_observations(proj[k:k + 1], front[k:k + 1], evidence, pick[None], self.pairs)
         else:
             hm = np.asarray(evidence.heatmaps)

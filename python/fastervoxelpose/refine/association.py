@@ -114,29 +114,39 @@ def pose_sizes(pixels: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(valid.sum(axis=-1) >= 2, side, 0.0)
 
 
+#: Joint-name parts of the lower body: its left/right pairs are swapped together, apart from the
+#: upper body's (a detector swaps the legs alone, or the whole person).
+_LOWER_BODY = ("hip", "knee", "ankle", "heel", "toe")
+
+
 def flip_pairs(skeleton: str) -> np.ndarray:
-    """``(L, 2)`` the left/right joint pairs of ``skeleton`` (none for a skeleton that is not one
-    of :data:`fastervoxelpose.skeletons.SKELETONS`)."""
+    """``(L, 3)`` the left/right joint pairs of ``skeleton`` and their group (0 upper body, 1
+    lower body); none for a skeleton that is not one of :data:`fastervoxelpose.skeletons.SKELETONS`."""
     if skeleton not in SKELETONS:
-        return np.zeros((0, 2), dtype=np.int64)
-    flip = get_skeleton(skeleton).flip
-    return np.array(sorted({(min(i, f), max(i, f)) for i, f in enumerate(flip) if f != i}), dtype=np.int64).reshape(-1, 2)
+        return np.zeros((0, 3), dtype=np.int64)
+    sk = get_skeleton(skeleton)
+    pairs = sorted({(min(i, f), max(i, f)) for i, f in enumerate(sk.flip) if f != i})
+    return np.array([(a, b, int(any(part in sk.joints[a] for part in _LOWER_BODY))) for a, b in pairs],
+                    dtype=np.int64).reshape(-1, 3)
 
 
 def _pair_distances(proj: np.ndarray, det: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per joint the distance of the 2D joint to the projection (``proj`` ``(..., J, 2)``, ``det``
-    broadcastable) with every left/right pair read the better way, and the swap decision
-    ``(..., L)``."""
+    broadcastable), with the left/right pairs of each body group (:func:`flip_pairs`) read the
+    better way for the group as a whole (its summed distance: the far-apart wrists and ankles
+    decide, not the eyes, which a pose's error can cross), and that swap decision ``(..., L)``."""
     d = np.linalg.norm(det - proj, axis=-1)                        # (..., J)
     if not len(pairs):
         return d, np.zeros(d.shape[:-1] + (0,), dtype=bool)
-    a, b = pairs[:, 0], pairs[:, 1]
+    a, b, group = pairs[:, 0], pairs[:, 1], pairs[:, 2]
     da_b = np.linalg.norm(det[..., b, :] - proj[..., a, :], axis=-1)  # 2D right read as left
     db_a = np.linalg.norm(det[..., a, :] - proj[..., b, :], axis=-1)
-    straight = np.nansum(np.stack([d[..., a], d[..., b]]), axis=0)
-    crossed = np.nansum(np.stack([da_b, db_a]), axis=0)
     both = np.isfinite(d[..., a]) & np.isfinite(d[..., b]) & np.isfinite(da_b) & np.isfinite(db_a)
-    swap = both & (crossed < straight)
+    straight = np.where(both, d[..., a] + d[..., b], 0.0)
+    crossed = np.where(both, da_b + db_a, 0.0)
+    member = group[:, None] == np.arange(2)[None]                  # (L, 2)
+    swap_group = (crossed @ member) < (straight @ member)          # (..., 2)
+    swap = both & (swap_group @ member.T.astype(np.int64) > 0)
     out = d.copy()
     out[..., a] = np.where(swap, da_b, d[..., a])
     out[..., b] = np.where(swap, db_a, d[..., b])

@@ -55,26 +55,34 @@ def _distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
 
 def undistort_pixels(cams: RigArrays, pixels: np.ndarray) -> np.ndarray:
     """Pixels ``(N, V, 2)`` (view ``v`` in camera ``v``) -> undistorted normalised image
-    coordinates ``(N, V, 2)`` (``x_cam / z``), by OpenCV's fixed-point iteration. NaN stays NaN."""
+    coordinates ``(N, V, 2)`` (``x_cam / z``), by OpenCV's fixed-point iteration (until it moves
+    less than 1e-12, at most 20 times). NaN stays NaN."""
     d = (pixels - cams.principal) / cams.focal
     if not np.any(cams.dist):
         return d
-    k1, k2, p1, p2, k3 = (cams.dist[:, i] for i in range(5))
-    xy = d.copy()
+    ok = np.isfinite(d).all(axis=-1)
+    n, v = np.nonzero(ok)
+    k1, k2, p1, p2, k3 = (cams.dist[v, i] for i in range(5))
+    x0, y0 = d[n, v, 0], d[n, v, 1]
+    x, y = x0.copy(), y0.copy()
     for _ in range(_UNDISTORT_ITERATIONS):
-        x, y = xy[..., 0], xy[..., 1]
         r2 = x * x + y * y
         radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        xy = np.stack([(d[..., 0] - dx) / radial, (d[..., 1] - dy) / radial], axis=-1)
-    return xy
+        nx = (x0 - 2 * p1 * x * y - p2 * (r2 + 2 * x * x)) / radial
+        ny = (y0 - p1 * (r2 + 2 * y * y) - 2 * p2 * x * y) / radial
+        moved = max(float(np.abs(nx - x).max(initial=0.0)), float(np.abs(ny - y).max(initial=0.0)))
+        x, y = nx, ny
+        if moved < 1e-12:
+            break
+    out = np.full(d.shape, np.nan)
+    out[n, v, 0], out[n, v, 1] = x, y
+    return out
 
 
 def project_pixels(cams: RigArrays, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World points ``(N, 3)`` -> pixels ``(N, V, 2)`` through every camera (with distortion) and
     depth ``(N, V)`` (the camera z; a pixel is meaningful only where it is > 0)."""
-    cam = np.einsum("vij,nvj->nvi", cams.R, points[:, None, :] - cams.centre)
+    cam = np.matmul(points[:, None, None, :] - cams.centre[None, :, None, :], cams.R.transpose(0, 2, 1)[None])[:, :, 0]
     z = cam[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         xy = cam[..., :2] / z[..., None]
@@ -104,10 +112,12 @@ def _dlt(cams: RigArrays, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
     ``(y r3 - r2) . (X - C) = 0``; the normal equations solved per point. NaN where singular."""
     R = cams.R
     a = xy[..., :, None] * R[None, :, 2, None, :] - R[None, :, :2, :]      # (N, V, 2, 3)
-    a = np.where(w[..., None, None] > 0, a, 0.0)
-    aw = a * w[..., None, None]
-    M = np.einsum("nvki,nvkj->nij", aw, a)
-    b = np.einsum("nvki,nvkj,vj->ni", aw, a, cams.centre)
+    N, V = w.shape
+    a = np.where(w[..., None, None] > 0, a, 0.0).reshape(N, 2 * V, 3)
+    aw = a * np.repeat(w, 2, axis=1)[..., None]
+    M = np.matmul(aw.transpose(0, 2, 1), a)
+    ac = (a * np.repeat(cams.centre, 2, axis=0)[None]).sum(axis=-1)        # (N, 2V): a . C_v
+    b = (aw * ac[..., None]).sum(axis=1)
     return _solve(M, b)
 
 
@@ -135,20 +145,20 @@ def _gauss_newton(cams: RigArrays, X: np.ndarray, xy: np.ndarray, w: np.ndarray,
     normalised coordinates scaled by the focal lengths (pixels, up to the lens distortion)."""
     R = cams.R
     f = cams.focal
+    N, V = w.shape
+    w2 = np.repeat(w, 2, axis=1)                                                # (N, 2V)
     for _ in range(steps):
-        p = np.einsum("vij,nvj->nvi", R, X[:, None, :] - cams.centre)        # (N, V, 3)
+        p = np.matmul(X[:, None, None, :] - cams.centre[None, :, None, :], R.transpose(0, 2, 1)[None])[:, :, 0]
         z = p[..., 2]
         ok = (w > 0) & (z > 1e-6)
         zs = np.where(ok, z, 1.0)
         u = p[..., :2] / zs[..., None]
-        e = np.where(ok[..., None], (xy - u) * f, 0.0)                          # (N, V, 2)
+        e = np.where(ok[..., None], (xy - u) * f, 0.0).reshape(N, 2 * V)       # (N, 2V)
         # d(p_x / p_z)/dX = (r1 - u r3) / p_z, likewise for y
-        J = (R[None, :, :2, :] - u[..., :, None] * R[None, :, 2, None, :]) / zs[..., None, None]
-        J = J * f[None, :, :, None]
-        Jw = np.where(ok[..., None, None], J * w[..., None, None], 0.0)
-        H = np.einsum("nvki,nvkj->nij", Jw, J)
-        g = np.einsum("nvki,nvk->ni", Jw, e)
-        step = _solve(H, g)
+        J = (R[None, :, :2, :] - u[..., :, None] * R[None, :, 2, None, :]) * (f[None, :, :, None] / zs[..., None, None])
+        J = np.where(ok[..., None, None], J, 0.0).reshape(N, 2 * V, 3)
+        Jw = J * w2[..., None]
+        step = _solve(np.matmul(Jw.transpose(0, 2, 1), J), (Jw * e[..., None]).sum(axis=1))
         X = np.where(np.isfinite(step), X + np.nan_to_num(step), X)
     return X
 

@@ -1,0 +1,288 @@
+"""Multi-view verification and refinement (fastervoxelpose.refine): each kernel against a slow,
+obvious reference, and the behaviour the issue asks for: association under left/right swaps,
+missing views, occlusion and 2D false positives; the classic two-people-two-views ghost case;
+perfect 2D input recovered to < 1 mm; lens distortion (the Pose2Sim and Panoptic rigs)."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from conftest import look_at
+from fastervoxelpose import Camera, CameraRig, HeatmapGeometry
+from fastervoxelpose.heatmap_render import render_heatmaps
+from fastervoxelpose.refine import (HeatmapEvidence, KeypointEvidence, RefineConfig, Refiner, check_mode,
+                                    refine_poses)
+from fastervoxelpose.refine.association import flip_pairs
+from fastervoxelpose.refine.triangulation import RigArrays, triangulate, undistort_pixels
+from fastervoxelpose.rig_formats import load_rig
+from fastervoxelpose.skeletons import get_skeleton
+from fastervoxelpose.training.data import resolve_rig
+
+COCO = get_skeleton("coco17")
+PACKAGE_DATA = Path(str(resources.files("fastervoxelpose").joinpath("data")))
+
+
+def pose2sim_rig() -> CameraRig:
+    return load_rig(PACKAGE_DATA / "demo" / "pose2sim" / "Calib_qualisys.toml")
+
+
+def standing_person(x: float, y: float, height: float = 1.0, yaw: float = 0.0, arm: float = 0.0) -> np.ndarray:
+    """A COCO-17 person (mm) standing at (x, y), scaled by ``height``, facing ``yaw``; ``arm``
+    raises the left arm (a pose that differs between people)."""
+    local = np.array([
+        [0, 60, 1650], [-35, 80, 1680], [35, 80, 1680], [-80, 40, 1660], [80, 40, 1660],
+        [-190, 0, 1420], [190, 0, 1420], [-240, 0, 1150 + arm], [240, 0, 1150], [-260, 40, 900 + 2 * arm],
+        [260, 40, 900], [-110, 0, 950], [110, 0, 950], [-120, 20, 500], [120, 20, 500], [-120, 0, 80],
+        [120, 0, 80]], dtype=np.float64) * [1, 1, height]
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return local @ rot.T + [x, y, 0]
+
+
+def detections(rig: CameraRig, people: list[np.ndarray]) -> list[np.ndarray]:
+    """Perfect 2D detections ``(P, 17, 3)`` per view (score 1 where the joint is in the image)."""
+    out = []
+    for cam in rig:
+        rows = []
+        for p in people:
+            px, ok = cam.project(p)
+            rows.append(np.concatenate([np.where(ok[:, None], px, 0.0), ok[:, None].astype(float)], axis=1))
+        out.append(np.stack(rows) if rows else np.zeros((0, 17, 3)))
+    return out
+
+
+def evidence(views: list[np.ndarray]) -> KeypointEvidence:
+    return KeypointEvidence.from_detections(views, "coco17", "coco17", 0.1)
+
+
+def perturbed(pose: np.ndarray, rng: np.random.Generator, mm: float = 60.0) -> np.ndarray:
+    """The network's estimate: the pose with ``mm``-sized joint errors."""
+    return pose + rng.normal(0, mm / np.sqrt(3), pose.shape)
+
+
+# --- triangulation kernels against slow references ----------------------------------------------
+def reference_triangulate(rig: CameraRig, pixels: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """One point at a time: OpenCV's undistortion, the homogeneous DLT by SVD, then scipy's
+    least squares on the same residual (undistorted normalised coordinates x focal, weighted)."""
+    out = []
+    for px, w in zip(pixels, weights):
+        views = [v for v in range(len(rig)) if w[v] > 0]
+        rows, normal = [], {}
+        for v in views:
+            cam = rig[v]
+            n = cv2.undistortPoints(px[v].reshape(1, 1, 2), cam.K, cam.dist,
+                                    criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)).ravel()
+            normal[v] = n
+            P = np.hstack([cam.R, cam.tvec[:, None]])
+            rows += [w[v] * (n[0] * P[2] - P[0]), w[v] * (n[1] * P[2] - P[1])]
+        X = np.linalg.svd(np.array(rows))[2][-1]
+        X = X[:3] / X[3]
+
+        def residual(X: np.ndarray) -> np.ndarray:
+            r = []
+            for v in views:
+                cam = rig[v]
+                p = cam.R @ (X - cam.centre)
+                r += list(np.sqrt(w[v]) * (normal[v] - p[:2] / p[2]) * [cam.fx, cam.fy])
+            return np.array(r)
+        out.append(least_squares(residual, X, xtol=1e-14, ftol=1e-14, gtol=1e-14).x)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("name", ["shelf", "panoptic", "pose2sim"])
+def test_undistortion_matches_opencv(name: str, rng: np.random.Generator) -> None:
+    rig = pose2sim_rig() if name == "pose2sim" else resolve_rig(f"builtin:{name}")
+    cams = RigArrays.from_rig(rig)
+    if name != "shelf":
+        assert np.any(cams.dist), "the distortion case needs a rig with a lens model"
+    W, H = rig[0].image_size
+    pixels = rng.uniform([0, 0], [W, H], (50, len(rig), 2))
+    ours = undistort_pixels(cams, pixels)
+    for v, cam in enumerate(rig):
+        ref = cv2.undistortPoints(pixels[:, v].reshape(-1, 1, 2), cam.K, cam.dist,
+                                  criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)).reshape(-1, 2)
+        np.testing.assert_allclose(ours[:, v], ref, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["shelf", "panoptic", "pose2sim"])
+def test_triangulation_matches_the_reference_and_recovers_perfect_points(name: str,
+                                                                          rng: np.random.Generator) -> None:
+    rig = pose2sim_rig() if name == "pose2sim" else resolve_rig(f"builtin:{name}")
+    cams = RigArrays.from_rig(rig)
+    centre = {"shelf": [0, 0, 900], "panoptic": [0, 0, 900], "pose2sim": [-900, 0, 900]}[name]
+    points = np.asarray(centre, float) + rng.uniform(-800, 800, (40, 3))
+    pixels, ok = rig.project(points)
+    pixels, ok = pixels.transpose(1, 0, 2), ok.T
+    points, pixels, ok = points[ok.sum(1) >= 2], pixels[ok.sum(1) >= 2], ok[ok.sum(1) >= 2]
+    weights = ok * rng.uniform(0.5, 1.0, ok.shape)
+    exact = triangulate(cams, np.where(ok[..., None], pixels, np.nan), weights, 5.0)
+    assert np.abs(exact.points - points).max() < 1e-3, "perfect 2D must give the points back (< 1 um)"
+    assert (exact.views == ok.sum(1)).all()
+    noisy = pixels + rng.normal(0, 1.5, pixels.shape)
+    ours = triangulate(cams, np.where(ok[..., None], noisy, np.nan), weights, 50.0, steps=8)
+    ref = reference_triangulate(rig, noisy, weights)
+    np.testing.assert_allclose(ours.points, ref, atol=1e-3)
+
+
+def test_one_outlier_view_is_left_out(rng: np.random.Generator) -> None:
+    rig = pose2sim_rig()
+    cams = RigArrays.from_rig(rig)
+    points = np.array([-900.0, 0, 900]) + rng.uniform(-500, 500, (30, 3))
+    pixels, ok = rig.project(points)
+    pixels, ok = pixels.transpose(1, 0, 2), ok.T
+    keep = ok.sum(1) >= 3
+    points, pixels, ok = points[keep], pixels[keep].copy(), ok[keep]
+    bad = np.array([np.flatnonzero(o)[0] for o in ok])
+    pixels[np.arange(len(bad)), bad] += [120.0, -80.0]                          # one view's detector is wrong
+    tri = triangulate(cams, pixels, ok.astype(float), 6.0)
+    assert np.abs(tri.points - points).max() < 1e-3
+    assert not tri.used[np.arange(len(bad)), bad].any()
+    assert (tri.residual_px[np.arange(len(bad)), bad] > 50).all(), "the left-out view's error is reported"
+    two = ok.copy()
+    two[:, 2:] = False                                                          # two views that disagree
+    pts = triangulate(cams, pixels, (two & ok).astype(float), 6.0)
+    disagree = (two & ok).sum(1) == 2
+    assert np.isnan(pts.points[disagree & (bad < 2)]).all(), "two views that disagree give no point"
+
+
+# --- association, verification and refinement on keypoints -------------------------------------
+@pytest.fixture(scope="module")
+def shelf_scene() -> tuple[CameraRig, list[np.ndarray]]:
+    rig = resolve_rig("builtin:shelf")
+    people = [standing_person(-600, -200, 1.0, 0.3), standing_person(700, 400, 1.08, 2.0, arm=300),
+              standing_person(0, 900, 0.95, -1.0, arm=-150)]
+    return rig, people
+
+
+def assert_recovered(result, people: list[np.ndarray], tol_mm: float = 1.0) -> None:
+    assert len(result) == len(people), f"expected {len(people)} people, got {len(result)}"
+    for person in people:
+        errors = [np.abs(p - person).max() for p in result.poses]
+        assert min(errors) < tol_mm, f"a person is {min(errors):.2f} mm off"
+
+
+def test_perfect_keypoints_are_recovered_below_one_millimetre(shelf_scene, rng: np.random.Generator) -> None:
+    rig, people = shelf_scene
+    candidates = np.stack([perturbed(p, rng) for p in people])
+    result = refine_poses(candidates, np.array([0.9, 0.8, 0.7]), rig, evidence(detections(rig, people)), "coco17")
+    assert_recovered(result, people)
+    assert result.refined and (result.views >= 2).all()
+    assert np.nanmax(result.residual_px) < 1e-3
+
+
+def test_swapped_missing_occluded_and_false_positive_2d(shelf_scene, rng: np.random.Generator) -> None:
+    rig, people = shelf_scene
+    views = detections(rig, people)
+    flip = list(COCO.flip)
+    views[0][0] = views[0][0][flip]                                   # a whole left/right swap in one view
+    legs = [11, 12, 13, 14, 15, 16]
+    views[1][1][legs] = views[1][1][[12, 11, 14, 13, 16, 15]]         # swapped legs in another
+    views[2] = views[2][[0, 2]]                                       # person 1 missed in view 2
+    views[3][2, :8, 2] = 0.0                                          # person 2's upper body occluded in view 3
+    ghost = standing_person(2500, -1500, 1.0)                         # a 2D false positive, one view only
+    views[4] = np.concatenate([views[4], detections(rig, [ghost])[4][:, None][:, 0]])
+    candidates = np.stack([perturbed(p, rng) for p in people] + [perturbed(ghost, rng)])
+    result = refine_poses(candidates, np.array([0.9, 0.8, 0.7, 0.85]), rig, evidence(views), "coco17")
+    assert_recovered(result, people)
+    assert 3 in result.ghosts
+
+
+def test_network_left_right_confusion_follows_the_2d_majority(shelf_scene, rng: np.random.Generator) -> None:
+    rig, people = shelf_scene
+    crossed = perturbed(people[0], rng, 20.0)[list(COCO.flip)]       # the network's labels mirrored
+    result = refine_poses(crossed[None], np.array([0.9]), rig, evidence(detections(rig, people[:1])), "coco17")
+    assert_recovered(result, people[:1])
+
+
+def test_duplicates_are_merged(shelf_scene, rng: np.random.Generator) -> None:
+    rig, people = shelf_scene
+    candidates = np.stack([perturbed(people[0], rng), perturbed(people[0], rng), perturbed(people[1], rng)])
+    result = refine_poses(candidates, np.array([0.9, 0.5, 0.8]), rig, evidence(detections(rig, people[:2])),
+                          "coco17")
+    assert_recovered(result, people[:2])
+    assert len(result.ghosts) + len(result.duplicates) == 1
+
+
+def test_classic_ghosts_of_two_people_in_two_views_are_removed() -> None:
+    """Two people, two views: the rays meet in four places, two people and two ghosts (each one
+    person's joints in one view with the other person's in the other). The ghosts' rays do not
+    meet joint by joint, and each 2D person explains one pose only: the two people remain."""
+    K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
+    target = np.array([0.0, 0.0, 900.0])
+    cams = [Camera.from_rotation_centre(look_at(np.array(c, float), target), np.array(c, float), K,
+                                        image_size=(1280, 720), name=f"c{i}")
+            for i, c in enumerate([(-4000.0, -3000.0, 2600.0), (3500.0, -3500.0, 1500.0)])]
+    rig = CameraRig(tuple(cams))
+    a, b = standing_person(-700, 300, 1.0, 0.2), standing_person(800, -200, 1.1, 2.5, arm=350)
+    views = detections(rig, [a, b])
+    cam_arrays = RigArrays.from_rig(rig)
+
+    def triangulated(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+        px = np.stack([first[:, :2], second[:, :2]], axis=1)
+        return triangulate(cam_arrays, px, np.ones((17, 2)), 1e9).points
+    g1, g2 = triangulated(views[0][0], views[1][1]), triangulated(views[0][1], views[1][0])
+    assert np.isfinite(g1).all() and np.linalg.norm(g1 - a, axis=1).mean() > 300
+    candidates = np.stack([g1, a + 30, g2, b - 30])
+    result = refine_poses(candidates, np.array([0.95, 0.6, 0.9, 0.5]), rig, evidence(views), "coco17")
+    assert_recovered(result, [a, b])
+    assert sorted(result.ghosts) == [0, 2]
+
+
+@pytest.mark.parametrize("name", ["panoptic", "pose2sim"])
+def test_distorted_rigs_refine_to_below_one_millimetre(name: str, rng: np.random.Generator) -> None:
+    rig = pose2sim_rig() if name == "pose2sim" else resolve_rig("builtin:panoptic")
+    centre = (-1400, 0) if name == "pose2sim" else (0, 0)
+    person = standing_person(*centre, 1.0, 0.5)
+    result = refine_poses(perturbed(person, rng)[None], np.array([0.9]), rig, evidence(detections(rig, [person])),
+                          "coco17")
+    assert_recovered(result, [person])
+
+
+def test_modes_and_errors(shelf_scene, rng: np.random.Generator) -> None:
+    rig, people = shelf_scene
+    candidates = np.stack([perturbed(p, rng) for p in people])
+    ev = evidence(detections(rig, people))
+    none = refine_poses(candidates, np.ones(3), rig, ev, "coco17", mode="none")
+    np.testing.assert_array_equal(none.poses, candidates)
+    assert not none.refined and (none.views == 0).all()
+    verify = refine_poses(candidates, np.ones(3), rig, ev, "coco17", mode="verify")
+    np.testing.assert_array_equal(verify.poses, candidates[verify.index])
+    assert refine_poses(candidates, np.ones(3), rig, None, "coco17").poses.shape == candidates.shape
+    with pytest.raises(ValueError, match="refine: expected one of"):
+        check_mode("fast")
+    with pytest.raises(ValueError, match="evidence: expected 5 views"):
+        refine_poses(candidates, np.ones(3), rig, KeypointEvidence(ev.pixels[:2], ev.scores[:2]), "coco17")
+    with pytest.raises(ValueError, match="min_views"):
+        RefineConfig(min_views=1)
+    assert flip_pairs("toy").shape == (0, 3)
+    assert flip_pairs("coco17")[:, 2].tolist() == [0, 0, 0, 0, 0, 1, 1, 1]
+
+
+# --- heatmaps --------------------------------------------------------------------------------------
+def test_heatmap_peaks_refine_rendered_people(shelf_scene, rng: np.random.Generator) -> None:
+    """Heatmaps of the three people, Gaussians centred on the exact projections: the sub-pixel
+    peaks give every joint back (< 1 mm); rendered the reference's way (on floor(coordinate)),
+    the half-pixel offset keeps them within the heatmap's resolution."""
+    rig, people = shelf_scene
+    geometry = HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))
+    pixels = [np.stack([cam.project(p)[0] for p in people]) for cam in rig]
+    candidates = np.stack([perturbed(p, rng, 40.0) for p in people])
+    def joint_errors(result) -> np.ndarray:
+        assert_recovered(result, people, tol_mm=40.0)
+        return np.concatenate([np.linalg.norm(result.poses[i] - people[int(np.argmin(
+            [np.abs(result.poses[i] - p).max() for p in people]))], axis=1) for i in range(len(result))])
+    exact = render_heatmaps(pixels, [geometry] * len(rig), sigma=2.0, subpixel=True)
+    errors = joint_errors(Refiner(rig, "coco17")(candidates, np.ones(3), HeatmapEvidence(exact, geometry)))
+    # exact but for where two people's Gaussians overlap in a view (the max of the two shifts a peak)
+    assert np.mean(errors < 1.0) > 0.9 and errors.max() < 5.0
+    floor = render_heatmaps(pixels, [geometry] * len(rig), sigma=2.0)
+    errors = joint_errors(Refiner(rig, "coco17")(candidates, np.ones(3), HeatmapEvidence(floor, geometry, 0.5)))
+    assert np.median(errors) < 10.0
+    biased = joint_errors(Refiner(rig, "coco17")(candidates, np.ones(3), HeatmapEvidence(floor, geometry, 0.0)))
+    assert np.median(biased) > np.median(errors), "the half-pixel offset of floor-rendered heatmaps matters"
