@@ -38,7 +38,9 @@ log = logging.getLogger(__name__)
 
 RIG_FORMATS = ("auto", "canonical", "panoptic", "voxelpose", "opencv", "pose2sim")
 BACKENDS = ("torch", "onnx")
-DEFAULT_MODEL = "shelf"
+#: The best shipped model on every rig measured (docs/MODEL_ZOO.md); point it at your space with
+#: --space-center / --space-size.
+DEFAULT_MODEL = "universal"
 
 
 def load_rig_arg(path: str, fmt: str = "auto", names: list[str] | None = None,

@@ -29,7 +29,7 @@ from ..cameras import CameraRig
 from ..geometry import HeatmapGeometry
 from .association import (HeatmapEvidence, KeypointEvidence, Observations, flip_pairs, heatmap_observations,
                           keypoint_costs, keypoint_observations, pose_pixels, pose_sizes)
-from .triangulation import RigArrays, triangulate
+from .triangulation import RigArrays, Triangulation, triangulate
 from .verification import Selection, select_poses
 
 __all__ = ["REFINE_MODES", "RefineConfig", "RefinedPoses", "KeypointEvidence", "HeatmapEvidence", "Refiner",
@@ -198,7 +198,7 @@ class Refiner:
             min_px = np.array([max(cfg.agree_min_px, 2.0 / abs(float(g.image_to_heatmap[0, 0])))
                                for g in evidence.geometries()])
         agree_px = np.maximum(cfg.agree_fraction * size, min_px)                  # (K, V)
-        first = self._triangulate(obs, agree_px)
+        first = self._triangulate(obs, agree_px, steps=1)  # only which views agree: one step suffices
         agree = first.used.reshape(K, J, V).transpose(0, 2, 1)
         order = np.lexsort((-scores, -(obs.weights * agree).sum(axis=(1, 2))))
         candidates = np.where(np.isfinite(first.points).reshape(K, J, 3), first.points.reshape(K, J, 3), poses)
@@ -212,18 +212,19 @@ class Refiner:
             return out
         final = self._triangulate(sel.observations, agree_px[kept])
         pts = final.points.reshape(len(kept), J, 3)
+        views, rms = final.views.reshape(len(kept), J), final.rms_px.reshape(len(kept), J)
         ok = np.isfinite(pts).all(axis=-1)
         refined = np.where(ok[..., None], pts, poses[kept])
-        return RefinedPoses(refined, scores[kept], kept, np.where(ok, final.views.reshape(len(kept), J), 0),
-                            np.where(ok, final.rms_px.reshape(len(kept), J), np.nan), support, sel.ghosts,
+        return RefinedPoses(refined, scores[kept], kept, np.where(ok, views, 0),
+                            np.where(ok, rms, np.nan), support, sel.ghosts,
                             sel.duplicates, refined=True)
 
-    def _triangulate(self, obs: Observations, agree_px: np.ndarray):  # type: ignore[no-untyped-def]
+    def _triangulate(self, obs: Observations, agree_px: np.ndarray, steps: int | None = None) -> Triangulation:
         K, V, J = obs.weights.shape
         pixels = obs.pixels.transpose(0, 2, 1, 3).reshape(K * J, V, 2)
         weights = obs.weights.transpose(0, 2, 1).reshape(K * J, V)
         gate = np.repeat(agree_px, J, axis=0)                                    # (K * J, V)
-        return triangulate(self.cams, pixels, weights, gate, self.config.gauss_newton_steps)
+        return triangulate(self.cams, pixels, weights, gate, self.config.gauss_newton_steps if steps is None else steps)
 
 
 def refine_poses(poses: np.ndarray, scores: np.ndarray, rig: CameraRig, evidence: Evidence | None,
