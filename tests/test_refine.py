@@ -286,3 +286,36 @@ def test_heatmap_peaks_refine_rendered_people(shelf_scene, rng: np.random.Genera
     assert np.median(errors) < 10.0
     biased = joint_errors(Refiner(rig, "coco17")(candidates, np.ones(3), HeatmapEvidence(floor, geometry, 0.0)))
     assert np.median(biased) > np.median(errors), "the half-pixel offset of floor-rendered heatmaps matters"
+
+
+# --- the paths poses leave the model by --------------------------------------------------------------
+def test_pipeline_and_run_inference_refine_alike() -> None:
+    """The shipped universal model on the packaged Pose2Sim frames: ``Pipeline`` and
+    ``run_inference`` give the same verified, refined people (confidence included), and the
+    participant is re-triangulated from the views."""
+    from fastervoxelpose.inference import adapt_model, load_model, openpose_frames, rig_geometry, run_inference
+    from fastervoxelpose.pipeline import Pipeline
+    from fastervoxelpose.space import Space
+    from fastervoxelpose.zoo import adapt_to, available_models
+
+    if "universal" not in available_models():
+        pytest.skip("the shipped 'universal' model is not installed")
+    rig = pose2sim_rig()
+    model, _ = load_model("universal")
+    geometry = rig_geometry(model, rig)
+    adapt_to(model, Space((6000.0, 6000.0, 2000.0), (-900.0, 0.0, 800.0), model.config.space.voxels), geometry)
+    adapt_model(model, geometry)
+    _, frames = openpose_frames(PACKAGE_DATA / "demo" / "pose2sim" / "pose", rig, model, "body25b",
+                                geometry=geometry, limit=2)
+    frames = list(frames)
+    results = []
+    run_inference(model, rig, frames, lambda r, _: results.append(r), track=False)
+    with Pipeline(model, rig, track=False) as pipe:
+        piped = list(pipe.run(frames))
+    for a, b in zip(results, piped, strict=True):
+        assert 1 <= len(a.people) == len(b.people) <= 2
+        for p, q in zip(a.people, b.people):
+            np.testing.assert_allclose(p.joints, q.joints, atol=1e-6)
+            np.testing.assert_array_equal(p.confidence, q.confidence)
+        participant = a.people[0]
+        assert participant.confidence is not None and (participant.confidence[:, 0] >= 2).sum() >= 14
