@@ -246,3 +246,38 @@ def test_average_refuses_runs_it_cannot_average(tmp_path):
     (tmp_path / "d").mkdir()
     with pytest.raises(ValueError, match="no final.safetensors"):
         average_runs([a, tmp_path / "d"], tmp_path / "soup")
+
+
+class OracleWithGhosts(Oracle):
+    """The ground truth plus, in the next free slot, a copy of the first person moved 2.5 m away
+    (where no one stands: a ghost of the detector)."""
+
+    def forward(self, heatmaps, rig):
+        out = super().forward(heatmaps, rig)
+        for b in range(out.poses.shape[0]):
+            n = int(out.valid[b].sum())
+            if 0 < n < out.poses.shape[1]:
+                out.poses[b, n] = out.poses[b, 0] + torch.tensor([2500.0, 2500.0, 0.0])
+                out.roots[b, n] = out.roots[b, 0] + torch.tensor([2500.0, 2500.0, 0.0])
+                out.valid[b, n] = True
+                out.scores[b, n] = 2.0  # the best score: verification, not the ranking, must drop it
+        return out
+
+
+def test_three_stages_from_one_network_run():
+    from fastervoxelpose.evaluation import evaluate_stages
+
+    model_cfg, rig, ds = tiny_dataset()
+    samples = [ds[i] for i in range(len(ds))]
+    oracle = OracleWithGhosts(model_cfg, samples)
+    stages = evaluate_stages(oracle, rig, batches(samples, 3))
+    assert oracle.k == len(samples), "one network run for the three stages"
+    assert set(stages) == {"none", "verify", "full"}
+    assert stages["none"]["precision@500"] < 1.0 and stages["none"]["mpjpe@500"] == 0.0
+    for stage in ("verify", "full"):
+        assert stages[stage]["precision@500"] == 1.0, stage
+        assert stages[stage]["recall@500"] > 0.8, stage
+    assert stages["verify"]["mpjpe@500"] == 0.0  # verification keeps the network's joints
+    assert 0.0 < stages["full"]["mpjpe@500"] < 60.0  # re-triangulated from noisy synthetic heatmaps
+    with pytest.raises(ValueError, match="refine: expected one of"):
+        evaluate_stages(oracle, rig, batches(samples, 3), stages=("best",))

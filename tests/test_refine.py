@@ -319,3 +319,12 @@ def test_pipeline_and_run_inference_refine_alike() -> None:
             np.testing.assert_array_equal(p.confidence, q.confidence)
         participant = a.people[0]
         assert participant.confidence is not None and (participant.confidence[:, 0] >= 2).sum() >= 14
+
+
+def test_bench_refine_prints_its_table(capsys) -> None:
+    from fastervoxelpose.cli import main
+
+    assert main(["bench", "refine", "--people", "1", "2", "--repeats", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "per-point ms" in text and "<= 1.0 ms/person" in text
+    assert len([line for line in text.splitlines() if line.strip()[:1].isdigit()]) == 2
