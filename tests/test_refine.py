@@ -328,3 +328,23 @@ def test_bench_refine_prints_its_table(capsys) -> None:
     text = capsys.readouterr().out
     assert "per-point ms" in text and "<= 1.0 ms/person" in text
     assert len([line for line in text.splitlines() if line.strip()[:1].isdigit()]) == 2
+
+
+def test_shipped_models_carry_the_min_score_chosen_on_validation_scenes() -> None:
+    """Each shipped model's default ``min_score`` is the one scripts/choose_min_score.py chose on
+    validation scenes (seed 1000003, not the test seed) for precision@500 >= 95 % after
+    refinement, stored in its metadata with the curves it was chosen on."""
+    from fastervoxelpose.zoo import available_models, model_info
+
+    checked = 0
+    for name in available_models():
+        choice = model_info(name)["extra"].get("min_score_choice")
+        if choice is None:
+            continue
+        checked += 1
+        assert model_info(name)["config"]["min_score"] == choice["min_score"]
+        assert choice["seed"] == 1_000_003 and choice["refine"] == "full"
+        for rig, curve in choice["curves"].items():
+            assert curve[str(choice["min_score"])]["precision@500"] >= choice["target_precision@500"], (name, rig)
+    if not checked:
+        pytest.skip("no shipped model with a recorded min_score choice is installed")
