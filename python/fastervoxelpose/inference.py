@@ -119,7 +119,6 @@ class InferenceStats:
     people: int = 0
     input_s: float = 0.0   # reading files and rendering heatmaps
     model_s: float = 0.0   # the model's forward
-    refine_s: float = 0.0  # verification, refinement and tracking
     total_s: float = 0.0
 
     @property
@@ -611,13 +610,12 @@ def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | RootTra
     confidence: list[np.ndarray | None] = [None] * len(keep)
     if refiner is not None and evidence is not None and refine != "none" and keep:
         result = refiner(poses[keep], scores[keep], evidence, refine)
-        keep = [keep[i] for i in result.index]
+        by_score = sorted(range(len(result)), key=lambda i: -float(result.scores[i]))  # people sorted by score
+        keep = [keep[int(result.index[i])] for i in by_score]
         poses = poses.copy()
-        poses[keep] = result.poses
-        if result.refined:
-            confidence = [np.stack([result.views[i], result.residual_px[i]], axis=1) for i in range(len(keep))]
-        else:
-            confidence = [None] * len(keep)
+        poses[keep] = result.poses[by_score]
+        confidence = [np.stack([result.views[i], result.residual_px[i]], axis=1) if result.refined else None
+                      for i in by_score]
     ids: list[int | None]
     if isinstance(tracker, PoseTracker):
         ids = tracker.update(poses[keep].reshape(len(keep), poses.shape[-2], 3),
@@ -665,7 +663,6 @@ def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameI
         stats.model_s += t2 - t1
         evidence = frame_evidence_of(model, item) if refiner is not None else None
         people = frame_people(model, out, tracker, item.frame, refiner, evidence, refine)
-        stats.refine_s += time.perf_counter() - t2
         result = FrameResult(item.frame, people, out)
         stats.frames += 1
         stats.people += len(result.people)
