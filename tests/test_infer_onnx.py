@@ -172,7 +172,8 @@ def test_onnx_backend_on_images_through_the_backbone(tmp_path, capsys):
         out = tmp_path / f"{backend}.jsonl"
         assert main(["infer", "--rig", str(root / "camera_parameters.json"), "--rig-cameras", "00_03", "00_06",
                      "00_12", "00_13", "00_23", "--images", str(root), "--backbone", str(tmp_path / "backbone.pth"),
-                     "--model", str(model), "--out", str(out), "--max-frames", "1", "--min-score", "-1", "--refine", "none",
+                     "--model", str(model), "--out", str(out), "--max-frames", "1", "--min-score", "-1",
+                     "--refine", "none",
                      "--no-progress", "--threads", "1", "--backend", backend]) == 0
         docs[backend] = read_jsonl(out)
     capsys.readouterr()

@@ -179,7 +179,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", help="shipped model name or checkpoint path (default: the shipped 'universal' "
                         "model, else 'shelf')")
     parser.add_argument("--refine", default="full", choices=REFINE_MODES,
-                        help="verification and refinement with the 2D evidence (default: full; none: the network alone)")
+                        help="verification and refinement with the 2D evidence (default: full; none: the network "
+                             "alone)")
     parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS), help="which parts to run")
     parser.add_argument("--frames", type=int, default=10, help="Shelf frames (scenes of held-out mocap people)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the Shelf scenes")

@@ -34,7 +34,8 @@ if TYPE_CHECKING:  # imported lazily at run time: the training package imports t
     from .training.config import TrainingConfig
     from .training.data import SceneDataset
 
-__all__ = ["evaluate_samples", "evaluate_stages", "evaluate_shelf_campus", "heldout_scenes", "batches", "format_table", "finite_or_none", "add_arguments", "run"]
+__all__ = ["evaluate_samples", "evaluate_stages", "pose_matches", "evaluate_shelf_campus", "heldout_scenes", "batches",
+           "format_table", "finite_or_none", "add_arguments", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -222,8 +223,8 @@ def format_table(rows: dict[str, dict[str, Any]], keys: list[str]) -> str:
     return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in body])
 
 
-TABLE_KEYS = ["pcp3d", "ap@25", "ap@50", "ap@100", "ap@150", "mpjpe@500", "recall@500", "precision@500", "hdn_root_error",
-              "hdn_precision", "hdn_recall", "hdn_box_iou", "frames"]
+TABLE_KEYS = ["pcp3d", "ap@25", "ap@50", "ap@100", "ap@150", "mpjpe@500", "recall@500", "precision@500",
+              "hdn_root_error", "hdn_precision", "hdn_recall", "hdn_box_iou", "frames"]
 
 
 # --- command line ---------------------------------------------------------------------------
@@ -295,6 +296,7 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     results: dict[str, dict[str, Any]] = {}
     stages = REFINE_MODES if getattr(args, "refine", "full") == "all" else (getattr(args, "refine", "full"),)
+    staged: dict[str, dict[str, Any]]
     for name in args.model:
         model, meta = _load(name)
         if args.min_score is not None:
@@ -330,7 +332,8 @@ def run(args: argparse.Namespace) -> int:
                 raise ValueError(f"--model: {name} expects heatmaps {model.config.heatmap_geometry.heatmap_size}, "
                                  f"{args.data} gives {real.geometries()[0].heatmap_size}")
             pcp = evaluate_shelf_campus(model, real, batch_size=args.batch_size)
-            staged = {"none": {"pcp3d": pcp["average"], **{f"pcp_{k}": v for k, v in pcp["groups"].items()},  # type: ignore[union-attr]
+            groups = {f"pcp_{k}": v for k, v in pcp["groups"].items()}  # type: ignore[union-attr]
+            staged = {"none": {"pcp3d": pcp["average"], **groups,
                                "recall@500": pcp["recall@500"], "pcp_per_actor": pcp["pcp_per_actor"],
                                "frames": float(len(real))}}
         for stage, metrics in staged.items():

@@ -96,8 +96,8 @@ class Person:
     confidence: np.ndarray | None = None
 
     def to_json(self) -> dict[str, Any]:
-        doc = {"id": self.id, "score": round(float(self.score), 4), "skeleton": self.skeleton,
-               "joints": [[round(float(v), 1) for v in j] for j in self.joints]}
+        doc: dict[str, Any] = {"id": self.id, "score": round(float(self.score), 4), "skeleton": self.skeleton,
+                               "joints": [[round(float(v), 1) for v in j] for j in self.joints]}
         if self.confidence is not None:
             doc["confidence"] = [[int(n), round(float(r), 2) if np.isfinite(r) else None] for n, r in self.confidence]
         return doc
