@@ -337,9 +337,8 @@ def run(args: argparse.Namespace) -> int:
                                "recall@500": pcp["recall@500"], "pcp_per_actor": pcp["pcp_per_actor"],
                                "frames": float(len(real))}}
         for stage, metrics in staged.items():
-            metrics["eval_seconds"] = time.perf_counter() - t0
-            metrics["refine"] = stage
-            results[name if len(staged) == 1 else f"{name} [{stage}]"] = metrics
+            results[name if len(staged) == 1 else f"{name} [{stage}]"] = {
+                **metrics, "eval_seconds": time.perf_counter() - t0, "refine": stage}
     print(format_table(results, [k for k in TABLE_KEYS if any(k in m for m in results.values())]))
     if args.json_out:
         doc = {"data": args.data, "scenes": args.scenes, "seed": args.seed, "clean": bool(args.clean),
