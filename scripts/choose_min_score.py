@@ -1,6 +1,7 @@
 """Chooses a shipped model's default ``min_score`` on VALIDATION scenes (seed 1000003, never the
-test seed 2000003 of docs/MODEL_ZOO.md): the lowest threshold of a grid whose verified and refined
-output (``refine="full"``, the default everywhere) has precision@500 >= 95 % on every rig given.
+test seed 2000003 of docs/MODEL_ZOO.md): the lowest threshold of a grid, from 0.05 (above the
+networks' scores on an empty frame), whose verified and refined output (``refine="full"``, the
+default everywhere) has precision@500 >= 95 % on every rig given.
 One network run per scene (every slot kept), then each threshold filters and refines.
 
     python scripts/choose_min_score.py --model universal --rigs shelf campus panoptic pose2sim --scenes 100
@@ -28,6 +29,10 @@ from fastervoxelpose.zoo import load_model, model_info, set_min_score
 RIG_CONFIGS = {"shelf": "configs/shelf.yaml", "campus": "configs/campus.yaml", "panoptic": "configs/panoptic.yaml",
                "pose2sim": "configs/eval/pose2sim.yaml"}
 GRID = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+#: The lowest threshold chosen: the shipped models score an empty frame (all-zero heatmaps) at up
+#: to 0.006, so a default of 0 would pass that noise to users of the raw network output
+#: (``model(...).valid``), which is not refined.
+MIN_CHOICE = 0.05
 VALIDATION_SEED = 1_000_003
 
 
@@ -76,14 +81,15 @@ def main(argv: list[str] | None = None) -> int:
     for t in GRID:
         print(f"{t:9.2f}  " + "  ".join(f"{100 * c[t]['precision@500']:10.1f} / {100 * c[t]['recall@500']:5.1f}"
                                         for c in curves.values()))
-    ok = [t for t in GRID if all(c[t]["precision@500"] >= args.target for c in curves.values())]
+    ok = [t for t in GRID if t >= MIN_CHOICE and all(c[t]["precision@500"] >= args.target for c in curves.values())]
     if not ok:
         print(f"no threshold of the grid reaches precision {args.target:.0%} on every rig")
         return 1
     choice = ok[0]
-    print(f"chosen min_score {choice} (the lowest with precision >= {args.target:.0%} on {', '.join(args.rigs)})")
-    record = {"min_score": choice, "target_precision@500": args.target, "seed": VALIDATION_SEED,
-              "scenes": args.scenes, "refine": "full",
+    print(f"chosen min_score {choice} (the lowest >= {MIN_CHOICE} with precision >= {args.target:.0%} on "
+          f"{', '.join(args.rigs)})")
+    record = {"min_score": choice, "lowest_choice": MIN_CHOICE, "target_precision@500": args.target,
+              "seed": VALIDATION_SEED, "scenes": args.scenes, "refine": "full",
               "curves": {rig: {str(t): v for t, v in c.items()} for rig, c in curves.items()}}
     if args.json:
         with open(args.json, "w") as f:
