@@ -35,13 +35,16 @@ from .inference import (KEYPOINT_SKELETONS, STREAM_TRACKING, InferenceModel, Jso
                         coco_frames, image_frames, load_model, load_onnx_model, npz_frames, onnx_providers,
                         openpose_frames, rig_geometry, run_inference, voxelpose_frames)
 from . import infer_outputs
+from .refine import REFINE_MODES
 from .space import Space
 
 log = logging.getLogger(__name__)
 
 RIG_FORMATS = ("auto", "canonical", "panoptic", "voxelpose", "opencv", "pose2sim")
 BACKENDS = ("torch", "onnx")
-DEFAULT_MODEL = "shelf"
+#: The best shipped model on every rig measured (docs/MODEL_ZOO.md); point it at your space with
+#: --space-center / --space-size.
+DEFAULT_MODEL = "universal"
 
 
 def load_rig_arg(path: str, fmt: str = "auto", names: list[str] | None = None,
@@ -123,6 +126,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--first", type=int, help="first frame number")
     parser.add_argument("--last", type=int, help="last frame number")
     parser.add_argument("--max-frames", type=int, help="at most this many frames")
+    parser.add_argument("--refine", default="full", choices=REFINE_MODES,
+                        help="multi-view verification and refinement of the network's poses with the 2D evidence: "
+                             "full (default: ghosts dropped, joints re-triangulated, per-joint confidence), verify "
+                             "(ghosts dropped, the network's joints), none (the network alone)")
     parser.add_argument("--no-track", action="store_true", help="write id null instead of track ids")
     parser.add_argument("--track-min-hits", type=int, default=STREAM_TRACKING.min_hits,
                         help="frames that confirm a track; its id is null before (default: %(default)s; 1: ids "
@@ -471,7 +478,7 @@ def run(args: argparse.Namespace) -> int:
 
             try:
                 stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress,
-                                      tracker_config=tracking, tracker=tracker)
+                                      tracker_config=tracking, tracker=tracker, refine=args.refine)
             except KeyboardInterrupt as exc:
                 interrupted = exc
         if interrupted is not None and arrays is not None:

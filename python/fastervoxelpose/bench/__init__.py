@@ -8,6 +8,7 @@
 * ``scaling``: people 1..10, cameras x space sizes, JLN cube sizes with MACs and parameters;
 * ``threads``: torch/OpenMP thread settings with and without a competing busy process;
 * ``embed``: dtype conversion, batch and pickling costs of the volume core;
+* ``refine``: the verification and refinement stage per person, against a per-point loop;
 * ``all --out DIR``: every suite, the tables (markdown + JSON) and the PNG plots.
 """
 
@@ -31,6 +32,7 @@ SUITES: dict[str, tuple[str, str]] = {
     "scaling": (".scaling", "people 1..10, cameras x spaces, JLN cube sizes (MACs, parameters, memory)"),
     "threads": (".threads", "torch/OpenMP thread settings with and without a competing busy process"),
     "embed": (".embed", "embedding costs: float16/bfloat16/float64 frames, batches, pickling a builder"),
+    "refine": (".refine", "verification and refinement cost per person, keypoints and heatmaps, vs a per-point loop"),
     "all": (".report", "every suite, tables (markdown + JSON) and PNG plots into --out"),
 }
 
