@@ -297,7 +297,7 @@ CASES: list[Case] = [
     # 8. --config against the command line
     Case("an explicit default beats --config",
          lambda e: e.infer("--config", _config(e, "hits.yaml", "track-min-hits: 1\nmin-score: -1\n"),
-                           "--track-min-hits", "3"), "right", check=first_frame_ids_null),
+                           "--track-min-hits", "3", "--refine", "none"), "right", check=first_frame_ids_null),
     # 9. no tracebacks
     Case("--out is a folder", lambda e: e.infer(out=str(e.root)), "error", "is a folder; expected a file path"),
     Case("--out not writable", lambda e: e.infer(out="/sys/fastervoxelpose-test.jsonl"), "error",

@@ -320,3 +320,18 @@ def test_the_python_example_of_exports_md_runs(tmp_path, monkeypatch):
     exec(compile(block, "docs/EXPORTS.md", "exec"), {})
     assert sorted(p.name for p in Path("pose2sim").iterdir()) == [
         "poses.c3d", "poses.jsonl", "poses_P0.bvh", "poses_P0.trc"]
+
+
+def test_refined_confidence_becomes_a_per_joint_value() -> None:
+    """The refinement's [views, rms_px] per joint: 3+ views trusted fully, 2 views 2/3, the
+    network's kept joint (0 views) 1/3, all times the person's score."""
+    from fastervoxelpose.trajectories import collect_trajectories, joint_confidence
+
+    refined = [[4, 3.2], [2, 9.0], [0, None]]
+    np.testing.assert_allclose(joint_confidence(0.9, refined, 3), [0.9, 0.6, 0.3])
+    np.testing.assert_allclose(joint_confidence(0.5, None, 2), [0.5, 0.5])
+    frames = [{"frame": f, "people": [{"id": 0, "score": 0.9, "skeleton": "coco17",
+                                       "joints": [[0.0, 0.0, float(f)]] * 3, "confidence": refined}]}
+              for f in range(3)]
+    (track,) = collect_trajectories(frames)
+    np.testing.assert_allclose(track.confidence, [[0.9, 0.6, 0.3]] * 3)

@@ -32,7 +32,9 @@ def test_infer_exports_the_real_pose2sim_trial_per_track(tmp_path, capsys):
     printed = capsys.readouterr().out
     bvh = sorted((tmp_path / "out").glob("trial_P*.bvh"))
     trc = sorted((tmp_path / "out").glob("trial_P*.trc"))
-    assert len(bvh) >= 2 and [p.stem for p in bvh] == [p.stem for p in trc]  # the subject and the bystander
+    # the participant alone: the refinement drops the network's ghosts, and the bystander stands
+    # outside this (default) capture space
+    assert len(bvh) == 1 and [p.stem for p in bvh] == [p.stem for p in trc]
     assert (tmp_path / "out" / "trial.c3d").exists() and "trial_P0.bvh" in printed
     for path in bvh:
         text = path.read_text()

@@ -7,8 +7,12 @@ into :class:`Trajectory` objects: one row per frame from the track's first to it
 where the track was not seen. People without an id (tentative tracks, ``--no-track``) belong to no
 subject and are left out.
 
-Per-joint confidence: a person's ``"confidence"`` (one value per joint, where inference wrote it)
-when present, else its detection ``"score"`` for every joint.
+Per-joint confidence, in [0, 1]: the person's detection ``"score"`` times the 2D support of the
+joint where the refinement wrote its ``"confidence"`` (``[views, rms_px]`` per joint,
+:mod:`fastervoxelpose.refine`): 1 for a joint re-triangulated from 3 or more views, 2/3 from 2
+views, 1/3 where fewer than two views agreed and the network's joint was kept (on synthetic scenes
+two-view joints are about 2-4x as far off as joints of 3-5 views, docs/MODEL_ZOO.md). A plain
+``(J,)`` confidence is taken as it is; without one, the score for every joint.
 """
 
 from __future__ import annotations
@@ -71,6 +75,18 @@ def _person_fields(person: Any) -> tuple[int | None, str, np.ndarray, float, Any
             getattr(person, "confidence", None))
 
 
+def joint_confidence(score: float, confidence: Any, joints: int) -> np.ndarray:
+    """``(J,)`` per-joint confidence in [0, 1] from a person's score and its ``"confidence"``
+    (``None``, ``(J,)``, or the refinement's ``(J, 2)`` ``[views, rms_px]``; module docstring)."""
+    if confidence is None:
+        return np.full(joints, score)
+    conf = np.asarray(confidence, dtype=np.float64)
+    if conf.ndim == 2 and conf.shape[1] == 2:
+        views = np.nan_to_num(conf[:, 0])
+        return score * np.clip(views, 1, 3) / 3
+    return conf
+
+
 def collect_trajectories(frames: Iterable[Any]) -> list[Trajectory]:
     """Regroups per-frame results by track id.
 
@@ -100,7 +116,7 @@ def collect_trajectories(frames: Iterable[Any]) -> list[Trajectory]:
             if pid is None:
                 continue
             pid = int(pid)
-            conf = np.full(len(joints), score) if confidence is None else np.asarray(confidence, dtype=np.float64)
+            conf = joint_confidence(score, confidence, len(joints))
             if joints.ndim != 2 or joints.shape[1] != 3 or conf.shape != (len(joints),):
                 raise ValueError(f"frame {frame}, track {pid}: expected joints (J, 3) and confidence (J,), got "
                                  f"{joints.shape} and {conf.shape}")
