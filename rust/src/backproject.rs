@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use crate::error::{CoreError, Result};
 use crate::heatmaps::{clamp_to_unit, Heatmaps};
-use crate::sampling::{fast_max, TapReader};
+use crate::sampling::{max_into, TapReader};
 use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::SamplingTable;
 
@@ -27,6 +27,10 @@ fn check_matches(table: &SamplingTable, heatmaps: &Heatmaps) -> Result<()> {
     Ok(())
 }
 
+/// How many taps ahead (in the table's order) the gathers prefetch their heatmap windows: about
+/// the taps of 3 voxels, enough to cover a miss to L3 or memory (measured: 8-32 differ by little).
+const PREFETCH_DISTANCE: usize = 16;
+
 /// Aggregated, clamped value of every joint at one voxel, written to `out` (`c.lanes()` long;
 /// lanes past the joints are padding).
 #[inline(always)]
@@ -40,7 +44,11 @@ fn voxel_values<C: Channels>(
     let out = &mut out[..c.lanes()];
     out.fill(0.0);
     let reader = TapReader::new(heatmaps, c);
-    for tap in table.taps_of(voxel) {
+    let (taps, range) = (table.taps(), table.tap_range(voxel));
+    for (index, tap) in taps[range.clone()].iter().enumerate() {
+        if let Some(ahead) = taps.get(range.start + index + PREFETCH_DISTANCE) {
+            reader.prefetch(ahead.pixel);
+        }
         reader.accumulate(out, tap);
         // Keeps the accumulator in memory between taps. Left free, the compiler holds it in
         // registers split into a shuffled mix of vector widths, and the bird's-eye map ran 1.8x
@@ -136,9 +144,7 @@ fn bev_row<C: Channels>(
         let first_voxel = (ix * ny + iy) * nz;
         for voxel in first_voxel..first_voxel + nz {
             voxel_values(c, table, heatmaps, voxel, &mut values);
-            for (m, &v) in column_max.iter_mut().zip(values.iter()) {
-                *m = fast_max(*m, v);
-            }
+            max_into(column_max, &values);
         }
     }
 }

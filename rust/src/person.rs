@@ -10,7 +10,7 @@ use crate::backproject::channels_first_into;
 use crate::camera::MIN_DEPTH_MM;
 use crate::error::{ensure_finite, CoreError, Result};
 use crate::heatmaps::{clamp_to_unit, Heatmaps};
-use crate::sampling::{fast_max, Aggregation, Tap, TapReader};
+use crate::sampling::{fast_max, max_into, Aggregation, Tap, TapReader};
 use crate::simd::{call_best, isa_variants, with_channels, Channels};
 use crate::table::MAX_VIEWS;
 use crate::views::Rig;
@@ -368,15 +368,6 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
     }
 }
 
-/// `plane[c] = max(plane[c], voxel[c])`; a function of its own so that the compiler knows the two
-/// slices do not alias, and vectorises it.
-#[inline(always)]
-fn max_into(plane: &mut [f32], voxel: &[f32]) {
-    for (m, &v) in plane.iter_mut().zip(voxel) {
-        *m = fast_max(*m, v);
-    }
-}
-
 isa_variants!(planes_rows => planes_rows_avx512, planes_rows_avx2;
     (job: &CubeJob, chunk: &mut RowChunk) -> ());
 
@@ -414,9 +405,7 @@ fn planes_with<C: Channels>(c: C, job: &CubeJob) -> ChannelLastPlanes {
         for j in j0..=j1 {
             let block_row = &chunk.yz_block[(j - j0) * run * lanes..][..run * lanes];
             let plane_row = &mut planes.yz[(j * n + k0) * lanes..][..run * lanes];
-            for (a, &b) in plane_row.iter_mut().zip(block_row) {
-                *a = fast_max(*a, b);
-            }
+            max_into(plane_row, block_row);
         }
     }
     planes

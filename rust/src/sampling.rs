@@ -104,6 +104,22 @@ pub fn fast_max<T: PartialOrd>(a: T, b: T) -> T {
     }
 }
 
+/// `maxima[i] = max(maxima[i], values[i])` for values that are `>= 0` or `-0` (clamped kernel
+/// outputs, maxima starting at 0). For such floats the numeric order is the order of their bits
+/// read as `i32` (-0 reads as the smallest), and the integer max compiles to one instruction and a
+/// plain store. `fast_max(*m, v)` here was compiled into a compare and a conditional store
+/// (`vmaskmovps` on AVX2), slow on AMD's AVX2 cores (15% of the person planes' time on an EPYC).
+#[inline(always)]
+pub fn max_into(maxima: &mut [f32], values: &[f32]) {
+    for (m, &v) in maxima.iter_mut().zip(values) {
+        debug_assert!(
+            *m >= 0.0 && v >= 0.0,
+            "max_into takes values >= 0, got {m} and {v}"
+        );
+        *m = f32::from_bits((m.to_bits() as i32).max(v.to_bits() as i32) as u32);
+    }
+}
+
 /// Reads the 2x2 pixel windows of bilinear taps from prepared heatmaps, for the gather loops:
 /// `acc[j] += sum of the four weighted taps of lane j`, four multiply-adds per lane vector and no
 /// per-tap bounds checks (they were a quarter of the instructions of the gather).
@@ -145,6 +161,33 @@ impl<'a, C: Channels> TapReader<'a, C> {
             last_top_left,
             channels,
         }
+    }
+
+    /// Asks the CPU to start loading the 2x2 window at top-left pixel `pixel` into L1 (a hint:
+    /// no effect on results; the index is clamped as in `accumulate`). The bird's-eye map's
+    /// gathers jump between five views' heatmaps (10 MB) in an order the hardware prefetchers
+    /// cannot follow, so it prefetches the windows of the taps a few voxels ahead (2.5x faster
+    /// on an AVX2 EPYC). The person planes do not: their gathers stay in L1/L2, and prefetching
+    /// made them 20% slower.
+    #[inline(always)]
+    pub fn prefetch(&self, pixel: u32) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            let lanes = self.channels.lanes();
+            let top = (pixel as usize).min(self.last_top_left) * lanes;
+            let base = self.values.as_ptr();
+            // One prefetch per 64-byte line of the window's two rows (2 * lanes floats each).
+            for row in [top, top + self.row_stride] {
+                for line in (0..2 * lanes).step_by(16) {
+                    // SAFETY: a prefetch never faults and does not change memory; the address is
+                    // inside `values` by the same bound as in `accumulate`.
+                    unsafe { _mm_prefetch::<_MM_HINT_T0>(base.add(row + line) as *const i8) };
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = pixel;
     }
 
     /// `acc[..lanes] += ` the weighted sum of the 2x2 window of `tap`.
@@ -226,6 +269,19 @@ mod tests {
                     (got - expected).abs() < 1e-5,
                     "({x}, {y}): {got} vs {expected}"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn max_into_is_the_float_max_of_non_negative_values() {
+        let values = [0.0f32, -0.0, 1e-30, 2.5e-7, 0.3, 0.30000001, 0.9999999, 1.0];
+        for &a in &values {
+            let mut maxima = [a; 9];
+            let others: Vec<f32> = values.iter().copied().chain([a]).collect();
+            max_into(&mut maxima, &others);
+            for (&got, &b) in maxima.iter().zip(&others) {
+                assert_eq!(got, a.max(b), "max({a}, {b})");
             }
         }
     }

@@ -147,10 +147,16 @@ impl SamplingTable {
         })
     }
 
-    /// The taps of voxel `voxel` (flat (x, y, z) C-order index).
+    /// Every voxel's taps, voxel after voxel (see [`Self::tap_range`]).
     #[inline]
-    pub fn taps_of(&self, voxel: usize) -> &[Tap] {
-        &self.taps[self.starts[voxel] as usize..self.starts[voxel + 1] as usize]
+    pub fn taps(&self) -> &[Tap] {
+        &self.taps
+    }
+
+    /// Where the taps of voxel `voxel` are in [`Self::taps`].
+    #[inline]
+    pub fn tap_range(&self, voxel: usize) -> std::ops::Range<usize> {
+        self.starts[voxel] as usize..self.starts[voxel + 1] as usize
     }
 
     /// Bytes held by the table.
