@@ -10,7 +10,9 @@ import pytest
 import torch
 from torch import nn
 
+from fastervoxelpose import _core
 from fastervoxelpose.bench import panoptic_rig, scene_heatmaps, scene_poses
+from fastervoxelpose.bench.common import cpu_flags, cpu_model
 from fastervoxelpose.bench.end_to_end import STAGES, FrameRunner, Sections, panoptic_model, run_pipelined
 from fastervoxelpose.bench.report import plot_reports, write_report
 from fastervoxelpose.bench.scaling import Case, count_macs, network_macs, run_case
@@ -38,7 +40,16 @@ def test_bench_volume_runs_and_reports_every_kernel(tmp_path, capsys):
     out = capsys.readouterr().out
     for kernel in ("table build", "prepare heatmaps", "bird's-eye map", "columns at 10 cells", "person planes, 2 people", "per person"):
         assert kernel in out
-    rows = json.loads((tmp_path / "b.json").read_text())["rows"]
+    report = json.loads((tmp_path / "b.json").read_text())
+    rows = report["rows"]
+    # The SIMD path of the kernels, and why, as the CPU's own flags say it should be.
+    path, reason = _core.simd_path()
+    assert f"Rust kernels: SIMD path {path} ({reason})" in out and report["rust_simd"] == f"{path} ({reason})"
+    assert cpu_model() in out
+    if flags := cpu_flags():
+        expected = ("avx512" if {"avx512f", "avx512vl", "avx512bw", "avx512dq", "avx2", "fma"} <= flags
+                    else "avx2" if {"avx2", "fma"} <= flags else "baseline")
+        assert path == expected, (path, reason)
     assert len(rows) == 6 and all(r["rust_ms"] > 0 and r["torch_ms"] > 0 and r["ratio"] > 0 for r in rows)
     # The benchmark flushes subnormals for the torch reference and must give IEEE arithmetic back.
     assert np.array([1e-310]) * 1.0 != 0.0

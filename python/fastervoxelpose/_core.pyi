@@ -14,6 +14,7 @@ __all__ = [
     "person_planes",
     "project_points",
     "required_table_bytes",
+    "simd_path",
 ]
 
 PACKED_CAMERA_LEN: int
@@ -89,3 +90,6 @@ def person_planes(
     memory_limit_bytes: int,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float64], float]: ...
 def required_table_bytes(voxels: tuple[int, int, int], num_views: int) -> int: ...
+def simd_path() -> tuple[str, str]:
+    """The SIMD path of the kernels on this CPU (``"avx512"``, ``"avx2"`` or ``"baseline"``) and
+    why (the CPU features found or missing)."""

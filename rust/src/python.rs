@@ -348,6 +348,13 @@ fn person_planes<'py>(
     ))
 }
 
+/// The SIMD path the kernels run with on this CPU (`"avx512"`, `"avx2"` or `"baseline"`) and why.
+#[pyfunction]
+fn simd_path() -> (&'static str, String) {
+    let (isa, reason) = crate::simd::isa_choice();
+    (isa.name(), reason.clone())
+}
+
 /// Bytes a sampling table for `voxels` and `num_views` would need.
 #[pyfunction]
 fn required_table_bytes(voxels: [usize; 3], num_views: usize) -> PyResult<usize> {
@@ -363,6 +370,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(project_points, m)?)?;
     m.add_function(wrap_pyfunction!(person_planes, m)?)?;
     m.add_function(wrap_pyfunction!(required_table_bytes, m)?)?;
+    m.add_function(wrap_pyfunction!(simd_path, m)?)?;
     m.add("PACKED_CAMERA_LEN", PACKED_CAMERA_LEN)?;
     Ok(())
 }

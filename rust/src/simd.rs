@@ -71,27 +71,67 @@ pub enum Isa {
     Avx512,
 }
 
+impl Isa {
+    /// How benchmarks and logs name the path.
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Baseline => "baseline",
+            Isa::Avx2 => "avx2",
+            Isa::Avx512 => "avx512",
+        }
+    }
+}
+
 /// The best instruction set of this CPU (detected once).
 pub fn best_isa() -> Isa {
-    static BEST: OnceLock<Isa> = OnceLock::new();
-    *BEST.get_or_init(|| {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx512f")
-                && std::is_x86_feature_detected!("avx512vl")
-                && std::is_x86_feature_detected!("avx512bw")
-                && std::is_x86_feature_detected!("avx512dq")
-                && std::is_x86_feature_detected!("avx2")
-                && std::is_x86_feature_detected!("fma")
-            {
-                return Isa::Avx512;
-            }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                return Isa::Avx2;
-            }
-        }
-        Isa::Baseline
-    })
+    isa_choice().0
+}
+
+/// The instruction set the kernels run with and why: which CPU features were found or missing
+/// (detected once).
+pub fn isa_choice() -> &'static (Isa, String) {
+    static CHOICE: OnceLock<(Isa, String)> = OnceLock::new();
+    CHOICE.get_or_init(detect)
+}
+
+#[cfg(target_arch = "x86_64")]
+fn detect() -> (Isa, String) {
+    let features = [
+        ("avx512f", std::is_x86_feature_detected!("avx512f")),
+        ("avx512vl", std::is_x86_feature_detected!("avx512vl")),
+        ("avx512bw", std::is_x86_feature_detected!("avx512bw")),
+        ("avx512dq", std::is_x86_feature_detected!("avx512dq")),
+        ("avx2", std::is_x86_feature_detected!("avx2")),
+        ("fma", std::is_x86_feature_detected!("fma")),
+    ];
+    let missing = |names: &[&str]| -> Vec<&str> {
+        features
+            .iter()
+            .filter(|(name, found)| names.contains(name) && !found)
+            .map(|(name, _)| *name)
+            .collect()
+    };
+    let avx2 = missing(&["avx2", "fma"]);
+    if !avx2.is_empty() {
+        let reason = format!("x86-64 without {}", avx2.join(", "));
+        return (Isa::Baseline, reason);
+    }
+    let avx512 = missing(&["avx512f", "avx512vl", "avx512bw", "avx512dq"]);
+    if avx512.is_empty() {
+        let reason = "the CPU has avx512f, avx512vl, avx512bw, avx512dq, avx2 and fma".to_string();
+        (Isa::Avx512, reason)
+    } else {
+        let reason = format!("the CPU has avx2 and fma but not {}", avx512.join(", "));
+        (Isa::Avx2, reason)
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn detect() -> (Isa, String) {
+    (
+        Isa::Baseline,
+        "not an x86-64 CPU (portable code, compiler-vectorised)".to_string(),
+    )
 }
 
 /// Defines `$avx512` and `$avx2`: copies of the `#[inline(always)]` generic worker `$generic`

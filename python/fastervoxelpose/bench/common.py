@@ -107,9 +107,18 @@ def write_json(report: Any, path: str | None) -> None:
 
 
 def machine_summary() -> str:
-    return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical cores, "
+    return (f"{cpu_model()}, {os.cpu_count()} logical cores, "
             f"torch {torch.__version__} with {torch.get_num_threads()} threads, "
             f"rayon threads {os.environ.get('RAYON_NUM_THREADS', 'all')}")
+
+
+def rust_simd_path() -> str:
+    """The SIMD path the Rust kernels chose on this CPU and why, e.g. ``"avx2 (the CPU has avx2
+    and fma but not avx512f, ...)"``."""
+    from .. import _core
+
+    path, reason = _core.simd_path()
+    return f"{path} ({reason})"
 
 
 @dataclass
@@ -188,6 +197,7 @@ def hardware() -> dict[str, Any]:
     flags = cpu_flags()
     return {"cpu": cpu_model(), "logical_cores": os.cpu_count(),
             "simd": [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile") if f in flags],
+            "rust_simd": rust_simd_path(),
             "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
             "rayon_threads": os.environ.get("RAYON_NUM_THREADS", "all cores"),
             "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "unset"),

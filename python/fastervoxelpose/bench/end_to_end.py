@@ -418,6 +418,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"Machine: {hw['cpu']}, {hw['logical_cores']} cores, torch {hw['torch']} ({hw['torch_threads']} threads), "
           f"{spin_setting()}, load average {report['load_average_before'][0]:.2f} -> "
           f"{report['load_average_after'][0]:.2f}")
+    print(f"Rust kernels: SIMD path {hw['rust_simd']}")
     print(format_e2e(report))
     write_json(report, args.json)
     return 0

@@ -18,8 +18,8 @@ from ..geometry import HeatmapGeometry
 from ..space import Space
 from ..volume import VolumeBuilder
 from ..threading_defaults import long_spin_note
-from .common import (PEOPLE, flushes_denormals, machine_summary, median_ms, panoptic_rig, scene_heatmaps,
-                     scene_poses, write_json)
+from .common import (PEOPLE, flushes_denormals, machine_summary, median_ms, panoptic_rig, rust_simd_path,
+                     scene_heatmaps, scene_poses, write_json)
 
 
 @dataclass
@@ -94,8 +94,9 @@ def run(args: argparse.Namespace) -> int:
     rows = volume_benchmark(args.repeats, args.people, args.box_mm)
     print("Volume core, Panoptic setting: 5 real HD cameras (CMU Panoptic 160906), 240x128 heatmaps, 15 joints,")
     print(f"80x80x20 voxels, 64^3 cubes; median of {args.repeats} calls. Machine: {machine_summary()}")
+    print(f"Rust kernels: SIMD path {rust_simd_path()}")
     print(format_rows(rows))
     if note := long_spin_note("the torch column 2-20x (the Rust column is unaffected)"):
         print(note)
-    write_json({"machine": machine_summary(), "rows": [asdict(r) | {"ratio": r.ratio} for r in rows]}, args.json)
+    write_json({"machine": machine_summary(), "rust_simd": rust_simd_path(), "rows": [asdict(r) | {"ratio": r.ratio} for r in rows]}, args.json)
     return 0
