@@ -275,7 +275,8 @@ mod tests {
 
     #[test]
     fn max_into_is_the_float_max_of_non_negative_values() {
-        let values = [0.0f32, -0.0, 1e-30, 2.5e-7, 0.3, 0.30000001, 0.9999999, 1.0];
+        let above = |x: f32| f32::from_bits(x.to_bits() + 1); // the next float up
+        let values = [0.0f32, -0.0, 1e-30, 2.5e-7, 0.3, above(0.3), 0.9999999, 1.0];
         for &a in &values {
             let mut maxima = [a; 9];
             let others: Vec<f32> = values.iter().copied().chain([a]).collect();
