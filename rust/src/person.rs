@@ -148,6 +148,9 @@ impl IncrementalProjection {
 /// voxel counts towards the view aggregation.
 /// Structure of arrays, so that the projection loop writes whole vectors.
 struct RunTaps {
+    /// Heatmap coordinates of the voxels (-2 where a voxel does not count).
+    hx: Vec<f64>,
+    hy: Vec<f64>,
     pixel: Vec<u32>,
     weights: [Vec<f32>; 4],
     counted: Vec<bool>,
@@ -156,6 +159,8 @@ struct RunTaps {
 impl RunTaps {
     fn new(len: usize) -> Self {
         Self {
+            hx: vec![0.0; len],
+            hy: vec![0.0; len],
             pixel: vec![0; len],
             weights: [0, 1, 2, 3].map(|_| vec![0.0; len]),
             counted: vec![false; len],
@@ -242,17 +247,24 @@ fn run_taps<const VISIBLE: bool>(
         &mut w11[..len],
     );
     let counted = &mut out.counted[..len];
+    let (hxs, hys) = (&mut out.hx[..len], &mut out.hy[..len]);
+    // Three loops (perspective division, distortion, taps), each with few enough constants to
+    // stay in the 16 AVX2 registers: in one loop they were spilled (1.2-1.4x slower).
     for t in 0..len {
         let tf = t as f64;
         let z = start.z + tf * step.z;
-        let inverse_depth = 1.0 / z;
-        let x = (start.x + tf * step.x) * inverse_depth;
-        let y = (start.y + tf * step.y) * inverse_depth;
+        // NaN for a point too close or behind: it fails the `r2` test of the next loop.
+        let inverse_depth = if z > MIN_DEPTH_MM { 1.0 / z } else { f64::NAN };
+        hxs[t] = (start.x + tf * step.x) * inverse_depth;
+        hys[t] = (start.y + tf * step.y) * inverse_depth;
+    }
+    for t in 0..len {
+        let (x, y) = (hxs[t], hys[t]);
         let r2 = x * x + y * y;
         let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
         let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
         let yd = y * radial + 2.0 * p2 * x * y + p1 * (r2 + 2.0 * y * y);
-        let valid = (z > MIN_DEPTH_MM) & (r2 <= cam.max_r2);
+        let valid = r2 <= cam.max_r2;
         let used = if VISIBLE {
             let (u, v_pixel) = (cam.fx * xd + cam.cx, cam.fy * yd + cam.cy);
             valid & (u >= 0.0) & (v_pixel >= 0.0) & (u < width) & (v_pixel < height)
@@ -262,6 +274,13 @@ fn run_taps<const VISIBLE: bool>(
         // A voxel that does not count gets a coordinate whose weights are all 0.
         let hx = if used { ax * xd + bx * yd + cx } else { -2.0 };
         let hy = if used { ay * xd + by * yd + cy } else { -2.0 };
+        (hxs[t], hys[t]) = (hx, hy);
+        if VISIBLE {
+            counted[t] = used;
+        }
+    }
+    for t in 0..len {
+        let (hx, hy) = (hxs[t], hys[t]);
         let (x0, wx0, wx1) = tent_taps(hx, hw);
         let (y0, wy0, wy1) = tent_taps(hy, hh);
         let pixel = ((v * hh) as f64 + y0) * hw as f64 + x0;
@@ -271,9 +290,6 @@ fn run_taps<const VISIBLE: bool>(
         w01[t] = weight_f32(wy0 * wx1);
         w10[t] = weight_f32(wy1 * wx0);
         w11[t] = weight_f32(wy1 * wx1);
-        if VISIBLE {
-            counted[t] = used;
-        }
     }
 }
 
