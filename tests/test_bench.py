@@ -36,8 +36,10 @@ def scene():
 
 
 def test_bench_volume_runs_and_reports_every_kernel(tmp_path, capsys):
-    assert main(["bench", "volume", "--repeats", "1", "--people", "2", "--json", str(tmp_path / "b.json")]) == 0
+    assert main(["bench", "volume", "--repeats", "1", "--people", "2", "--statistic", "min",
+                 "--json", str(tmp_path / "b.json")]) == 0
     out = capsys.readouterr().out
+    assert "min of 1 calls" in out
     for kernel in ("table build", "prepare heatmaps", "bird's-eye map", "columns at 10 cells", "person planes, 2 people", "per person"):
         assert kernel in out
     report = json.loads((tmp_path / "b.json").read_text())

@@ -2,14 +2,14 @@
 reference in the Panoptic setting: the five real HD cameras of the CMU Panoptic 160906
 calibration, 1920x1080 images letterboxed to 960x512, 240x128 heatmaps with 15 joints, an
 8 x 8 x 2 m space of 80x80x20 voxels, and 64^3 person cubes for 4 people with 0.8 m boxes.
-Timings are medians over repeated calls after a warm-up.
+Timings are medians (or minima: ``--statistic min``) over repeated calls after a warm-up.
 """
 
 from __future__ import annotations
 
 import argparse
 from dataclasses import asdict, dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -18,8 +18,11 @@ from ..geometry import HeatmapGeometry
 from ..space import Space
 from ..volume import VolumeBuilder
 from ..threading_defaults import long_spin_note
-from .common import (PEOPLE, flushes_denormals, machine_summary, median_ms, panoptic_rig, rust_simd_path,
-                     scene_heatmaps, scene_poses, write_json)
+from .common import (PEOPLE, flushes_denormals, machine_summary, panoptic_rig, rust_simd_path, scene_heatmaps,
+                     scene_poses, time_calls, write_json)
+
+
+STATISTICS = ("median", "min")
 
 
 @dataclass
@@ -35,7 +38,20 @@ class Row:
 
 
 @flushes_denormals
-def volume_benchmark(repeats: int = 30, people: int = 4, box_mm: float = 800.0) -> list[Row]:
+def volume_benchmark(repeats: int = 30, people: int = 4, box_mm: float = 800.0,
+                     statistic: str = "median") -> list[Row]:
+    """The rows of the table; each time is the ``statistic`` (``"median"`` or ``"min"``) of
+    ``repeats`` calls. The minimum is the steadier figure on a loaded machine.
+
+    Raises:
+        ValueError: ``statistic`` is neither ``"median"`` nor ``"min"``.
+    """
+    if statistic not in STATISTICS:
+        raise ValueError(f"statistic: expected one of {STATISTICS}, got {statistic!r}")
+
+    def timed_ms(call: Callable[[], object], calls: int, warmup: int = 3) -> float:
+        return getattr(time_calls(call, calls, warmup), f"{statistic}_ms")
+
     rig = panoptic_rig()
     geometry = HeatmapGeometry.letterbox((1920, 1080), (960, 512), (240, 128))
     space = Space((8000.0, 8000.0, 2000.0), (0.0, -500.0, 800.0), (80, 80, 20))
@@ -49,9 +65,9 @@ def volume_benchmark(repeats: int = 30, people: int = 4, box_mm: float = 800.0) 
     cells = np.concatenate([cells, np.tile(cells[:1], (10 - len(cells), 1))]) if len(cells) < 10 else cells
 
     builds = max(3, repeats // 6)
-    rust_table_ms = median_ms(lambda: VolumeBuilder(rig, space, geometry, backend="rust"), builds, warmup=1)
+    rust_table_ms = timed_ms(lambda: VolumeBuilder(rig, space, geometry, backend="rust"), builds, warmup=1)
     torch_builder = VolumeBuilder(rig, space, geometry, backend="torch")
-    torch_grid_ms = median_ms(lambda: torch_builder._torch.geometry.sampling_grid(
+    torch_grid_ms = timed_ms(lambda: torch_builder._torch.geometry.sampling_grid(
         torch.from_numpy(space.voxel_centres().reshape(-1, 3)), "mean"), builds, warmup=1)
     rust = VolumeBuilder(rig, space, geometry, backend="rust")
     torch_builder.bev(heatmaps_torch)  # build and cache the grid
@@ -59,16 +75,16 @@ def volume_benchmark(repeats: int = 30, people: int = 4, box_mm: float = 800.0) 
     rows = [Row("table build (per rig, once)", rust_table_ms, torch_grid_ms, "<= 100 ms")]
     # A frame's heatmaps are checked and converted once (VolumeBuilder.prepare) and shared by
     # the bird's-eye map, the columns and the planes of that frame, as the model does.
-    rows.append(Row("prepare heatmaps (per frame, shared)", median_ms(lambda: rust.prepare(heatmaps), repeats),
-                    median_ms(lambda: torch_builder.prepare(heatmaps_torch), repeats), ""))
+    rows.append(Row("prepare heatmaps (per frame, shared)", timed_ms(lambda: rust.prepare(heatmaps), repeats),
+                    timed_ms(lambda: torch_builder.prepare(heatmaps_torch), repeats), ""))
     frame, frame_torch = rust.prepare(heatmaps), torch_builder.prepare(heatmaps_torch)
-    bev_rust = median_ms(lambda: rust.bev(frame), repeats)
-    bev_torch = median_ms(lambda: torch_builder.bev(frame_torch), repeats)
+    bev_rust = timed_ms(lambda: rust.bev(frame), repeats)
+    bev_torch = timed_ms(lambda: torch_builder.bev(frame_torch), repeats)
     rows.append(Row("bird's-eye map (J, 80, 80)", bev_rust, bev_torch, "<= 3 ms, >= 10x"))
-    rows.append(Row("columns at 10 cells (10, J, 20)", median_ms(lambda: rust.columns(frame, cells), repeats),
-                    median_ms(lambda: torch_builder.columns(frame_torch, cells), repeats), ""))
-    planes_rust = median_ms(lambda: rust.person_planes(frame, centres, boxes), repeats)
-    planes_torch = median_ms(lambda: torch_builder.person_planes(frame_torch, centres, boxes), max(3, repeats // 5))
+    rows.append(Row("columns at 10 cells (10, J, 20)", timed_ms(lambda: rust.columns(frame, cells), repeats),
+                    timed_ms(lambda: torch_builder.columns(frame_torch, cells), repeats), ""))
+    planes_rust = timed_ms(lambda: rust.person_planes(frame, centres, boxes), repeats)
+    planes_torch = timed_ms(lambda: torch_builder.person_planes(frame_torch, centres, boxes), max(3, repeats // 5))
     rows.append(Row(f"person planes, {people} people, 64^3, {box_mm / 1000:.1f} m box", planes_rust, planes_torch,
                     f"<= {1.5 * people:.1f} ms (1.5 ms/person)"))
     rows.append(Row("  per person", planes_rust / people, planes_torch / people, "<= 1.5 ms"))
@@ -84,19 +100,21 @@ def format_rows(rows: Sequence[Row]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--repeats", type=int, default=30, help="timed calls per kernel (median reported)")
+    parser.add_argument("--repeats", type=int, default=30, help="timed calls per kernel (their median or minimum is reported)")
     parser.add_argument("--people", type=int, default=4, choices=range(1, len(PEOPLE) + 1), metavar="1-10")
     parser.add_argument("--box-mm", type=float, default=800.0, help="person box width and depth")
+    parser.add_argument("--statistic", choices=STATISTICS, default="median",
+                        help="report the median or the minimum of the timed calls (steadier on a loaded machine)")
     parser.add_argument("--json", help="also write the rows to this JSON file")
 
 
 def run(args: argparse.Namespace) -> int:
-    rows = volume_benchmark(args.repeats, args.people, args.box_mm)
+    rows = volume_benchmark(args.repeats, args.people, args.box_mm, args.statistic)
     print("Volume core, Panoptic setting: 5 real HD cameras (CMU Panoptic 160906), 240x128 heatmaps, 15 joints,")
-    print(f"80x80x20 voxels, 64^3 cubes; median of {args.repeats} calls. Machine: {machine_summary()}")
+    print(f"80x80x20 voxels, 64^3 cubes; {args.statistic} of {args.repeats} calls. Machine: {machine_summary()}")
     print(f"Rust kernels: SIMD path {rust_simd_path()}")
     print(format_rows(rows))
     if note := long_spin_note("the torch column 2-20x (the Rust column is unaffected)"):
         print(note)
-    write_json({"machine": machine_summary(), "rust_simd": rust_simd_path(), "rows": [asdict(r) | {"ratio": r.ratio} for r in rows]}, args.json)
+    write_json({"machine": machine_summary(), "rust_simd": rust_simd_path(), "statistic": args.statistic, "rows": [asdict(r) | {"ratio": r.ratio} for r in rows]}, args.json)
     return 0
