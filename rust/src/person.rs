@@ -148,7 +148,8 @@ impl IncrementalProjection {
 /// voxel counts towards the view aggregation.
 /// Structure of arrays, so that the projection loop writes whole vectors.
 struct RunTaps {
-    /// Heatmap coordinates of the voxels (-2 where a voxel does not count).
+    /// Scratch of the projection loops: the voxels' normalised camera coordinates, then their
+    /// heatmap coordinates (-2 where a voxel does not count).
     hx: Vec<f64>,
     hy: Vec<f64>,
     pixel: Vec<u32>,
