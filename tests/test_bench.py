@@ -12,7 +12,7 @@ from torch import nn
 
 from fastervoxelpose import _core
 from fastervoxelpose.bench import panoptic_rig, scene_heatmaps, scene_poses
-from fastervoxelpose.bench.common import cpu_flags, cpu_model
+from fastervoxelpose.bench.common import cpu_flags, cpu_model, rust_simd_path
 from fastervoxelpose.bench.end_to_end import STAGES, FrameRunner, Sections, panoptic_model, run_pipelined
 from fastervoxelpose.bench.report import plot_reports, write_report
 from fastervoxelpose.bench.scaling import Case, count_macs, network_macs, run_case
@@ -55,6 +55,11 @@ def test_bench_volume_runs_and_reports_every_kernel(tmp_path, capsys):
     assert len(rows) == 6 and all(r["rust_ms"] > 0 and r["torch_ms"] > 0 and r["ratio"] > 0 for r in rows)
     # The benchmark flushes subnormals for the torch reference and must give IEEE arithmetic back.
     assert np.array([1e-310]) * 1.0 != 0.0
+
+
+def test_an_old_compiled_core_is_named_not_a_crash(monkeypatch):
+    monkeypatch.delattr(_core, "simd_path")
+    assert rust_simd_path().startswith("unknown (the compiled Rust core predates simd_path")
 
 
 def test_scene_heatmaps_peak_where_the_joints_project():

@@ -117,6 +117,8 @@ def rust_simd_path() -> str:
     and fma but not avx512f, ...)"``."""
     from .. import _core
 
+    if not hasattr(_core, "simd_path"):  # a compiled core older than this package
+        return "unknown (the compiled Rust core predates simd_path: rebuild it, scripts/setup.sh)"
     path, reason = _core.simd_path()
     return f"{path} ({reason})"
 
