@@ -17,6 +17,7 @@ __all__ = [
     "requested_num_threads",
     "required_table_bytes",
     "set_num_threads",
+    "simd_path",
 ]
 
 PACKED_CAMERA_LEN: int
@@ -98,3 +99,7 @@ def set_num_threads(threads: int | None) -> None:
 
 def requested_num_threads() -> int | None: ...
 def get_num_threads() -> int: ...
+
+def simd_path() -> tuple[str, str]:
+    """The SIMD path of the kernels on this CPU (``"avx512"``, ``"avx2"`` or ``"baseline"``) and
+    why (the CPU features found or missing)."""
