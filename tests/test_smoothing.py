@@ -92,9 +92,11 @@ def test_pipeline_smoother_smooths_the_tracked_people():
     hm, _, _ = batch(rig, model.config, [2, 2, 2, 2], seed=3)
     frames = [FrameInput(10 + i, hm[i]) for i in range(len(hm))]
     ids_at_once = TrackerConfig(min_hits=1)
-    with Pipeline(model, rig, overlap=False, tracker_config=ids_at_once) as plain:
+    # a random network: its raw slots (refine='none') give the tracker people to smooth
+    with Pipeline(model, rig, overlap=False, tracker_config=ids_at_once, refine="none") as plain:
         raw = list(plain.run(frames))
-    with Pipeline(model, rig, overlap=False, tracker_config=ids_at_once, smoother=OnlineSmoother(30.0)) as smooth:
+    with Pipeline(model, rig, overlap=False, tracker_config=ids_at_once, smoother=OnlineSmoother(30.0),
+                  refine="none") as smooth:
         smoothed = list(smooth.run(frames))
     reference = OnlineSmoother(30.0)
     for r, s in zip(raw, smoothed):
