@@ -18,6 +18,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("fastervoxelpose.demo", "run the shipped models end to end on real rigs shipped with the package"),
     "bench": ("fastervoxelpose.bench", "benchmarks with ratios against a baseline measured in the same run"),
     "train": ("fastervoxelpose.training.cli", "train a model from a YAML config (synthetic scenes or Panoptic)"),
+    "campaign": ("fastervoxelpose.training.campaign_cli",
+                 "the long run: train the default models in resumable stages until their curves flatten"),
     "average": ("fastervoxelpose.training.average",
                 "average the final weights of runs that continued the same weights (a model soup)"),
     "eval": ("fastervoxelpose.evaluation", "evaluate models on held-out synthetic, Panoptic or Shelf/Campus data"),

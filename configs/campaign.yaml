@@ -1,0 +1,40 @@
+# The long run (docs/MODEL_ZOO.md, "The campaign"): the default models trained in stages of
+# warm-restart cosine continuations until their validation curves flatten. Resumable: run the
+# same command again and it continues from the newest checkpoint (or, on another machine, from
+# the committed state in campaign/).
+#   fastervoxelpose campaign --config configs/campaign.yaml --time-limit 2h
+#   fastervoxelpose campaign --config configs/campaign.yaml --status
+output_dir: ../out/train/campaign
+state_dir: ../campaign
+plateau: {metric: mpjpe@500, patience: 2, min_delta: 0.02, max_stages: 100}
+models:
+  # universal: from the shipped weights (25,600 random-rig steps), lr 1e-4: it is far along
+  universal:
+    config: universal.yaml
+    init: universal
+    stage_steps: 800
+    seed: 6
+    overrides: {model.overrides.coverage_input: true, optim.lr: 1.0e-4, run.val_every: 200,
+                run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
+  # the rig models: from their shipped weights (400-966 steps), lr 2.5e-4, matched proposals only
+  shelf:
+    config: shelf.yaml
+    init: shelf
+    stage_steps: 800
+    seed: 11
+    overrides: {optim.lr: 2.5e-4, optim.ground_truth_proposal_steps: 0, run.val_every: 400,
+                run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
+  campus:
+    config: campus.yaml
+    init: campus
+    stage_steps: 800
+    seed: 11
+    overrides: {optim.lr: 2.5e-4, optim.ground_truth_proposal_steps: 0, run.val_every: 400,
+                run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
+  panoptic:
+    config: panoptic.yaml
+    init: panoptic
+    stage_steps: 800
+    seed: 11
+    overrides: {optim.lr: 2.5e-4, optim.ground_truth_proposal_steps: 0, run.val_every: 400,
+                run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
