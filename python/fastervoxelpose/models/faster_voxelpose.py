@@ -58,7 +58,8 @@ class PoseOutput:
     Attributes:
         poses: ``(B, K, J, 3)`` fused joints, world mm; zero where ``valid`` is False, and
             everywhere in ``train_proposals="ground_truth"`` training (the joint network then
-            runs on the ground-truth roots, for the losses only).
+            runs on the ground-truth roots, for the losses only), and on the slots of people
+            that ``targets.joint_mask`` leaves out.
         scores: ``(B, K)`` detector score, 2D peak x 1D peak (-inf for empty slots).
         valid: ``(B, K)`` the slot holds a person: score > ``min_score`` at inference; in
             training, the proposal matched a ground-truth person (the reference's flag).
@@ -233,20 +234,23 @@ class FasterVoxelPose(nn.Module):
         # In 'ground_truth' training the joint network runs on the ground-truth roots instead
         # (in _joint_losses), so the per-slot poses stay zero.
         run_slots = targets is None or cfg.train_proposals == "matched"
-        joints = self._joints(frames, builder, resolved, roots, boxes_mm, valid) if run_slots else None
+        jln = valid  # the slots the joint network runs on
+        if targets is not None and targets.joint_mask is not None and matched is not None:
+            jln = valid & torch.gather(targets.joint_people, 1, matched.clamp(min=0))
+        joints = self._joints(frames, builder, resolved, roots, boxes_mm, jln) if run_slots else None
         j = cfg.num_joints
         poses = roots.new_zeros((batch, k, j, 3))
         plane_poses = roots.new_zeros((batch, k, 3, j, 2))
         plane_weights = roots.new_zeros((batch, k, 3, j))
         confidence = roots.new_zeros((batch, k))
         if joints is not None:
-            poses = poses.masked_scatter(valid[..., None, None], joints.fused.detach())
-            plane_poses = plane_poses.masked_scatter(valid[..., None, None, None], joints.planes.detach())
-            plane_weights = plane_weights.masked_scatter(valid[..., None, None], joints.weights.detach())
-            confidence = confidence.masked_scatter(valid, joints.confidence.detach())
+            poses = poses.masked_scatter(jln[..., None, None], joints.fused.detach())
+            plane_poses = plane_poses.masked_scatter(jln[..., None, None, None], joints.planes.detach())
+            plane_weights = plane_weights.masked_scatter(jln[..., None, None], joints.weights.detach())
+            confidence = confidence.masked_scatter(jln, joints.confidence.detach())
 
         if targets is not None and matched is not None:  # matched is set whenever targets are
-            losses.update(self._joint_losses(joints, matched, valid, targets, frames, builder, resolved))
+            losses.update(self._joint_losses(joints, matched, jln, targets, frames, builder, resolved))
         return PoseOutput(poses=poses, scores=scores, valid=valid, roots=roots, boxes=boxes_mm,
                           plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
                           bev_heatmap=det.heatmap.float(), height_heatmaps=height_maps, matched=matched,
@@ -349,7 +353,7 @@ class FasterVoxelPose(nn.Module):
                       frames: Sequence[PreparedHeatmaps], builder: VolumeBuilder, layout: ResolvedLayout) -> dict[str, torch.Tensor]:
         cfg, w = self.config, self.config.loss_weights
         if cfg.train_proposals == "ground_truth":
-            mask = targets.mask
+            mask = targets.joint_people
             gt_roots = root_positions(targets.poses, cfg.root_joints)
             gt_boxes = box_targets(targets.poses, gt_roots, targets.weights, cfg.box_margin_mm,
                                    cfg.cube_size_mm, cfg.visibility_threshold)

@@ -34,11 +34,15 @@ class PoseTargets:
         num_people: ``(B,)`` people per sample.
         visibility: ``(B, M, J)`` joint weights (1 when None): joints with weight 0 count for
             nothing in the joint losses, and joints above the visibility threshold set the box.
+        joint_mask: ``(B, M)`` bool, the people the joint network trains on (None: all of them);
+            the detection losses always cover every person. A cheaper training step: the joint
+            network's cost grows with the people it sees (``optim.joint_people``).
     """
 
     poses: torch.Tensor
     num_people: torch.Tensor
     visibility: torch.Tensor | None = None
+    joint_mask: torch.Tensor | None = None
 
     def checked(self, batch: int, joints: int, device: torch.device) -> "PoseTargets":
         poses = torch.as_tensor(self.poses, dtype=torch.float32).to(device)
@@ -54,7 +58,13 @@ class PoseTargets:
             vis = torch.as_tensor(self.visibility, dtype=torch.float32).to(device)
             if vis.shape != poses.shape[:3]:
                 raise ValueError(f"targets.visibility: expected {tuple(poses.shape[:3])}, got {tuple(vis.shape)}")
-        return PoseTargets(poses, num, vis)
+        joint_mask = None
+        if self.joint_mask is not None:
+            joint_mask = torch.as_tensor(self.joint_mask).to(device)
+            if joint_mask.shape != poses.shape[:2] or joint_mask.dtype != torch.bool:
+                raise ValueError(f"targets.joint_mask: expected a bool tensor {tuple(poses.shape[:2])}, got "
+                                 f"{joint_mask.dtype} {tuple(joint_mask.shape)}")
+        return PoseTargets(poses, num, vis, joint_mask)
 
     @property
     def weights(self) -> torch.Tensor:
@@ -68,6 +78,11 @@ class PoseTargets:
         """``(B, M)`` True for real people."""
         m = self.poses.shape[1]
         return torch.arange(m, device=self.poses.device)[None] < self.num_people[:, None]
+
+    @property
+    def joint_people(self) -> torch.Tensor:
+        """``(B, M)`` True for the real people the joint network trains on."""
+        return self.mask if self.joint_mask is None else self.mask & self.joint_mask
 
 
 def root_positions(poses: torch.Tensor, root_joints: tuple[int, ...]) -> torch.Tensor:

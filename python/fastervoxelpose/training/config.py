@@ -164,6 +164,9 @@ class OptimSection:
         hdn_accumulation: 1 (every step), or the reference's 4 with its "drop the 4th batch" quirk
             reproduced (§6.3).
         grad_clip: max gradient norm per network (0: off).
+        joint_people: the joint network trains on at most this many people of each scene, drawn
+            at random per sample (0: all). Its cost grows with the people it sees (1-10 per
+            scene); the detection networks always train on everyone.
         freeze_batchnorm: BatchNorm layers use (and keep) their running statistics while their
             affine weights train: for fine-tuning with small batches; it also makes a
             distributed run compute exactly what one process computes (otherwise each rank
@@ -177,6 +180,7 @@ class OptimSection:
     ground_truth_proposal_steps: int = 0
     hdn_accumulation: int = 1
     grad_clip: float = 0.0
+    joint_people: int = 0
     freeze_batchnorm: bool = False
 
 
@@ -244,6 +248,8 @@ class TrainingConfig:
             (o.schedule in ("constant", "cosine"), "optim.schedule", "'constant' or 'cosine'", o.schedule),
             (o.warmup_steps >= 0, "optim.warmup_steps", ">= 0", o.warmup_steps),
             (o.hdn_accumulation in (1, 4), "optim.hdn_accumulation", "1 or 4", o.hdn_accumulation),
+            (isinstance(o.joint_people, int) and o.joint_people >= 0, "optim.joint_people", "an integer >= 0 "
+             "(0: every person)", o.joint_people),
             (r.steps >= 1, "run.steps", ">= 1", r.steps),
             (r.batch_size >= 1, "run.batch_size", ">= 1", r.batch_size),
             (r.device in ("auto", "cpu", "cuda"), "run.device", "'auto', 'cpu' or 'cuda'", r.device),

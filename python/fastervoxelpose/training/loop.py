@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
+import numpy as np
 import torch
 
 from ..checkpoints import save_checkpoint
@@ -47,7 +48,7 @@ from .checkpointing import latest_checkpoint, load_training_checkpoint, save_tra
 from .config import TrainingConfig, build_model_config
 from .data import build_datasets, collate
 
-__all__ = ["Trainer", "TrainResult", "Distributed", "distributed_from_env", "rank_indices", "cpu_has_bf16",
+__all__ = ["Trainer", "TrainResult", "Distributed", "distributed_from_env", "rank_indices", "cpu_has_bf16", "joint_subset",
            "enable_bf16_training", "learning_rate", "HDN_LOSSES", "JLN_LOSSES"]
 
 log = logging.getLogger(__name__)
@@ -127,6 +128,17 @@ class _Indices(torch.utils.data.Sampler):
 
     def __len__(self) -> int:
         return len(self.indices)
+
+
+def joint_subset(num_people: torch.Tensor, slots: int, index: torch.Tensor, seed: int, people: int) -> torch.Tensor:
+    """``(B, slots)`` bool: for each sample, ``min(num_people, people)`` of its people drawn
+    without replacement, a function of ``(seed, sample index)`` alone (so resumed and
+    distributed runs draw the same people)."""
+    mask = torch.zeros((len(num_people), slots), dtype=torch.bool)
+    for b, (n, i) in enumerate(zip(num_people.tolist(), index.tolist())):
+        chosen = np.random.default_rng([seed, 0x10C, int(i)]).permutation(int(n))[:people]
+        mask[b, torch.as_tensor(chosen, dtype=torch.long)] = True
+    return mask
 
 
 def enable_bf16_training(model: FasterVoxelPose) -> None:
@@ -280,9 +292,15 @@ class Trainer:
             return "ground_truth"
         return "ground_truth" if step < self.cfg.optim.ground_truth_proposal_steps else "matched"
 
-    def _targets(self, batch: dict[str, torch.Tensor]) -> PoseTargets:
+    def _targets(self, batch: dict[str, torch.Tensor], subset: bool = False) -> PoseTargets:
+        """The batch's ground truth; with ``subset`` and ``optim.joint_people``, the people the
+        joint network trains on (:func:`joint_subset`)."""
+        mask = None
+        if subset and self.cfg.optim.joint_people:
+            mask = joint_subset(batch["num_people"], batch["poses"].shape[1], batch["index"], self.cfg.seed,
+                                self.cfg.optim.joint_people).to(self.device)
         return PoseTargets(batch["poses"].to(self.device), batch["num_people"].to(self.device),
-                           batch["visibility"].to(self.device))
+                           batch["visibility"].to(self.device), mask)
 
     def _step(self, step: int, batch: dict[str, Any]) -> dict[str, float]:
         cfg = self.cfg
@@ -299,7 +317,7 @@ class Trainer:
             if setup.key != self._setup_key:
                 self.model._builders.clear()  # the builder cache is keyed by rig, not by space
                 self._setup_key = setup.key
-        out = self.net(batch["heatmaps"].to(self.device), rig, self._targets(batch))
+        out = self.net(batch["heatmaps"].to(self.device), rig, self._targets(batch, subset=True))
         zero = torch.zeros((), device=self.device)
         hdn = sum((out.losses.get(k, zero) for k in HDN_LOSSES), zero)
         jln = sum((out.losses.get(k, zero) for k in JLN_LOSSES), zero)

@@ -1,0 +1,125 @@
+"""``fastervoxelpose bench train``: training samples per second per core, today's step against
+the cheaper ones, each a short real training run (``fastervoxelpose train``, the same seed, so
+the same scenes) in a fresh child process, the settings interleaved round by round so that a
+noisy, shared machine slows them alike. Reports each setting's samples/s per core and its ratio
+to the baseline of the same round.
+
+Settings (each a set of training-config overrides, plus environment variables for the child):
+
+* ``baseline``: the config as it is;
+* ``joint_people=N``: the joint network trains on at most N people per scene (``optim.joint_people``);
+* ``malloc``: glibc keeps freed memory for reuse (``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_``,
+  ``MALLOC_TOP_PAD_``) instead of unmapping every large tensor and page-faulting it back in;
+* ``workers=1``: the scenes are generated in a loader process, overlapped with the step (one more core);
+* ``threads=2``: torch on two threads (two cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .common import hardware, load_average, write_json
+
+__all__ = ["TrainSetting", "SETTINGS", "MALLOC_ENV", "samples_per_second"]
+
+#: glibc malloc settings that keep freed memory mapped: the default unmaps every block above
+#: 128 KiB-32 MiB on free, and the next step's tensors of the same size page-fault back in.
+MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": str(32 << 20), "MALLOC_TRIM_THRESHOLD_": str(4 << 30),
+              "MALLOC_TOP_PAD_": str(256 << 20)}
+
+
+@dataclass(frozen=True)
+class TrainSetting:
+    label: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+    env: dict[str, str] = field(default_factory=dict)
+    cores: int = 1
+
+
+SETTINGS = (
+    TrainSetting("baseline"),
+    TrainSetting("malloc", env=MALLOC_ENV),
+    TrainSetting("joint_people=2", {"optim.joint_people": 2}),
+    TrainSetting("joint_people=2 + malloc", {"optim.joint_people": 2}, MALLOC_ENV),
+    TrainSetting("joint_people=2 + malloc + workers=1", {"optim.joint_people": 2, "data.workers": 1}, MALLOC_ENV, 2),
+    TrainSetting("joint_people=2 + malloc + threads=2", {"optim.joint_people": 2, "run.threads": 2}, MALLOC_ENV, 2),
+)
+
+
+def samples_per_second(train_csv: Path, batch_size: int, skip: int = 1) -> tuple[float, int]:
+    """Samples per second of a run's training clock (``elapsed_s`` in ``train.csv``, logged
+    every step), leaving out the first ``skip`` steps (warm-up); and the steps timed."""
+    with open(train_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if len(rows) <= skip:
+        raise ValueError(f"{train_csv}: {len(rows)} rows, need more than {skip}")
+    first, last = rows[skip - 1], rows[-1]
+    steps = int(last["step"]) - int(first["step"])
+    return steps * batch_size / (float(last["elapsed_s"]) - float(first["elapsed_s"])), steps
+
+
+def _child(config: str, steps: int, setting: TrainSetting, base: dict[str, Any], folder: Path) -> dict[str, Any]:
+    overrides = {**base, **setting.overrides, "run.steps": steps, "run.val_every": 0, "run.log_every": 1,
+                 "run.checkpoint_every": steps, "run.time_limit_s": 0, "run.progress": "off"}
+    args = [sys.executable, "-m", "fastervoxelpose", "train", "--config", config, "--output", str(folder)]
+    for key, value in overrides.items():
+        args += ["--set", f"{key}={json.dumps(value)}"]
+    env = {k: v for k, v in os.environ.items() if k not in MALLOC_ENV} | setting.env
+    subprocess.run(args, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    rate, timed = samples_per_second(folder / "train.csv", int(base.get("run.batch_size", 2)))
+    return {"samples_per_s": rate, "steps_timed": timed}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", default="configs/universal.yaml", help="the training config to time")
+    parser.add_argument("--steps", type=int, default=8, help="steps per run (the first is not timed)")
+    parser.add_argument("--rounds", type=int, default=2, help="rounds of all settings, interleaved")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="training-config overrides for every setting (e.g. model.init=universal)")
+    parser.add_argument("--only", action="append", default=[], metavar="LABEL", help="time only these settings")
+    parser.add_argument("--json", help="write the results here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..training.cli import parse_overrides
+
+    base = parse_overrides(args.overrides)
+    settings = [s for s in SETTINGS if not args.only or s.label in args.only]
+    if not settings:
+        raise ValueError(f"--only: no setting is called {args.only} (known: {[s.label for s in SETTINGS]})")
+    if args.steps < 3:
+        raise ValueError(f"--steps: expected at least 3 (the first step is not timed), got {args.steps}")
+    rates: dict[str, list[float]] = {s.label: [] for s in settings}
+    ratios: dict[str, list[float]] = {s.label: [] for s in settings}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(args.rounds):
+            baseline = None
+            for i, s in enumerate(settings):
+                result = _child(args.config, args.steps, s, base, Path(tmp) / f"r{r}_{i}")
+                per_core = result["samples_per_s"] / s.cores
+                rates[s.label].append(per_core)
+                baseline = per_core if baseline is None else baseline
+                ratios[s.label].append(per_core / baseline)
+                print(f"round {r + 1}: {s.label}: {per_core:.3f} samples/s/core ({per_core / baseline:.2f}x)",
+                      flush=True)
+    print(f"\n{args.config}, {args.steps - 1} timed steps per run, {args.rounds} rounds, {hardware()['cpu']}, "
+          f"load average {load_average()[0]:.1f}")
+    print(f"| setting | cores | samples/s/core (median) | x {settings[0].label} (median of rounds) |")
+    print("|---|---|---|---|")
+    for s in settings:
+        print(f"| {s.label} | {s.cores} | {statistics.median(rates[s.label]):.3f} | "
+              f"{statistics.median(ratios[s.label]):.2f} |")
+    if args.json:
+        write_json({"config": args.config, "steps": args.steps, "rounds": args.rounds, "hardware": hardware(),
+                    "load_average": load_average(), "rates": rates, "ratios": ratios}, args.json)
+    return 0

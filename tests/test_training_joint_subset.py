@@ -1,0 +1,76 @@
+"""The cheaper training step's joint-network subset (``optim.joint_people``, ``PoseTargets.joint_mask``):
+the people drawn, what the joint network then sees and trains on, and a short run with it."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from fastervoxelpose.models import FasterVoxelPose, PoseTargets
+from fastervoxelpose.training import Trainer, load_config
+from fastervoxelpose.training.loop import joint_subset
+
+from test_models_support import batch, panoptic_rig, small_config
+from test_training import write_config
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return panoptic_rig()
+
+
+def test_joint_subset_draws_at_most_n_distinct_people_per_sample():
+    num = torch.tensor([0, 1, 5, 10])
+    mask = joint_subset(num, 10, torch.tensor([7, 8, 9, 10]), seed=3, people=2)
+    assert mask.sum(1).tolist() == [0, 1, 2, 2]
+    assert not mask[2, 5:].any()  # only real people
+    assert torch.equal(mask, joint_subset(num, 10, torch.tensor([7, 8, 9, 10]), seed=3, people=2))
+    draws = {tuple(joint_subset(torch.tensor([10]), 10, torch.tensor([i]), 3, 2)[0].nonzero().flatten().tolist())
+             for i in range(40)}
+    assert len(draws) > 10  # a function of the sample index: different samples, different people
+    assert joint_subset(torch.tensor([3]), 4, torch.tensor([0]), 0, people=5).sum() == 3
+
+
+def test_ground_truth_proposals_train_on_exactly_the_masked_people(rig):
+    cfg = small_config(train_proposals="ground_truth")
+    hm, poses, n = batch(rig, cfg, [3])
+    torch.manual_seed(0)
+    model = FasterVoxelPose(cfg).train()
+    everyone = model(hm, rig, PoseTargets(poses, n, joint_mask=torch.ones(1, poses.shape[1], dtype=torch.bool)))
+    plain = model(hm, rig, PoseTargets(poses, n))
+    for k in ("plane", "fused"):
+        assert torch.equal(everyone.losses[k], plain.losses[k])
+    mask = torch.zeros(1, poses.shape[1], dtype=torch.bool)
+    mask[0, 1] = True  # the second person only
+    subset = model(hm, rig, PoseTargets(poses, n, joint_mask=mask))
+    alone = model(hm, rig, PoseTargets(poses[:, 1:2], torch.tensor([1])))
+    for k in ("plane", "fused"):
+        torch.testing.assert_close(subset.losses[k], alone.losses[k])
+        assert not torch.equal(subset.losses[k], plain.losses[k])
+    for k in ("heatmap_2d", "box", "heatmap_1d"):  # the detector still trains on everyone
+        assert torch.equal(subset.losses[k], plain.losses[k])
+
+
+def test_matched_proposals_of_unmasked_people_skip_the_joint_network(rig):
+    cfg = small_config(train_proposals="matched", max_people=24, match_radius_mm=5000.0)
+    model = FasterVoxelPose(cfg).train()
+    hm, poses, n = batch(rig, cfg, [2, 1])
+    mask = torch.zeros(2, poses.shape[1], dtype=torch.bool)
+    mask[0, 0] = True  # sample 0: its first person; sample 1: nobody
+    out = model(hm, rig, PoseTargets(poses, n, joint_mask=mask))
+    ran = out.poses.abs().sum((-1, -2)) > 0
+    assert bool(ran.any()) and torch.equal(ran, out.valid & (out.matched == 0) & torch.tensor([[True], [False]]))
+    out.loss.backward()
+    assert all(p.grad is not None for p in model.plane_net.parameters())
+    with pytest.raises(ValueError, match="targets.joint_mask"):
+        model(hm, rig, PoseTargets(poses, n, joint_mask=mask[:1]))
+
+
+def test_a_run_with_the_subset_trains_and_validates(tmp_path):
+    path = write_config(tmp_path, optim={"joint_people": 1}, run={"val_every": 8, "val_scenes": 2},
+                        data={"max_people": 3})
+    result = Trainer(load_config(path)).train()
+    assert result.steps == 8 and all(torch.isfinite(torch.tensor(v)) for v in result.last_losses.values())
+    bad = write_config(tmp_path, "bad.yaml", optim={"joint_people": -1})
+    with pytest.raises(ValueError, match="optim.joint_people"):
+        load_config(bad)
