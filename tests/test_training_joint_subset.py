@@ -67,7 +67,8 @@ def test_matched_proposals_of_unmasked_people_skip_the_joint_network(rig):
 
 
 def test_a_run_with_the_subset_trains_and_validates(tmp_path):
-    path = write_config(tmp_path, optim={"joint_people": 1}, run={"val_every": 8, "val_scenes": 2},
+    path = write_config(tmp_path, optim={"joint_people": 1},
+                        run={"val_every": 8, "val_scenes": 2, "output_dir": str(tmp_path / "run")},
                         data={"max_people": 3})
     result = Trainer(load_config(path)).train()
     assert result.steps == 8 and all(torch.isfinite(torch.tensor(v)) for v in result.last_losses.values())
