@@ -47,6 +47,9 @@ class ModelConfig:
         root_joints: joints whose mean is the root the detector finds (``(2,)`` mid-hip for
             panoptic15, ``(11, 12)`` the hips for coco17).
         cube_size_mm, cube_voxels: the per-person cube of the joint network (2000 mm, 64).
+        detector_width, joint_width: the trunk widths of the bird's-eye network and of the plane
+            network (32, the reference; 16 halves the channels of every layer: the CPU-sized
+            variants of docs/MODEL_ZOO.md).
         max_people: top-K proposals per frame.
         min_score: a proposal is valid when 2D peak x 1D peak exceeds this.
         beta: soft-argmax inverse temperature (100).
@@ -78,6 +81,8 @@ class ModelConfig:
     root_joints: tuple[int, ...] = (2,)
     cube_size_mm: float = 2000.0
     cube_voxels: int = 64
+    detector_width: int = 32
+    joint_width: int = 32
     max_people: int = 10
     min_score: float = 0.3
     beta: float = 100.0
@@ -111,6 +116,10 @@ class ModelConfig:
         object.__setattr__(self, "root_joints", roots)
         if not isinstance(self.cube_voxels, int) or self.cube_voxels < 4 or self.cube_voxels % 4:
             raise ValueError(f"cube_voxels: expected a multiple of 4, got {self.cube_voxels!r}")
+        for name in ("detector_width", "joint_width"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 2 or value % 2:
+                raise ValueError(f"{name}: expected an even number of channels >= 2, got {value!r}")
         n_cells = self.space.voxels[0] * self.space.voxels[1]
         if not isinstance(self.max_people, int) or not 1 <= self.max_people <= n_cells:
             raise ValueError(f"max_people: expected an integer in [1, {n_cells}], got {self.max_people!r}")

@@ -136,9 +136,10 @@ class FasterVoxelPose(nn.Module):
             raise ValueError(f"config: expected a ModelConfig, got {type(config).__name__}")
         self.config = config
         joints = config.num_joints
-        self.birds_eye = BirdsEyeNet(config.detector_channels, offset_head=config.offset_head)
+        self.birds_eye = BirdsEyeNet(config.detector_channels, offset_head=config.offset_head,
+                                     width=config.detector_width)
         self.height = HeightNet(joints)
-        self.plane_net = PlaneNet(joints)
+        self.plane_net = PlaneNet(joints, width=config.joint_width)
         self.weight_net = WeightNet()
         self._builders: OrderedDict[tuple, VolumeBuilder] = OrderedDict()
         self._bf16 = False

@@ -22,10 +22,13 @@ __all__ = ["BirdsEyeOutput", "BirdsEyeNet", "HeightNet", "PlaneNet", "WeightNet"
 
 
 class _Trunk(nn.Sequential):
-    """Basic(in -> 16, k7) -> Res(16 -> 32) -> EncoderDecoder(32): the body of every 1D/2D network."""
+    """Basic(in -> w/2, k7) -> Res(w/2 -> w) -> EncoderDecoder(w): the body of every 1D/2D network
+    (the reference: w = 32, so 16 / 32 and 32 / 64 / 128 inside the encoder-decoder)."""
 
-    def __init__(self, dim: int, in_channels: int):
-        super().__init__(Basic(dim, in_channels, 16, 7), Res(dim, 16, 32), EncoderDecoder(dim, 32))
+    def __init__(self, dim: int, in_channels: int, width: int = 32):
+        if width < 2 or width % 2:
+            raise ValueError(f"width: expected an even number of channels >= 2, got {width!r}")
+        super().__init__(Basic(dim, in_channels, width // 2, 7), Res(dim, width // 2, width), EncoderDecoder(dim, width))
 
 
 class BirdsEyeOutput(NamedTuple):
@@ -45,14 +48,15 @@ class BirdsEyeNet(nn.Module):
             ``ModelConfig.coverage_input`` (``ModelConfig.detector_channels``).
         offset_head: add the paper's sub-voxel offset branch (the released reference removed it).
         head_channels: hidden width of each branch (32).
+        width: the trunk's width (32, the reference; see ``_Trunk``).
     """
 
-    def __init__(self, in_channels: int, offset_head: bool = True, head_channels: int = 32):
+    def __init__(self, in_channels: int, offset_head: bool = True, head_channels: int = 32, width: int = 32):
         super().__init__()
-        self.trunk = _Trunk(2, in_channels)
-        self.heatmap_head = head(2, 32, 1, head_channels)
-        self.size_head = head(2, 32, 2, head_channels)
-        self.offset_head = head(2, 32, 2, head_channels) if offset_head else None
+        self.trunk = _Trunk(2, in_channels, width)
+        self.heatmap_head = head(2, width, 1, head_channels)
+        self.size_head = head(2, width, 2, head_channels)
+        self.offset_head = head(2, width, 2, head_channels) if offset_head else None
         init_weights(self)
 
     def forward(self, bev: torch.Tensor) -> BirdsEyeOutput:
@@ -75,12 +79,13 @@ class HeightNet(nn.Module):
 
 
 class PlaneNet(nn.Module):
-    """JLN plane network: planes ``(P, J, N, N)`` -> raw per-joint maps ``(P, J, N, N)``."""
+    """JLN plane network: planes ``(P, J, N, N)`` -> raw per-joint maps ``(P, J, N, N)``; ``width``:
+    the trunk's width (32, the reference)."""
 
-    def __init__(self, num_joints: int):
+    def __init__(self, num_joints: int, width: int = 32):
         super().__init__()
-        self.trunk = _Trunk(2, num_joints)
-        self.output = conv(2, 32, num_joints, 1)
+        self.trunk = _Trunk(2, num_joints, width)
+        self.output = conv(2, width, num_joints, 1)
         init_weights(self)
 
     def forward(self, planes: torch.Tensor) -> torch.Tensor:
