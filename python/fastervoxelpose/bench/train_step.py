@@ -6,10 +6,11 @@ to the baseline of the same round.
 
 Settings (each a set of training-config overrides, plus environment variables for the child):
 
-* ``baseline``: the config as it is;
+* ``baseline``: the training step before this work (``run.keep_freed_memory: false``, every person);
+* ``malloc (env)``: glibc told by environment variables to keep freed memory (``MALLOC_MMAP_THRESHOLD_``,
+  ``MALLOC_TRIM_THRESHOLD_``, ``MALLOC_TOP_PAD_``) instead of unmapping every large tensor and
+  page-faulting it back in; ``keep_freed_memory``: the same set by the trainer itself (the default now);
 * ``joint_people=N``: the joint network trains on at most N people per scene (``optim.joint_people``);
-* ``malloc``: glibc keeps freed memory for reuse (``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_``,
-  ``MALLOC_TOP_PAD_``) instead of unmapping every large tensor and page-faulting it back in;
 * ``workers=1``: the scenes are generated in a loader process, overlapped with the step (one more core);
 * ``threads=2``: torch on two threads (two cores).
 """
@@ -46,13 +47,17 @@ class TrainSetting:
     cores: int = 1
 
 
+_TODAY = {"run.keep_freed_memory": False}
 SETTINGS = (
-    TrainSetting("baseline"),
-    TrainSetting("malloc", env=MALLOC_ENV),
-    TrainSetting("joint_people=2", {"optim.joint_people": 2}),
-    TrainSetting("joint_people=2 + malloc", {"optim.joint_people": 2}, MALLOC_ENV),
-    TrainSetting("joint_people=2 + malloc + workers=1", {"optim.joint_people": 2, "data.workers": 1}, MALLOC_ENV, 2),
-    TrainSetting("joint_people=2 + malloc + threads=2", {"optim.joint_people": 2, "run.threads": 2}, MALLOC_ENV, 2),
+    TrainSetting("baseline (before this work)", _TODAY),
+    TrainSetting("malloc (env)", _TODAY, MALLOC_ENV),
+    TrainSetting("keep_freed_memory"),
+    TrainSetting("joint_people=2", {**_TODAY, "optim.joint_people": 2}),
+    TrainSetting("joint_people=2 + keep_freed_memory", {"optim.joint_people": 2}),
+    TrainSetting("joint_people=2 + keep_freed_memory + workers=1", {"optim.joint_people": 2, "data.workers": 1},
+                 cores=2),
+    TrainSetting("joint_people=2 + keep_freed_memory + threads=2", {"optim.joint_people": 2, "run.threads": 2},
+                 cores=2),
 )
 
 

@@ -203,6 +203,9 @@ class RunSection:
         progress: show a progress bar (``auto``: on a terminal only).
         time_limit_s: stop after this much training time (0: no limit), with a checkpoint and
             the final weights written as at the last step.
+        keep_freed_memory: on the CPU, glibc keeps freed memory for the next step instead of
+            unmapping and page-faulting every large tensor again (:mod:`fastervoxelpose.allocator`;
+            the numbers computed are the same).
     """
 
     steps: int = 1000
@@ -220,6 +223,7 @@ class RunSection:
     tensorboard: bool = False
     progress: str = "auto"
     time_limit_s: float = 0.0
+    keep_freed_memory: bool = True
 
 
 @dataclass

@@ -1,11 +1,14 @@
-"""The cheaper training step's joint-network subset (``optim.joint_people``, ``PoseTargets.joint_mask``):
-the people drawn, what the joint network then sees and trains on, and a short run with it."""
+"""The cheaper training step: the joint-network subset (``optim.joint_people``, ``PoseTargets.joint_mask``):
+the people drawn, what the joint network then sees and trains on, a short run with it; the allocator."""
 
 from __future__ import annotations
+
+import platform
 
 import pytest
 import torch
 
+from fastervoxelpose.allocator import keep_freed_memory
 from fastervoxelpose.models import FasterVoxelPose, PoseTargets
 from fastervoxelpose.training import Trainer, load_config
 from fastervoxelpose.training.loop import joint_subset
@@ -75,3 +78,9 @@ def test_a_run_with_the_subset_trains_and_validates(tmp_path):
     bad = write_config(tmp_path, "bad.yaml", optim={"joint_people": -1})
     with pytest.raises(ValueError, match="optim.joint_people"):
         load_config(bad)
+
+
+def test_keep_freed_memory_sets_glibc_malloc_once():
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("glibc only")
+    assert keep_freed_memory() and keep_freed_memory()  # idempotent
