@@ -7,6 +7,7 @@
 * ``voxelpose``: the VoxelPose 3D-CNN architecture (untrained) on the same inputs;
 * ``scaling``: people 1..10, cameras x space sizes, JLN cube sizes with MACs and parameters;
 * ``threads``: torch/OpenMP thread settings with and without a competing busy process;
+* ``widths``: narrower networks and 32^3 / 64^3 cubes: parameters, MACs, inference and training ms;
 * ``train``: training samples/s per core, today's step against the cheaper ones, interleaved;
 * ``all --out DIR``: every suite, the tables (markdown + JSON) and the PNG plots.
 """
@@ -30,6 +31,7 @@ SUITES: dict[str, tuple[str, str]] = {
     "voxelpose": (".voxelpose_baseline", "the VoxelPose 3D-CNN baseline vs Faster VoxelPose, same inputs"),
     "scaling": (".scaling", "people 1..10, cameras x spaces, JLN cube sizes (MACs, parameters, memory)"),
     "threads": (".threads", "torch/OpenMP thread settings with and without a competing busy process"),
+    "widths": (".widths", "narrower bird's-eye and plane networks, 32^3 vs 64^3: parameters, MACs, inference and training ms"),
     "train": (".train_step", "training samples/s per core: today's step against the cheaper ones (A/B, interleaved)"),
     "all": (".report", "every suite, tables (markdown + JSON) and PNG plots into --out"),
 }
