@@ -76,9 +76,13 @@ def test_a_time_limited_stop_resumes_to_the_uninterrupted_weights(tmp_path):
     cfg = load_campaign(write_campaign(tmp_path, max_stages=1))
     stopped = Campaign(cfg, time_limit_s=1e-3).run(min_stage_s=0.0)  # stops after the first step
     assert stopped.out_of_time and stopped.finished == []
-    assert not (tmp_path / "state" / "ledger.json").exists()
-    resumed = Campaign(cfg).run()
-    assert [r.stage for _, r in resumed.finished] == [1]
+    # the cut stage is in the portable state, for another machine
+    ledger = json.loads((tmp_path / "state" / "ledger.json").read_text())["tiny"]
+    assert ledger["stages"] == [{**ledger["stages"][0], "stage": 1, "steps": 1, "cut": True}]
+    assert (tmp_path / "state" / "tiny.safetensors").exists()
+    resumed = Campaign(cfg).run()  # here, the stage resumes from its checkpoint
+    assert [r.stage for _, r in resumed.finished] == [1] and not resumed.finished[0][1].cut
+    assert not json.loads((tmp_path / "state" / "ledger.json").read_text())["tiny"]["stages"][0]["cut"]
 
     (tmp_path / "ref").mkdir()  # the same campaign, uninterrupted, in its own folders
     Campaign(load_campaign(write_campaign(tmp_path / "ref", max_stages=1))).run()
@@ -86,6 +90,17 @@ def test_a_time_limited_stop_resumes_to_the_uninterrupted_weights(tmp_path):
     b = load_checkpoint(tmp_path / "ref" / "out" / "tiny" / "stage01" / "final.safetensors").state_dict()
     for k in a:
         assert torch.equal(a[k], b[k]), k
+
+
+def test_another_machine_continues_after_a_cut_stage(tmp_path):
+    cfg = load_campaign(write_campaign(tmp_path, max_stages=2))
+    assert Campaign(cfg, time_limit_s=1e-3).run(min_stage_s=0.0).out_of_time
+    shutil.rmtree(tmp_path / "out")
+    campaign = Campaign(cfg)
+    assert [(r.stage, r.cut) for r in campaign.history(cfg.models[0])] == [(1, True)]
+    assert len(campaign.curve(cfg.models[0])) == 1  # the start (kept in the ledger); a cut stage is no point
+    assert [r.stage for _, r in campaign.run().finished] == [2]
+    assert stage_config(tmp_path, 2)["model"]["init"] == str(tmp_path / "state" / "tiny.safetensors")
 
 
 def test_no_stage_starts_with_too_little_time_left(tmp_path):

@@ -15,11 +15,13 @@ candidate to ship, and its last validation row is a point of the model's learnin
 * **Flat curves**: a model whose validation ``plateau.metric`` improved by less than
   ``plateau.min_delta`` (relative) over its last ``plateau.patience`` stages is done; the campaign
   gives its time to the others, always training the model with the fewest finished stages.
-* **Portable state**: after every finished stage, ``<state_dir>/<model>.safetensors`` (fp16, via
-  :func:`fastervoxelpose.zoo.export_model`) and ``<state_dir>/ledger.json`` (the stages, their
-  validation rows, steps and training seconds) are rewritten. They are small enough to commit; a
-  campaign on another machine without the local stage folders continues from them (stage
-  ``k + 1`` from the committed weights of stage ``k``; the optimizer restarts at every stage anyway).
+* **Portable state**: after every finished stage, and when the time limit cuts one short,
+  ``<state_dir>/<model>.safetensors`` (fp16, via :func:`fastervoxelpose.zoo.export_model`) and
+  ``<state_dir>/ledger.json`` (the stages, their validation rows, steps and training seconds) are
+  rewritten. They are small enough to commit; a campaign on another machine without the local
+  stage folders continues from them (stage ``k + 1`` from the committed weights of stage ``k``,
+  a cut stage counting as finished there; the optimizer restarts at every stage anyway). On the
+  machine that has the stage folders, a cut stage resumes from its checkpoint instead.
 """
 
 from __future__ import annotations
@@ -92,12 +94,15 @@ class CampaignConfig:
 
 @dataclass
 class StageRecord:
-    """A finished stage: its number, steps, training seconds and last validation row."""
+    """A finished stage: its number, steps, training seconds and last validation row; ``cut``:
+    stopped by the time limit before its last step (recorded in the state so that another
+    machine continues from its weights; left out of the curve, as its schedule did not end)."""
 
     stage: int
     steps: int
     train_s: float
     val: dict[str, float]
+    cut: bool = False
 
 
 def _fields(cls: type, value: Any, where: str) -> dict[str, Any]:
@@ -262,7 +267,7 @@ class Campaign:
                                                                     else None)
         if start and metric in start:
             values.append(float(start[metric]))
-        values += [float(r.val[metric]) for r in self.history(model) if metric in r.val]
+        values += [float(r.val[metric]) for r in self.history(model) if metric in r.val and not r.cut]
         return values
 
     def is_done(self, model: CampaignModel) -> bool:
@@ -291,6 +296,8 @@ class Campaign:
         return cfg
 
     def _save_state(self, model: CampaignModel, history: list[StageRecord]) -> None:
+        """Rewrites ``<state_dir>/<model>.safetensors`` (the last stage's final weights, fp16) and
+        the model's ledger entry."""
         from ..zoo import export_model
 
         last = history[-1]
@@ -347,8 +354,13 @@ class Campaign:
                      f"resuming at step {checkpoint.name[5:].lstrip('0') or 0}" if checkpoint else "new",
                      "no time limit" if self.deadline is None else f"{self.remaining_s():.0f} s left")
             self._train(self.stage_config(model, stage, limit), checkpoint is not None)
-            if _final_step(run) != model.stage_steps:  # stopped by the time limit
+            if _final_step(run) != model.stage_steps:  # stopped by the time limit: record the cut
                 out_of_time = True
+                meta = read_checkpoint_metadata(run / "final.safetensors")["extra"]
+                rows = _val_rows(run)
+                cut = StageRecord(stage, int(meta["step"]), float(meta.get("elapsed_s", 0.0)),
+                                  rows[-1] if rows else {}, cut=True)
+                self._save_state(model, self.history(model) + [cut])
                 break
             history = self.history(model)
             self._save_state(model, history)
