@@ -16,7 +16,8 @@ def test_samples_per_second_leaves_out_the_warm_up_step(tmp_path):
 def test_the_baseline_is_the_step_before_this_work():
     baseline = SETTINGS[0]
     assert baseline.overrides == {"run.keep_freed_memory": False} and not baseline.env and baseline.cores == 1
-    assert all(s.cores == 2 for s in SETTINGS if "workers" in s.label or "threads" in s.label)
+    assert all(s.cores == 2 for s in SETTINGS if any(k in s.label for k in ("workers", "threads", "processes")))
+    assert [s.processes for s in SETTINGS].count(2) == 1
     assert set(MALLOC_ENV) == {"MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_"}
 
 

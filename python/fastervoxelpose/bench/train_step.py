@@ -12,7 +12,8 @@ Settings (each a set of training-config overrides, plus environment variables fo
   page-faulting it back in; ``keep_freed_memory``: the same set by the trainer itself (the default now);
 * ``joint_people=N``: the joint network trains on at most N people per scene (``optim.joint_people``);
 * ``workers=1``: the scenes are generated in a loader process, overlapped with the step (one more core);
-* ``threads=2``: torch on two threads (two cores).
+* ``threads=2``: torch on two threads (two cores);
+* ``2 processes``: data-parallel under ``torchrun`` (gloo), one scene per process (two cores).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class TrainSetting:
     overrides: dict[str, Any] = field(default_factory=dict)
     env: dict[str, str] = field(default_factory=dict)
     cores: int = 1
+    processes: int = 1  # > 1: data-parallel under torchrun (gloo), one thread each
 
 
 _TODAY = {"run.keep_freed_memory": False}
@@ -58,6 +60,8 @@ SETTINGS = (
                  cores=2),
     TrainSetting("joint_people=2 + keep_freed_memory + threads=2", {"optim.joint_people": 2, "run.threads": 2},
                  cores=2),
+    TrainSetting("joint_people=2 + keep_freed_memory + 2 processes", {"optim.joint_people": 2}, cores=2,
+                 processes=2),
 )
 
 
@@ -76,7 +80,9 @@ def samples_per_second(train_csv: Path, batch_size: int, skip: int = 1) -> tuple
 def _child(config: str, steps: int, setting: TrainSetting, base: dict[str, Any], folder: Path) -> dict[str, Any]:
     overrides = {**base, **setting.overrides, "run.steps": steps, "run.val_every": 0, "run.log_every": 1,
                  "run.checkpoint_every": steps, "run.time_limit_s": 0, "run.progress": "off"}
-    args = [sys.executable, "-m", "fastervoxelpose", "train", "--config", config, "--output", str(folder)]
+    launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={setting.processes}"] \
+        if setting.processes > 1 else [sys.executable]
+    args = [*launcher, "-m", "fastervoxelpose", "train", "--config", config, "--output", str(folder)]
     for key, value in overrides.items():
         args += ["--set", f"{key}={json.dumps(value)}"]
     env = {k: v for k, v in os.environ.items() if k not in MALLOC_ENV} | setting.env
