@@ -156,4 +156,4 @@ def test_cli_trains_then_reports_the_status(tmp_path, capsys):
     assert "tiny stage 1: 4 steps" in capsys.readouterr().out
     assert cli_main(["campaign", "--config", str(path), "--status"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("tiny: 1 stages of 4 steps") and out.strip().endswith("flat")
+    assert out.startswith("tiny: 1 stages of 4 steps") and " h trained; " in out and out.strip().endswith("flat")

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import json
 import logging
 import re
 
 from .campaign import Campaign, load_campaign
+from .checkpointing import latest_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +59,12 @@ def run(args: argparse.Namespace) -> int:
             curve = " -> ".join(f"{v:.1f}" for v in campaign.curve(model)) or "-"
             hours = sum(r.train_s for r in history) / 3600
             state = "flat" if campaign.is_done(model) else "training"
-            print(f"{model.name}: {len(history)} stages of {model.stage_steps} steps, {hours:.2f} core-h; "
+            checkpoint = latest_checkpoint(campaign.stage_dir(model, len(history) + 1))
+            if checkpoint is not None:
+                meta = json.loads((checkpoint / "meta.json").read_text())
+                state += (f"; stage {len(history) + 1} at step {meta['step']} of {model.stage_steps} "
+                          f"({meta.get('elapsed_s', 0.0) / 3600:.2f} h trained)")
+            print(f"{model.name}: {len(history)} stages of {model.stage_steps} steps, {hours:.2f} h trained; "
                   f"{metric} (start, stage ends): {curve}; {state}")
         return 0
     result = campaign.run()
