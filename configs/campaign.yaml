@@ -16,25 +16,26 @@ models:
     seed: 6
     overrides: {model.overrides.coverage_input: true, optim.lr: 1.0e-4, run.val_every: 200,
                 run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
-  # the rig models: from their shipped weights (400-966 steps), lr 2.5e-4, matched proposals only
+  # the rig models: from their shipped weights (400-966 steps), lr 2.5e-4, matched proposals only,
+  # the joint network on 2 people of each scene (the cheaper step, docs/MODEL_ZOO.md)
   shelf:
     config: shelf.yaml
     init: shelf
     stage_steps: 800
     seed: 11
-    overrides: {optim.lr: 2.5e-4, optim.ground_truth_proposal_steps: 0, run.val_every: 400,
+    overrides: {optim.lr: 2.5e-4, optim.ground_truth_proposal_steps: 0, optim.joint_people: 2, run.val_every: 400,
                 run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
   campus:
     config: campus.yaml
     init: campus
     stage_steps: 800
     seed: 11
-    overrides: {optim.lr: 2.5e-4, optim.ground_truth_proposal_steps: 0, run.val_every: 400,
+    overrides: {optim.lr: 2.5e-4, optim.ground_truth_proposal_steps: 0, optim.joint_people: 2, run.val_every: 400,
                 run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
   panoptic:
     config: panoptic.yaml
     init: panoptic
     stage_steps: 800
     seed: 11
-    overrides: {optim.lr: 2.5e-4, optim.ground_truth_proposal_steps: 0, run.val_every: 400,
+    overrides: {optim.lr: 2.5e-4, optim.ground_truth_proposal_steps: 0, optim.joint_people: 2, run.val_every: 400,
                 run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
