@@ -9,8 +9,8 @@ from fastervoxelpose.bench.widths import Variant, format_widths, widths_benchmar
 
 def test_samples_per_second_leaves_out_the_warm_up_step(tmp_path):
     csv = tmp_path / "train.csv"
-    csv.write_text("step,elapsed_s\n1,10.0\n2,11.0\n3,12.0\n4,13.0\n")
-    assert samples_per_second(csv, batch_size=2) == (2.0, 3)
+    csv.write_text("step,elapsed_s,cpu_s\n1,10.0,5.0\n2,11.0,5.5\n3,12.0,6.0\n4,13.0,6.5\n")
+    assert samples_per_second(csv, batch_size=2) == (2.0, 4.0, 3)
 
 
 def test_the_baseline_is_the_step_before_this_work():

@@ -3,6 +3,7 @@ the people drawn, what the joint network then sees and trains on, a short run wi
 
 from __future__ import annotations
 
+import csv
 import platform
 
 import pytest
@@ -84,3 +85,14 @@ def test_keep_freed_memory_sets_glibc_malloc_once():
     if platform.libc_ver()[0] != "glibc":
         pytest.skip("glibc only")
     assert keep_freed_memory() and keep_freed_memory()  # idempotent
+
+
+def test_the_log_records_cpu_seconds_and_a_resume_continues_them(tmp_path):
+    path = write_config(tmp_path, run={"output_dir": str(tmp_path / "run"), "log_every": 1, "steps": 4,
+                                       "checkpoint_every": 2})
+    cfg = load_config(path, {"run.time_limit_s": 1e-6})  # stops after the first step
+    Trainer(cfg).train()
+    Trainer(load_config(path)).train(resume=True)
+    with open(tmp_path / "run" / "train.csv", newline="") as f:
+        cpu = [float(row["cpu_s"]) for row in csv.DictReader(f)]
+    assert len(cpu) == 4 and all(c > 0 for c in cpu) and cpu == sorted(cpu)

@@ -1,8 +1,10 @@
 """``fastervoxelpose bench train``: training samples per second per core, today's step against
 the cheaper ones, each a short real training run (``fastervoxelpose train``, the same seed, so
 the same scenes) in a fresh child process, the settings interleaved round by round so that a
-noisy, shared machine slows them alike. Reports each setting's samples/s per core and its ratio
-to the baseline of the same round.
+noisy, shared machine slows them alike. Reports each setting's samples per second of the
+training clock per core and samples per CPU second of the training process (the measure that
+a machine shared with other jobs does not distort), each with its ratio to the baseline of the
+same round.
 
 Settings (each a set of training-config overrides, plus environment variables for the child):
 
@@ -65,16 +67,20 @@ SETTINGS = (
 )
 
 
-def samples_per_second(train_csv: Path, batch_size: int, skip: int = 1) -> tuple[float, int]:
-    """Samples per second of a run's training clock (``elapsed_s`` in ``train.csv``, logged
-    every step), leaving out the first ``skip`` steps (warm-up); and the steps timed."""
+def samples_per_second(train_csv: Path, batch_size: int, skip: int = 1) -> tuple[float, float, int]:
+    """Samples per second of a run's ``train.csv`` (logged every step), leaving out the first
+    ``skip`` steps (warm-up): per second of the training clock (``elapsed_s``) and per CPU second
+    of the training process (``cpu_s``: on a shared machine the measure of a core's work; NaN
+    for logs without it); and the steps timed."""
     with open(train_csv, newline="") as f:
         rows = list(csv.DictReader(f))
     if len(rows) <= skip:
         raise ValueError(f"{train_csv}: {len(rows)} rows, need more than {skip}")
     first, last = rows[skip - 1], rows[-1]
     steps = int(last["step"]) - int(first["step"])
-    return steps * batch_size / (float(last["elapsed_s"]) - float(first["elapsed_s"])), steps
+    wall = steps * batch_size / (float(last["elapsed_s"]) - float(first["elapsed_s"]))
+    cpu = steps * batch_size / (float(last["cpu_s"]) - float(first["cpu_s"])) if last.get("cpu_s") else float("nan")
+    return wall, cpu, steps
 
 
 def _child(config: str, steps: int, setting: TrainSetting, base: dict[str, Any], folder: Path) -> dict[str, Any]:
@@ -87,8 +93,8 @@ def _child(config: str, steps: int, setting: TrainSetting, base: dict[str, Any],
         args += ["--set", f"{key}={json.dumps(value)}"]
     env = {k: v for k, v in os.environ.items() if k not in MALLOC_ENV} | setting.env
     subprocess.run(args, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    rate, timed = samples_per_second(folder / "train.csv", int(base.get("run.batch_size", 2)))
-    return {"samples_per_s": rate, "steps_timed": timed}
+    wall, cpu, timed = samples_per_second(folder / "train.csv", int(base.get("run.batch_size", 2)))
+    return {"samples_per_s": wall, "samples_per_cpu_s": cpu, "steps_timed": timed}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -110,27 +116,33 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--only: no setting is called {args.only} (known: {[s.label for s in SETTINGS]})")
     if args.steps < 3:
         raise ValueError(f"--steps: expected at least 3 (the first step is not timed), got {args.steps}")
-    rates: dict[str, list[float]] = {s.label: [] for s in settings}
-    ratios: dict[str, list[float]] = {s.label: [] for s in settings}
+    # per setting: samples per second of the training clock per core, and per CPU second
+    measures: dict[str, dict[str, list[float]]] = {s.label: {"wall": [], "cpu": [], "wall_x": [], "cpu_x": []}
+                                                   for s in settings}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
-            baseline = None
+            base_wall = base_cpu = None
             for i, s in enumerate(settings):
                 result = _child(args.config, args.steps, s, base, Path(tmp) / f"r{r}_{i}")
-                per_core = result["samples_per_s"] / s.cores
-                rates[s.label].append(per_core)
-                baseline = per_core if baseline is None else baseline
-                ratios[s.label].append(per_core / baseline)
-                print(f"round {r + 1}: {s.label}: {per_core:.3f} samples/s/core ({per_core / baseline:.2f}x)",
-                      flush=True)
+                wall, cpu = result["samples_per_s"] / s.cores, result["samples_per_cpu_s"]
+                base_wall, base_cpu = base_wall or wall, base_cpu or cpu
+                m = measures[s.label]
+                m["wall"].append(wall); m["cpu"].append(cpu)
+                m["wall_x"].append(wall / base_wall); m["cpu_x"].append(cpu / base_cpu)
+                print(f"round {r + 1}: {s.label}: {wall:.3f} samples/s/core ({wall / base_wall:.2f}x), "
+                      f"{cpu:.3f} samples per CPU s ({cpu / base_cpu:.2f}x)", flush=True)
     print(f"\n{args.config}, {args.steps - 1} timed steps per run, {args.rounds} rounds, {hardware()['cpu']}, "
           f"load average {load_average()[0]:.1f}")
-    print(f"| setting | cores | samples/s/core (median) | x {settings[0].label} (median of rounds) |")
-    print("|---|---|---|---|")
+    print(f"| setting | cores | samples/s/core | x {settings[0].label} | samples per CPU s | x {settings[0].label} |")
+    print("|---|---|---|---|---|---|")
+    med = statistics.median
     for s in settings:
-        print(f"| {s.label} | {s.cores} | {statistics.median(rates[s.label]):.3f} | "
-              f"{statistics.median(ratios[s.label]):.2f} |")
+        m = measures[s.label]
+        print(f"| {s.label} | {s.cores} | {med(m['wall']):.3f} | {med(m['wall_x']):.2f} | {med(m['cpu']):.3f} | "
+              f"{med(m['cpu_x']):.2f} |")
+    print("(medians over the rounds; a ratio is the median of the rounds' ratios; CPU seconds are the training "
+          "process's, all its threads, loader workers not included)")
     if args.json:
         write_json({"config": args.config, "steps": args.steps, "rounds": args.rounds, "hardware": hardware(),
-                    "load_average": load_average(), "rates": rates, "ratios": ratios}, args.json)
+                    "load_average": load_average(), "measures": measures}, args.json)
     return 0

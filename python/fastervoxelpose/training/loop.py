@@ -55,7 +55,10 @@ log = logging.getLogger(__name__)
 
 HDN_LOSSES = ("heatmap_2d", "box", "offset", "heatmap_1d")
 JLN_LOSSES = ("plane", "fused")
-TRAIN_COLUMNS = ["step", "elapsed_s", "lr", "proposals", *HDN_LOSSES, *JLN_LOSSES, "total", "samples_per_s"]
+#: ``elapsed_s``: the loop's wall clock (validation excluded); ``cpu_s``: this process's CPU seconds over
+#: the same steps (all its threads; loader workers not included): the compute spent, which on a shared
+#: machine is what a core-hour means.
+TRAIN_COLUMNS = ["step", "elapsed_s", "lr", "proposals", *HDN_LOSSES, *JLN_LOSSES, "total", "samples_per_s", "cpu_s"]
 VAL_COLUMNS = ["step", "elapsed_s", "val_joint_l1_mm", "mpjpe@500", "ap@25", "ap@50", "ap@100", "recall@500",
                "pcp3d", "hdn_root_error", "hdn_precision", "hdn_recall", "hdn_box_iou"]
 
@@ -232,6 +235,7 @@ class Trainer:
         self._configs = {mode: dataclasses.replace(self.model_config, train_proposals=mode)
                          for mode in ("matched", "ground_truth")}
         self.out = cfg.output_dir
+        self._cpu_s = 0.0  # CPU seconds of the training steps (TRAIN_COLUMNS)
 
     def _init_weights(self, source: str) -> None:
         """``model.init``: a shipped model name or a checkpoint path; the shapes must match, except
@@ -387,7 +391,7 @@ class Trainer:
         return f, writer
 
     def _meta(self, elapsed: float, last: dict[str, float]) -> dict[str, Any]:
-        meta = {"elapsed_s": elapsed, "training_config": self.cfg.to_dict(), "last_losses": last,
+        meta = {"elapsed_s": elapsed, "cpu_s": self._cpu_s, "training_config": self.cfg.to_dict(), "last_losses": last,
                 "device": str(self.device), "bf16": self.bf16, "threads": torch.get_num_threads()}
         if self._init_record:
             meta["init"] = self._init_record
@@ -408,6 +412,7 @@ class Trainer:
             else:
                 meta = load_training_checkpoint(folder, self.model, self.optimizers)
                 start, elapsed = int(meta["step"]), float(meta.get("elapsed_s", 0.0))
+                self._cpu_s = float(meta.get("cpu_s", 0.0))
                 log.info("resumed from %s (step %d, %.0f s trained)", folder, start, elapsed)
         if main:
             train_f, train_log = self._csv("train.csv", TRAIN_COLUMNS, start)
@@ -441,14 +446,15 @@ class Trainer:
                    disable=True if not main else {"auto": None, "on": False, "off": True}[r.progress])
         sums: dict[str, float] = {}
         count, window_start, last = 0, time.perf_counter(), {}
-        t_last = time.perf_counter()
+        t_last, c_last = time.perf_counter(), time.process_time()
         step = start
         try:
             for step, batch in enumerate(loader, start=start):
                 row = self._step(step, batch)
-                now = time.perf_counter()
+                now, cpu_now = time.perf_counter(), time.process_time()
                 elapsed += now - t_last
-                t_last = now
+                self._cpu_s += cpu_now - c_last
+                t_last, c_last = now, cpu_now
                 for k, value in row.items():
                     sums[k] = sums.get(k, 0.0) + value
                 count += 1
@@ -460,6 +466,7 @@ class Trainer:
                     mean = {k: total / count for k, total in sums.items()}
                     train_log.writerow({"step": done, "elapsed_s": f"{elapsed:.2f}", "proposals": self._mode(step),
                                         "samples_per_s": f"{count * r.batch_size / (now - window_start):.3f}",
+                                        "cpu_s": f"{self._cpu_s:.2f}",
                                         **{k: f"{x:.6g}" for k, x in mean.items()}})
                     train_f.flush()
                     if tb is not None:
@@ -478,7 +485,7 @@ class Trainer:
                                 if k in v and math.isfinite(v[k]):
                                     tb.add_scalar(f"val/{k}", v[k], done)
                     self._barrier()
-                    t_last = time.perf_counter()  # validation time is not training time
+                    t_last, c_last = time.perf_counter(), time.process_time()  # validation is not training
                 out_of_time = bool(r.time_limit_s) and done < r.steps and self._any(elapsed >= r.time_limit_s)
                 if (done % r.checkpoint_every == 0 or done == r.steps or out_of_time) and main:
                     self.model.config = self.model_config
