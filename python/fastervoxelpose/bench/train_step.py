@@ -58,6 +58,7 @@ SETTINGS = (
     TrainSetting("keep_freed_memory"),
     TrainSetting("joint_people=2", {**_TODAY, "optim.joint_people": 2}),
     TrainSetting("joint_people=2 + keep_freed_memory", {"optim.joint_people": 2}),
+    TrainSetting("joint_people=1 + keep_freed_memory", {"optim.joint_people": 1}),
     TrainSetting("joint_people=2 + keep_freed_memory + workers=1", {"optim.joint_people": 2, "data.workers": 1},
                  cores=2),
     TrainSetting("joint_people=2 + keep_freed_memory + threads=2", {"optim.joint_people": 2, "run.threads": 2},
