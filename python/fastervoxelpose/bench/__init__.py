@@ -9,6 +9,8 @@
 * ``threads``: torch/OpenMP thread settings with and without a competing busy process;
 * ``embed``: dtype conversion, batch and pickling costs of the volume core;
 * ``refine``: the verification and refinement stage per person, against a per-point loop;
+* ``widths``: narrower networks and 32^3 / 64^3 cubes: parameters, MACs, inference and training ms;
+* ``train``: training samples/s per core, today's step against the cheaper ones, interleaved;
 * ``all --out DIR``: every suite, the tables (markdown + JSON) and the PNG plots.
 """
 
@@ -33,6 +35,8 @@ SUITES: dict[str, tuple[str, str]] = {
     "threads": (".threads", "torch/OpenMP thread settings with and without a competing busy process"),
     "embed": (".embed", "embedding costs: float16/bfloat16/float64 frames, batches, pickling a builder"),
     "refine": (".refine", "verification and refinement cost per person, keypoints and heatmaps, vs a per-point loop"),
+    "widths": (".widths", "narrower bird's-eye and plane networks, 32^3 vs 64^3: parameters, MACs, inference and training ms"),
+    "train": (".train_step", "training samples/s per core: today's step against the cheaper ones (A/B, interleaved)"),
     "all": (".report", "every suite, tables (markdown + JSON) and PNG plots into --out"),
 }
 

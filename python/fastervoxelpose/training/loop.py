@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
+import numpy as np
 import torch
 
 from ..checkpoints import save_checkpoint
@@ -47,14 +48,17 @@ from .checkpointing import latest_checkpoint, list_checkpoints, load_training_ch
 from .config import TrainingConfig, build_model_config
 from .data import build_datasets, collate
 
-__all__ = ["Trainer", "TrainResult", "Distributed", "distributed_from_env", "rank_indices", "cpu_has_bf16",
+__all__ = ["Trainer", "TrainResult", "Distributed", "distributed_from_env", "rank_indices", "cpu_has_bf16", "joint_subset",
            "enable_bf16_training", "learning_rate", "HDN_LOSSES", "JLN_LOSSES"]
 
 log = logging.getLogger(__name__)
 
 HDN_LOSSES = ("heatmap_2d", "box", "offset", "heatmap_1d")
 JLN_LOSSES = ("plane", "fused")
-TRAIN_COLUMNS = ["step", "elapsed_s", "lr", "proposals", *HDN_LOSSES, *JLN_LOSSES, "total", "samples_per_s"]
+#: ``elapsed_s``: the loop's wall clock (validation excluded); ``cpu_s``: this process's CPU seconds over
+#: the same steps (all its threads; loader workers not included): the compute spent, which on a shared
+#: machine is what a core-hour means.
+TRAIN_COLUMNS = ["step", "elapsed_s", "lr", "proposals", *HDN_LOSSES, *JLN_LOSSES, "total", "samples_per_s", "cpu_s"]
 VAL_COLUMNS = ["step", "elapsed_s", "val_joint_l1_mm", "mpjpe@500", "ap@25", "ap@50", "ap@100", "recall@500",
                "pcp3d", "hdn_root_error", "hdn_precision", "hdn_recall", "hdn_box_iou"]
 
@@ -129,6 +133,17 @@ class _Indices(torch.utils.data.Sampler):
         return len(self.indices)
 
 
+def joint_subset(num_people: torch.Tensor, slots: int, index: torch.Tensor, seed: int, people: int) -> torch.Tensor:
+    """``(B, slots)`` bool: for each sample, ``min(num_people, people)`` of its people drawn
+    without replacement, a function of ``(seed, sample index)`` alone (so resumed and
+    distributed runs draw the same people)."""
+    mask = torch.zeros((len(num_people), slots), dtype=torch.bool)
+    for b, (n, i) in enumerate(zip(num_people.tolist(), index.tolist())):
+        chosen = np.random.default_rng([seed, 0x10C, int(i)]).permutation(int(n))[:people]
+        mask[b, torch.as_tensor(chosen, dtype=torch.long)] = True
+    return mask
+
+
 def enable_bf16_training(model: FasterVoxelPose) -> None:
     """Channels-last weights and bfloat16 autocast around the two 2D networks (bird's-eye and
     plane network) in training mode, outputs returned in float32. The 1D height network, the
@@ -192,6 +207,9 @@ class Trainer:
                                    else "cpu")
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError("run.device: 'cuda' requested but no CUDA device is available")
+        if r.keep_freed_memory and self.device.type == "cpu":
+            from ..allocator import keep_freed_memory
+            keep_freed_memory()
         self.dist = distributed_from_env()
         if self.dist is not None:
             rank_indices(0, 0, r.batch_size, 0, self.dist.world_size)  # checks the divisibility
@@ -232,6 +250,7 @@ class Trainer:
         self._configs = {mode: dataclasses.replace(self.model_config, train_proposals=mode)
                          for mode in ("matched", "ground_truth")}
         self.out = cfg.output_dir
+        self._cpu_s = 0.0  # CPU seconds of the training steps (TRAIN_COLUMNS)
 
     def _init_weights(self, source: str) -> None:
         """``model.init``: a shipped model name or a checkpoint path; the shapes must match, except
@@ -295,9 +314,15 @@ class Trainer:
             return "ground_truth"
         return "ground_truth" if step < self.cfg.optim.ground_truth_proposal_steps else "matched"
 
-    def _targets(self, batch: dict[str, torch.Tensor]) -> PoseTargets:
+    def _targets(self, batch: dict[str, torch.Tensor], subset: bool = False) -> PoseTargets:
+        """The batch's ground truth; with ``subset`` and ``optim.joint_people``, the people the
+        joint network trains on (:func:`joint_subset`)."""
+        mask = None
+        if subset and self.cfg.optim.joint_people:
+            mask = joint_subset(batch["num_people"], batch["poses"].shape[1], batch["index"], self.cfg.seed,
+                                self.cfg.optim.joint_people).to(self.device)
         return PoseTargets(batch["poses"].to(self.device), batch["num_people"].to(self.device),
-                           batch["visibility"].to(self.device))
+                           batch["visibility"].to(self.device), mask)
 
     def _step(self, step: int, batch: dict[str, Any]) -> dict[str, float]:
         cfg = self.cfg
@@ -314,7 +339,7 @@ class Trainer:
             if setup.key != self._setup_key:
                 self.model._builders.clear()  # the builder cache is keyed by rig, not by space
                 self._setup_key = setup.key
-        out = self.net(batch["heatmaps"].to(self.device), rig, self._targets(batch))
+        out = self.net(batch["heatmaps"].to(self.device), rig, self._targets(batch, subset=True))
         zero = torch.zeros((), device=self.device)
         hdn = sum((out.losses.get(k, zero) for k in HDN_LOSSES), zero)
         jln = sum((out.losses.get(k, zero) for k in JLN_LOSSES), zero)
@@ -381,7 +406,7 @@ class Trainer:
         return f, writer
 
     def _meta(self, elapsed: float, last: dict[str, float]) -> dict[str, Any]:
-        meta = {"elapsed_s": elapsed, "training_config": self.cfg.to_dict(), "last_losses": last,
+        meta = {"elapsed_s": elapsed, "cpu_s": self._cpu_s, "training_config": self.cfg.to_dict(), "last_losses": last,
                 "device": str(self.device), "bf16": self.bf16, "threads": torch.get_num_threads()}
         if self._init_record:
             meta["init"] = self._init_record
@@ -404,6 +429,7 @@ class Trainer:
             else:
                 meta = load_training_checkpoint(folder, self.model, self.optimizers)
                 start, elapsed = int(meta["step"]), float(meta.get("elapsed_s", 0.0))
+                self._cpu_s = float(meta.get("cpu_s", 0.0))
                 log.info("resumed from %s (step %d, %.0f s trained)", folder, start, elapsed)
         if main:
             train_f, train_log = self._csv("train.csv", TRAIN_COLUMNS, start)
@@ -437,14 +463,15 @@ class Trainer:
                    disable=True if not main else {"auto": None, "on": False, "off": True}[r.progress])
         sums: dict[str, float] = {}
         count, window_start, last = 0, time.perf_counter(), {}
-        t_last = time.perf_counter()
+        t_last, c_last = time.perf_counter(), time.process_time()
         step = start
         try:
             for step, batch in enumerate(loader, start=start):
                 row = self._step(step, batch)
-                now = time.perf_counter()
+                now, cpu_now = time.perf_counter(), time.process_time()
                 elapsed += now - t_last
-                t_last = now
+                self._cpu_s += cpu_now - c_last
+                t_last, c_last = now, cpu_now
                 for k, value in row.items():
                     sums[k] = sums.get(k, 0.0) + value
                 count += 1
@@ -456,6 +483,7 @@ class Trainer:
                     mean = {k: total / count for k, total in sums.items()}
                     train_log.writerow({"step": done, "elapsed_s": f"{elapsed:.2f}", "proposals": self._mode(step),
                                         "samples_per_s": f"{count * r.batch_size / (now - window_start):.3f}",
+                                        "cpu_s": f"{self._cpu_s:.2f}",
                                         **{k: f"{x:.6g}" for k, x in mean.items()}})
                     train_f.flush()
                     if tb is not None:
@@ -474,7 +502,7 @@ class Trainer:
                                 if k in v and math.isfinite(v[k]):
                                     tb.add_scalar(f"val/{k}", v[k], done)
                     self._barrier()
-                    t_last = time.perf_counter()  # validation time is not training time
+                    t_last, c_last = time.perf_counter(), time.process_time()  # validation is not training
                 out_of_time = bool(r.time_limit_s) and done < r.steps and self._any(elapsed >= r.time_limit_s)
                 if (done % r.checkpoint_every == 0 or done == r.steps or out_of_time) and main:
                     self.model.config = self.model_config
