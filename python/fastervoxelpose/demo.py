@@ -162,8 +162,9 @@ def run_pose2sim(model: Any, out_dir: Path, pictures: bool, refine: str = "full"
     with JsonlWriter(out_dir / "pose2sim_poses.jsonl") as writer:
         def on(result: Any, item: FrameInput) -> None:
             writer.write(result.to_json())
-            desc = ", ".join(f"#{p.id} at ({p.joints[11:13, 0].mean():.0f}, {p.joints[11:13, 1].mean():.0f}) mm "
-                             f"score {p.score:.2f}" for p in result.people)
+            # a track's first frames have no id yet (the tracker's min_hits): "new"
+            desc = ", ".join(f"{'new' if p.id is None else f'#{p.id}'} at ({p.joints[11:13, 0].mean():.0f}, "
+                             f"{p.joints[11:13, 1].mean():.0f}) mm score {p.score:.2f}" for p in result.people)
             lines.append(f"  frame {result.frame:3d}: {len(result.people)} people" + (f": {desc}" if desc else ""))
             if pictures and result.frame == 0:
                 frame_pictures(model, rig, item, result, out_dir / "pose2sim")
