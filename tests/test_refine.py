@@ -11,10 +11,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from scipy.optimize import least_squares
 
 from conftest import look_at
 from fastervoxelpose import Camera, CameraRig, HeatmapGeometry
+from fastervoxelpose.bench.refine import per_point_triangulation
 from fastervoxelpose.heatmap_render import render_heatmaps
 from fastervoxelpose.refine import (HeatmapEvidence, KeypointEvidence, RefineConfig, Refiner, check_mode,
                                     refine_poses)
@@ -68,31 +68,8 @@ def perturbed(pose: np.ndarray, rng: np.random.Generator, mm: float = 60.0) -> n
 
 # --- triangulation kernels against slow references ----------------------------------------------
 def reference_triangulate(rig: CameraRig, pixels: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """One point at a time: OpenCV's undistortion, the homogeneous DLT by SVD, then scipy's
-    least squares on the same residual (undistorted normalised coordinates x focal, weighted)."""
-    out = []
-    for px, w in zip(pixels, weights):
-        views = [v for v in range(len(rig)) if w[v] > 0]
-        rows, normal = [], {}
-        for v in views:
-            cam = rig[v]
-            n = cv2.undistortPoints(px[v].reshape(1, 1, 2), cam.K, cam.dist,
-                                    criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)).ravel()
-            normal[v] = n
-            P = np.hstack([cam.R, cam.tvec[:, None]])
-            rows += [w[v] * (n[0] * P[2] - P[0]), w[v] * (n[1] * P[2] - P[1])]
-        X = np.linalg.svd(np.array(rows))[2][-1]
-        X = X[:3] / X[3]
-
-        def residual(X: np.ndarray) -> np.ndarray:
-            r = []
-            for v in views:
-                cam = rig[v]
-                p = cam.R @ (X - cam.centre)
-                r += list(np.sqrt(w[v]) * (normal[v] - p[:2] / p[2]) * [cam.fx, cam.fy])
-            return np.array(r)
-        out.append(least_squares(residual, X, xtol=1e-14, ftol=1e-14, gtol=1e-14).x)
-    return np.array(out)
+    """One point at a time, converged (:func:`fastervoxelpose.bench.refine.per_point_triangulation`)."""
+    return per_point_triangulation(rig, pixels, weights, exact=True)
 
 
 @pytest.mark.parametrize("name", ["shelf", "panoptic", "pose2sim"])

@@ -4,6 +4,7 @@ expected and what came."""
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 from typing import Any, Callable, TypeVar
 
 import numpy as np
@@ -62,3 +63,36 @@ def names_the_file(paths: int = 1) -> Callable[[_F], _F]:
         return wrapper  # type: ignore[return-value]
 
     return decorate
+
+
+def read_yaml_mapping(path: str | Path, label: str, expected: str = "a mapping") -> dict[str, Any]:
+    """The YAML mapping in the file at ``path`` (``{}`` for an empty file).
+
+    Args:
+        path: the file.
+        label: what names the file in messages (an option such as ``--config``, or ``config``).
+        expected: what the top level should be, for the message when it is not a mapping.
+
+    Raises:
+        FileNotFoundError: no such file, or not a file.
+        ValueError: not UTF-8 text, not YAML (with the line and column), or not a mapping.
+    """
+    import yaml  # type: ignore[import-untyped]
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{label}: {p} {'is not a file' if p.exists() else 'does not exist'}")
+    try:
+        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"{label}: {p}: expected a YAML text file, got bytes that are not UTF-8") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ValueError(f"{label}: {p}: not valid YAML{where} ({problem})") from None
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise ValueError(f"{label}: {p}: expected {expected}, got {type(doc).__name__}")
+    return doc

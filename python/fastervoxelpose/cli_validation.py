@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
+from ._validation import read_yaml_mapping
 from .heatmap_render import MAX_SIGMA
 
 __all__ = ["given_options", "read_yaml_options", "typed_option", "check_count", "check_finite",
@@ -39,25 +40,7 @@ def read_yaml_options(path: str | Path, option: str = "--config") -> dict[str, A
         FileNotFoundError: no such file.
         ValueError: not YAML (with the line), or not a mapping.
     """
-    import yaml  # type: ignore[import-untyped]
-
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"{option}: {p} {'is not a file' if p.exists() else 'does not exist'}")
-    try:
-        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise ValueError(f"{option}: {p}: expected a YAML text file, got bytes that are not UTF-8") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ValueError(f"{option}: {p}: not valid YAML{where} ({problem})") from None
-    if doc is None:
-        return {}
-    if not isinstance(doc, dict):
-        raise ValueError(f"{option}: {p}: expected a mapping of option names to values, got {type(doc).__name__}")
-    return doc
+    return read_yaml_mapping(path, option, "a mapping of option names to values")
 
 
 def typed_option(action: argparse.Action, value: Any, where: str) -> Any:

@@ -43,8 +43,24 @@ def _people(rng: np.random.Generator, n: int) -> np.ndarray:
     return np.stack(out)
 
 
-def per_point_triangulation(rig: CameraRig, pixels: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """The baseline: one joint at a time, OpenCV undistortion, SVD DLT, scipy least squares."""
+def per_point_triangulation(rig: CameraRig, pixels: np.ndarray, weights: np.ndarray,
+                            exact: bool = False) -> np.ndarray:
+    """The slow, obvious triangulation: one joint at a time, OpenCV undistortion, the homogeneous
+    DLT by SVD, then scipy's least squares on the reprojection residual (undistorted normalised
+    coordinates x focal, weighted).
+
+    Args:
+        rig: the cameras.
+        pixels: ``(N, V, 2)`` image pixels of each joint in each view.
+        weights: ``(N, V)``; a view with weight 0 is not used.
+        exact: converge everything (OpenCV undistortion to 1e-12, least squares to 1e-14): the
+            reference the tests hold the kernels to. Else the work the fast stage does (OpenCV's
+            default undistortion, 4 residual evaluations): the benchmark's baseline.
+
+    Returns:
+        ``(N, 3)`` world mm; NaN for a joint with fewer than two views.
+    """
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
     out = np.full((len(pixels), 3), np.nan)
     for n, (px, w) in enumerate(zip(pixels, weights)):
         views = [v for v in range(len(rig)) if w[v] > 0]
@@ -53,7 +69,9 @@ def per_point_triangulation(rig: CameraRig, pixels: np.ndarray, weights: np.ndar
         rows, normal = [], {}
         for v in views:
             cam = rig[v]
-            normal[v] = cv2.undistortPoints(px[v].reshape(1, 1, 2), cam.K, cam.dist).ravel()
+            point = px[v].reshape(1, 1, 2)
+            normal[v] = (cv2.undistortPoints(point, cam.K, cam.dist, criteria=criteria) if exact
+                         else cv2.undistortPoints(point, cam.K, cam.dist)).ravel()
             P = np.hstack([cam.R, cam.tvec[:, None]])
             rows += [w[v] * (normal[v][0] * P[2] - P[0]), w[v] * (normal[v][1] * P[2] - P[1])]
         X = np.linalg.svd(np.array(rows))[2][-1]
@@ -65,7 +83,8 @@ def per_point_triangulation(rig: CameraRig, pixels: np.ndarray, weights: np.ndar
                 p = cam.R @ (X - cam.centre)
                 r += list(np.sqrt(w[v]) * (normal[v] - p[:2] / p[2]) * [cam.fx, cam.fy])
             return np.array(r)
-        out[n] = least_squares(residual, X[:3] / X[3], max_nfev=4).x
+        limits = dict(xtol=1e-14, ftol=1e-14, gtol=1e-14) if exact else dict(max_nfev=4)
+        out[n] = least_squares(residual, X[:3] / X[3], **limits).x  # type: ignore[arg-type]
     return out
 
 

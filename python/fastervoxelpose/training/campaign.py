@@ -34,8 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-import yaml  # type: ignore[import-untyped]
-
+from .._validation import read_yaml_mapping
 from ..checkpoints import read_checkpoint_metadata
 from .checkpointing import latest_checkpoint
 from .config import TrainingConfig, load_config
@@ -123,14 +122,7 @@ def load_campaign(path: str | Path) -> CampaignConfig:
         ValueError: an unknown key, a bad value or a model the campaign sets itself.
     """
     p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"campaign: {p} does not exist")
-    try:
-        doc = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{p}: not valid YAML ({exc})") from exc
-    if not isinstance(doc, dict):
-        raise ValueError(f"{p}: expected a mapping at the top level, got {type(doc).__name__}")
+    doc = read_yaml_mapping(p, "campaign", "a mapping at the top level")
     unknown = sorted(set(doc) - {"output_dir", "state_dir", "models", "plateau"})
     if unknown:
         raise ValueError(f"{p}: unknown top-level keys {unknown} (known: models, output_dir, plateau, state_dir)")

@@ -20,6 +20,7 @@ from typing import Any, Literal, Optional
 
 import yaml  # type: ignore[import-untyped]
 
+from .._validation import read_yaml_mapping
 from ..config import ModelConfig
 from ..geometry import HeatmapGeometry
 from ..space import Space
@@ -353,12 +354,7 @@ def config_from_dict(doc: dict[str, Any], where: str = "config", base: Path | No
 def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainingConfig:
     """Reads a YAML training config. ``overrides`` maps dotted keys (``"run.steps"``) to values."""
     p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"config: {p} does not exist")
-    try:
-        doc = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{p}: not valid YAML ({exc})") from exc
+    doc = read_yaml_mapping(p, "config", "a mapping of training settings")
     for key, value in (overrides or {}).items():
         parts = key.split(".")
         node = doc
