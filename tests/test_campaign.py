@@ -103,6 +103,20 @@ def test_another_machine_continues_after_a_cut_stage(tmp_path):
     assert stage_config(tmp_path, 2)["model"]["init"] == str(tmp_path / "state" / "tiny.safetensors")
 
 
+def test_a_cut_later_stage_resumes_here_without_the_stage_before_it(tmp_path):
+    """Stage 2 cut, and stage 1's folder gone (it was trained elsewhere): the stage resumes from
+    its own checkpoint, with the committed state standing in for stage 1's weights."""
+    cfg = load_campaign(write_campaign(tmp_path, max_stages=2))
+    Campaign(cfg).run()
+    shutil.rmtree(tmp_path / "out" / "tiny" / "stage02")
+    shutil.rmtree(tmp_path / "state")
+    Campaign(cfg, time_limit_s=1e-3, clock=lambda: 0.0).run(min_stage_s=0.0)  # stage 2 cut after a step
+    shutil.rmtree(tmp_path / "out" / "tiny" / "stage01")
+    campaign = Campaign(cfg)
+    assert [r.stage for r in campaign.history(cfg.models[0])] == [1]
+    assert [r.stage for _, r in campaign.run().finished] == [2]
+
+
 def test_no_stage_starts_with_too_little_time_left(tmp_path):
     cfg = load_campaign(write_campaign(tmp_path))
     result = Campaign(cfg, time_limit_s=30.0).run(min_stage_s=60.0)

@@ -274,7 +274,10 @@ class Campaign:
             return str(previous)
         state = self.cfg.state_dir / f"{model.name}.safetensors"
         recorded = self.ledger().get(model.name, {}).get("stages", [])
-        if state.exists() and recorded and recorded[-1]["stage"] == stage - 1:
+        # the state holds stage - 1's final weights, or this stage's own weights where it was cut
+        # (a local checkpoint of the cut stage then resumes over them)
+        if state.exists() and recorded and (recorded[-1]["stage"] == stage - 1
+                                            or (recorded[-1]["stage"] == stage and recorded[-1].get("cut"))):
             return str(state)
         raise FileNotFoundError(f"campaign: stage {stage} of {model.name} needs the weights of stage {stage - 1}: "
                                 f"neither {previous} nor {state} (recorded as stage {stage - 1}) exists")
