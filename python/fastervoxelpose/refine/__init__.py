@@ -29,6 +29,7 @@ from ..cameras import CameraRig
 from ..geometry import HeatmapGeometry
 from .association import (HeatmapEvidence, KeypointEvidence, Observations, flip_pairs, heatmap_observations,
                           keypoint_costs, keypoint_observations, pose_pixels, pose_sizes)
+from .single_view import onto_rays
 from .triangulation import RigArrays, Triangulation, triangulate
 from .verification import Selection, select_poses
 
@@ -66,6 +67,12 @@ class RefineConfig:
             windows (the network placed it badly) looks again in windows this many times wider.
         keypoint_min_score: 2D joints at or below this score are missing.
         gauss_newton_steps: refinement steps after the DLT.
+        single_view_rays: a joint that no two views agree on but one view observes is moved
+            onto that view's ray (the closest point to the network's joint) instead of keeping
+            the network's joint.
+        heatmap_rematch: a heatmap pose whose peaks another pose took looks again, wider, past
+            those peaks (the network placed it nearer another person's joints than its own). Off:
+            on the validation scenes it re-admits as many ghosts as people (Shelf, docs/MODEL_ZOO.md).
     """
 
     min_views: int = 2
@@ -80,6 +87,8 @@ class RefineConfig:
     wide_factor: float = 2.5
     keypoint_min_score: float = 0.1
     gauss_newton_steps: int = 3
+    single_view_rays: bool = True
+    heatmap_rematch: bool = False
 
     def __post_init__(self) -> None:
         for name in ("min_views", "min_joints", "max_window", "gauss_newton_steps"):
@@ -129,6 +138,24 @@ def _unrefined(poses: np.ndarray, scores: np.ndarray, index: np.ndarray, V: int)
     N, J = poses.shape[:2]
     return RefinedPoses(poses.copy(), scores.copy(), index, np.zeros((N, J), np.int64), np.full((N, J), np.nan),
                         np.zeros(N, np.int64), refined=False)
+
+
+def _own_observations(candidates: Observations, kept: np.ndarray, selected: Observations) -> Observations:
+    """Every observation of the accepted poses ``kept`` that no other accepted pose took: per
+    view and joint the verified one (``selected``, one row per accepted pose) where there is one,
+    else the candidate's own (``candidates[kept]``: a joint only one view sees, or a view that
+    supports too few joints, is not in ``selected``)."""
+    pixels, weights, keys = (np.array(getattr(candidates, f)[kept]) for f in ("pixels", "weights", "keys"))
+    has = selected.weights > 0                                                      # (N, V, J)
+    pixels = np.where(has[..., None], selected.pixels, pixels)
+    weights = np.where(has, selected.weights, weights)
+    keys = np.where(has, selected.keys, keys)
+    owner = {int(key): i for i, row in enumerate(selected.keys) for key in np.unique(row[row >= 0])}
+    mine = np.arange(len(kept))[:, None, None]
+    taken = np.vectorize(lambda key: owner.get(int(key), -1), otypes=[np.int64])(keys) if keys.size else keys
+    free = (keys >= 0) & ((taken < 0) | (taken == mine))
+    return Observations(np.where(free[..., None], pixels, np.nan), np.where(free, weights, 0.0),
+                        np.where(free, keys, -1))
 
 
 class Refiner:
@@ -197,6 +224,18 @@ class Refiner:
             # two heatmap pixels, in image pixels: the resolution of a peak
             min_px = np.array([max(cfg.agree_min_px, 2.0 / abs(float(g.image_to_heatmap[0, 0])))
                                for g in evidence.geometries()])
+
+            def heatmap_rematch(k: int, lost_views: np.ndarray, taken: set[int]) -> Observations:
+                # the network placed this pose nearer another person's peaks than its own: look
+                # again, wider, past the peaks other poses took; keep the joints whose views agree
+                again = heatmap_observations(proj[k:k + 1], front[k:k + 1], depth[k:k + 1], self.cams, evidence,
+                                             cfg.min_peak, cfg.wide_factor * cfg.window_mm,
+                                             int(cfg.wide_factor * cfg.max_window), np.fromiter(taken, np.int64))
+                t = self._triangulate(again, agree_px[k:k + 1], steps=1)
+                agreeing = t.used.reshape(1, J, V).transpose(0, 2, 1)
+                return Observations(np.where(agreeing[..., None], again.pixels, np.nan),
+                                    np.where(agreeing, again.weights, 0.0), np.where(agreeing, again.keys, -1))
+            rematch = heatmap_rematch if cfg.heatmap_rematch else None
         agree_px = np.maximum(cfg.agree_fraction * size, min_px)                  # (K, V)
         first = self._triangulate(obs, agree_px, steps=1)  # only which views agree: one step suffices
         agree = first.used.reshape(K, J, V).transpose(0, 2, 1)
@@ -215,9 +254,21 @@ class Refiner:
         views, rms = final.views.reshape(len(kept), J), final.rms_px.reshape(len(kept), J)
         ok = np.isfinite(pts).all(axis=-1)
         refined = np.where(ok[..., None], pts, poses[kept])
-        return RefinedPoses(refined, scores[kept], kept, np.where(ok, views, 0),
-                            np.where(ok, rms, np.nan), support, sel.ghosts,
-                            sel.duplicates, refined=True)
+        views, rms = np.where(ok, views, 0), np.where(ok, rms, np.nan)
+        if cfg.single_view_rays and not ok.all():
+            # a joint no two views agree on: the network's joint onto its nearest observed ray
+            o = _own_observations(obs, kept, sel.observations)
+            rest = ~ok.reshape(-1)
+            ray, _ = onto_rays(self.cams, o.pixels.transpose(0, 2, 1, 3).reshape(-1, V, 2)[rest],
+                               o.weights.transpose(0, 2, 1).reshape(-1, V)[rest], refined.reshape(-1, 3)[rest])
+            on_ray = np.zeros(ok.size, bool)
+            on_ray[rest] = np.isfinite(ray).all(axis=-1)
+            flat = refined.reshape(-1, 3)
+            flat[on_ray] = ray[on_ray[rest]]
+            on_ray = on_ray.reshape(ok.shape)
+            views, rms = np.where(on_ray, 1, views), np.where(on_ray, 0.0, rms)
+        return RefinedPoses(refined, scores[kept], kept, views, rms, support, sel.ghosts, sel.duplicates,
+                            refined=True)
 
     def _triangulate(self, obs: Observations, agree_px: np.ndarray, steps: int | None = None) -> Triangulation:
         K, V, J = obs.weights.shape
