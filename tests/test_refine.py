@@ -266,51 +266,30 @@ def test_heatmap_peaks_refine_rendered_people(shelf_scene, rng: np.random.Genera
 
 
 def test_a_joint_one_view_sees_moves_onto_that_views_ray(shelf_scene, rng: np.random.Generator) -> None:
-    """A wrist that only view 2 sees cannot be triangulated: the network's wrist is moved to the
-    closest point of view 2's ray (it reprojects onto the observed pixel there), keeping the
-    network's depth; with ``single_view_rays=False`` it stays the network's."""
+    """A wrist that only view 2 sees cannot be triangulated: the network's wrist, moved by the
+    pose's mean error on its triangulated joints, goes to the closest point of view 2's ray (it
+    reprojects onto the observed pixel there); with ``single_view_rays=False`` it stays the
+    network's (as it did before)."""
     rig, people = shelf_scene
-    views = detections(rig, people[:1])
+    truth = people[0]
+    views = detections(rig, [truth])
     wrist = COCO.index("l_wrist")
     for v in (0, 1, 3, 4):
         views[v][0, wrist, 2] = 0.0
-    candidate = perturbed(people[0], rng, 60.0)[None]
+    candidate = perturbed(truth, rng, 60.0)[None]
     result = refine_poses(candidate, np.array([0.9]), rig, evidence(views), "coco17")
     assert result.views[0, wrist] == 1 and result.residual_px[0, wrist] == 0.0
     px, _ = rig[2].project(result.poses[0, wrist][None])
     np.testing.assert_allclose(px[0], views[2][0, wrist, :2], atol=1e-3)
-    ray = rig[2].centre - people[0][wrist]
-    ray /= np.linalg.norm(ray)
-    offset = candidate[0, wrist] - people[0][wrist]
-    off_ray = np.linalg.norm(offset - (offset @ ray) * ray)            # the part the ray removes
-    moved = np.linalg.norm(result.poses[0, wrist] - people[0][wrist])
-    assert moved < np.linalg.norm(offset) and moved == pytest.approx(abs(offset @ ray), rel=0.05, abs=2.0)
-    assert off_ray > 5.0, "the test's perturbation must have a part across the ray"
+    others = np.arange(17) != wrist                                   # triangulated exactly: the truth
+    prior = candidate[0, wrist] + (truth[others] - candidate[0, others]).mean(axis=0)
+    ray = (truth[wrist] - rig[2].centre) / np.linalg.norm(truth[wrist] - rig[2].centre)
+    expected = truth[wrist] + ((prior - truth[wrist]) @ ray) * ray
+    np.testing.assert_allclose(result.poses[0, wrist], expected, atol=0.5)
     kept = refine_poses(candidate, np.array([0.9]), rig, evidence(views), "coco17",
                         config=RefineConfig(single_view_rays=False))
     assert kept.views[0, wrist] == 0
     np.testing.assert_array_equal(kept.poses[0, wrist], candidate[0, wrist])
-
-
-def test_a_pose_placed_on_anothers_peaks_finds_its_own() -> None:
-    """The network put person B 450 mm towards person A: B's windows find A's peaks, which A
-    takes, so B keeps the network's joints. With ``heatmap_rematch`` (opt-in: on the validation
-    scenes it re-admits as many ghosts as people) B looks again, wider, past A's peaks, and is
-    refined onto its own."""
-    rig = resolve_rig("builtin:shelf")
-    a, b = standing_person(-300, 0, 1.0, 0.3), standing_person(300, 0, 1.0, 2.0, arm=200)
-    geometry = HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))
-    pixels = [np.stack([cam.project(p)[0] for p in (a, b)]) for cam in rig]
-    heatmaps = render_heatmaps(pixels, [geometry] * len(rig), sigma=2.0, subpixel=True)
-    candidates = np.stack([a + 10, b + (a - b).mean(axis=0) * [0.75, 0.75, 0]])
-    ev = HeatmapEvidence(heatmaps, geometry)
-
-    def b_error(config: RefineConfig) -> float:
-        result = Refiner(rig, "coco17", config)(candidates, np.array([0.9, 0.8]), ev)
-        assert result.ghosts == [] and sorted(result.index) == [0, 1]
-        return float(np.median(np.linalg.norm(result.poses[list(result.index).index(1)] - b, axis=1)))
-    assert b_error(RefineConfig()) > 300.0
-    assert b_error(RefineConfig(heatmap_rematch=True)) < 1.0
 
 
 # --- the paths poses leave the model by --------------------------------------------------------------

@@ -12,7 +12,8 @@ valid detections) and that frame's 2D evidence, and
    non-maximum suppression on whole poses);
 3. **refines** each joint (:mod:`.triangulation`): re-triangulated from its supporting views
    (confidence-weighted DLT, Gauss-Newton on the reprojection error, robust to one outlier view);
-   where fewer than two views agree the network's joint stays.
+   a joint that only one view observes is moved onto that view's ray (:mod:`.single_view`), and
+   one that no view observes keeps the network's position.
 
 Modes (``refine=`` everywhere a model runs, ``--refine`` on the command line): ``"full"`` (the
 default: 1-3), ``"verify"`` (1-2, the network's joints) and ``"none"`` (the network alone).
@@ -68,11 +69,8 @@ class RefineConfig:
         keypoint_min_score: 2D joints at or below this score are missing.
         gauss_newton_steps: refinement steps after the DLT.
         single_view_rays: a joint that no two views agree on but one view observes is moved
-            onto that view's ray (the closest point to the network's joint) instead of keeping
-            the network's joint.
-        heatmap_rematch: a heatmap pose whose peaks another pose took looks again, wider, past
-            those peaks (the network placed it nearer another person's joints than its own). Off:
-            on the validation scenes it re-admits as many ghosts as people (Shelf, docs/MODEL_ZOO.md).
+            onto that view's ray (the closest point to the network's joint, moved by the pose's
+            mean error on its triangulated joints) instead of keeping the network's joint.
     """
 
     min_views: int = 2
@@ -88,7 +86,6 @@ class RefineConfig:
     keypoint_min_score: float = 0.1
     gauss_newton_steps: int = 3
     single_view_rays: bool = True
-    heatmap_rematch: bool = False
 
     def __post_init__(self) -> None:
         for name in ("min_views", "min_joints", "max_window", "gauss_newton_steps"):
@@ -110,7 +107,8 @@ class RefinedPoses:
         poses: ``(N, J, 3)`` world mm.
         scores: ``(N,)`` the network's scores.
         index: ``(N,)`` which input pose each is.
-        views: ``(N, J)`` int, the views each joint was triangulated from (0: the network's joint).
+        views: ``(N, J)`` int, the views each joint was triangulated from (1: placed on one
+            view's ray, 0: the network's joint).
         residual_px: ``(N, J)`` RMS reprojection error over those views, pixels (NaN for 0 views).
         support: ``(N,)`` the views that support each pose.
         ghosts, duplicates: input indices dropped as ghosts / duplicates.
@@ -156,6 +154,15 @@ def _own_observations(candidates: Observations, kept: np.ndarray, selected: Obse
     free = (keys >= 0) & ((taken < 0) | (taken == mine))
     return Observations(np.where(free[..., None], pixels, np.nan), np.where(free, weights, 0.0),
                         np.where(free, keys, -1))
+
+
+def _shifted(network: np.ndarray, refined: np.ndarray, triangulated: np.ndarray, min_joints: int = 3) -> np.ndarray:
+    """The network's poses ``(N, J, 3)`` moved by their mean error on the ``triangulated`` joints
+    (the part of its error that is the whole person's offset); unmoved with fewer than
+    ``min_joints`` triangulated joints."""
+    count = triangulated.sum(axis=1)
+    shift = np.where(triangulated[..., None], refined - network, 0.0).sum(axis=1) / np.maximum(count, 1)[:, None]
+    return network + np.where((count >= min_joints)[:, None], shift, 0.0)[:, None, :]
 
 
 class Refiner:
@@ -224,18 +231,6 @@ class Refiner:
             # two heatmap pixels, in image pixels: the resolution of a peak
             min_px = np.array([max(cfg.agree_min_px, 2.0 / abs(float(g.image_to_heatmap[0, 0])))
                                for g in evidence.geometries()])
-
-            def heatmap_rematch(k: int, lost_views: np.ndarray, taken: set[int]) -> Observations:
-                # the network placed this pose nearer another person's peaks than its own: look
-                # again, wider, past the peaks other poses took; keep the joints whose views agree
-                again = heatmap_observations(proj[k:k + 1], front[k:k + 1], depth[k:k + 1], self.cams, evidence,
-                                             cfg.min_peak, cfg.wide_factor * cfg.window_mm,
-                                             int(cfg.wide_factor * cfg.max_window), np.fromiter(taken, np.int64))
-                t = self._triangulate(again, agree_px[k:k + 1], steps=1)
-                agreeing = t.used.reshape(1, J, V).transpose(0, 2, 1)
-                return Observations(np.where(agreeing[..., None], again.pixels, np.nan),
-                                    np.where(agreeing, again.weights, 0.0), np.where(agreeing, again.keys, -1))
-            rematch = heatmap_rematch if cfg.heatmap_rematch else None
         agree_px = np.maximum(cfg.agree_fraction * size, min_px)                  # (K, V)
         first = self._triangulate(obs, agree_px, steps=1)  # only which views agree: one step suffices
         agree = first.used.reshape(K, J, V).transpose(0, 2, 1)
@@ -256,16 +251,16 @@ class Refiner:
         refined = np.where(ok[..., None], pts, poses[kept])
         views, rms = np.where(ok, views, 0), np.where(ok, rms, np.nan)
         if cfg.single_view_rays and not ok.all():
-            # a joint no two views agree on: the network's joint onto its nearest observed ray
+            # a joint no two views agree on but one observes: onto that view's ray, at the depth
+            # of the network's joint moved by the pose's mean error on its triangulated joints
             o = _own_observations(obs, kept, sel.observations)
-            rest = ~ok.reshape(-1)
-            ray, _ = onto_rays(self.cams, o.pixels.transpose(0, 2, 1, 3).reshape(-1, V, 2)[rest],
-                               o.weights.transpose(0, 2, 1).reshape(-1, V)[rest], refined.reshape(-1, 3)[rest])
-            on_ray = np.zeros(ok.size, bool)
+            rest = ~ok
+            prior = _shifted(poses[kept], refined, ok)
+            ray, _ = onto_rays(self.cams, o.pixels.transpose(0, 2, 1, 3)[rest], o.weights.transpose(0, 2, 1)[rest],
+                               prior[rest])
+            on_ray = np.zeros_like(ok)
             on_ray[rest] = np.isfinite(ray).all(axis=-1)
-            flat = refined.reshape(-1, 3)
-            flat[on_ray] = ray[on_ray[rest]]
-            on_ray = on_ray.reshape(ok.shape)
+            refined[on_ray] = ray[on_ray[rest]]
             views, rms = np.where(on_ray, 1, views), np.where(on_ray, 0.0, rms)
         return RefinedPoses(refined, scores[kept], kept, views, rms, support, sel.ghosts, sel.duplicates,
                             refined=True)

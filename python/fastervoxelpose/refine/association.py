@@ -206,8 +206,7 @@ def keypoint_observations(proj: np.ndarray, front: np.ndarray, evidence: Keypoin
 
 
 def heatmap_observations(proj: np.ndarray, front: np.ndarray, depth: np.ndarray, cams: RigArrays,
-                         evidence: HeatmapEvidence, min_peak: float, window_mm: float, max_window: int,
-                         exclude: np.ndarray | None = None) -> Observations:
+                         evidence: HeatmapEvidence, min_peak: float, window_mm: float, max_window: int) -> Observations:
     """Per pose, view and joint, the sub-pixel peak of the joint's heatmap in a square window
     around the projected joint.
 
@@ -217,8 +216,7 @@ def heatmap_observations(proj: np.ndarray, front: np.ndarray, depth: np.ndarray,
     window may be another person's joint); its position is refined by
     a parabola through the logarithms of its neighbours (exact for a Gaussian), moved by
     ``evidence.peak_offset`` and mapped back to the original image. Weight: the peak value.
-    Keys: the peak's flat index in the ``(V, H, W, J)`` heatmaps; peaks whose key is in
-    ``exclude`` (other poses' evidence) are passed over for the next nearest."""
+    Keys: the peak's flat index in the ``(V, H, W, J)`` heatmaps."""
     hm = np.asarray(evidence.heatmaps)
     V, H, W, J = hm.shape
     K = proj.shape[0]
@@ -254,9 +252,6 @@ def heatmap_observations(proj: np.ndarray, front: np.ndarray, depth: np.ndarray,
                 peak_mask &= vals >= padded[..., dy:dy + S, dx:dx + S]
     core = (np.abs(offsets) <= radius[..., None])
     peak_mask &= core[..., :, None] & core[..., None, :] & (vals > -1.0)
-    if exclude is not None and len(exclude):
-        flat_keys = ((vidx * H + ys[..., :, None]) * W + xs[..., None, :]) * J + jidx
-        peak_mask &= ~np.isin(flat_keys, exclude)
     d2 = (xs - hp[..., 0, None])[..., None, :] ** 2 + (ys - hp[..., 1, None])[..., :, None] ** 2
     d2 = np.where(peak_mask, d2, np.inf).reshape(K, V, J, S * S)
     flat = d2.argmin(axis=-1)
