@@ -117,6 +117,7 @@ def main() -> int:
     for j, name in enumerate(names):
         print(f"| {name} | " + " | ".join(f"{e[:, j].mean():.1f}" for e in errors.values()) + " |")
     print("| **MPJPE** | " + " | ".join(f"**{e.mean():.1f}**" for e in errors.values()) + " |")
+    views = {k: v for k, v in views.items() if v}
     print("\nby the views a joint was placed from (share of joints, mean error mm):\n")
     print("| views | " + " | ".join(views) + " |")
     print("|---|" + "---|" * len(views))
