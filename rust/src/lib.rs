@@ -8,6 +8,7 @@
 pub mod backproject;
 pub mod camera;
 pub mod error;
+pub mod heatmap_peaks;
 pub mod heatmaps;
 pub mod person;
 pub mod pool;
@@ -15,6 +16,7 @@ pub mod sampling;
 pub mod simd;
 pub mod space;
 pub mod table;
+pub mod triangulation;
 pub mod views;
 
 #[cfg(test)]

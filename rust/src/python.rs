@@ -10,12 +10,14 @@ use pyo3::prelude::*;
 use crate::backproject;
 use crate::camera::{Camera, PACKED_CAMERA_LEN};
 use crate::error::CoreError;
+use crate::heatmap_peaks::{pose_peaks, HeatmapStack};
 use crate::heatmaps::{self, Layout};
 use crate::person::{self, Bounds, Cube, Proposal};
 use crate::pool;
 use crate::sampling::Aggregation;
 use crate::space::Space;
 use crate::table;
+use crate::triangulation;
 use crate::views;
 
 fn value_error(e: CoreError) -> PyErr {
@@ -353,6 +355,213 @@ fn person_planes<'py>(
     ))
 }
 
+/// A rig's cameras for the refinement kernels, checked once.
+#[pyclass(module = "fastervoxelpose._core", frozen)]
+pub struct Cameras {
+    inner: Vec<Camera>,
+}
+
+#[pymethods]
+impl Cameras {
+    #[new]
+    fn new(cameras: PyReadonlyArray2<'_, f64>) -> PyResult<Self> {
+        if cameras.shape()[1] != PACKED_CAMERA_LEN || cameras.shape()[0] == 0 {
+            return Err(PyValueError::new_err(format!(
+                "cameras: expected shape (V >= 1, {PACKED_CAMERA_LEN}), got {:?}",
+                cameras.shape()
+            )));
+        }
+        let inner = contiguous(&cameras, "cameras")?
+            .chunks_exact(PACKED_CAMERA_LEN)
+            .map(Camera::from_packed)
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(value_error)?;
+        Ok(Self { inner })
+    }
+
+    #[getter]
+    fn num_views(&self) -> usize {
+        self.inner.len()
+    }
+}
+
+/// Fails unless `shape` is `expected` (`None`: any size there), naming `name`.
+fn check_shape(
+    name: &str,
+    shape: &[usize],
+    expected: &[Option<usize>],
+    text: &str,
+) -> PyResult<()> {
+    let fits = shape.len() == expected.len()
+        && shape
+            .iter()
+            .zip(expected)
+            .all(|(s, e)| e.is_none_or(|e| e == *s));
+    if fits {
+        Ok(())
+    } else {
+        Err(PyValueError::new_err(format!(
+            "{name}: expected shape {text}, got {shape:?}"
+        )))
+    }
+}
+
+type ProjectedPixels<'py> = (Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<f64>>);
+
+/// World points `(N, 3)` -> pixels `(N, V, 2)` through every camera (with distortion) and depth
+/// `(N, V)` (camera z; a pixel means something only where it is > 0).
+#[pyfunction]
+fn project_pixels<'py>(
+    py: Python<'py>,
+    cameras: &Cameras,
+    points: PyReadonlyArray2<'py, f64>,
+) -> PyResult<ProjectedPixels<'py>> {
+    check_shape("points", points.shape(), &[None, Some(3)], "(N, 3)")?;
+    let cams = &cameras.inner;
+    let pts = contiguous(&points, "points")?;
+    let (pixels, depth) = py.detach(|| {
+        let mut pixels = Vec::with_capacity(pts.len() / 3 * cams.len() * 2);
+        let mut depth = Vec::with_capacity(pts.len() / 3 * cams.len());
+        for p in pts.chunks_exact(3) {
+            for cam in cams {
+                let (px, z) = triangulation::project(cam, &[p[0], p[1], p[2]]);
+                pixels.extend(px);
+                depth.push(z);
+            }
+        }
+        (pixels, depth)
+    });
+    let n = pts.len() / 3;
+    Ok((
+        to_numpy(py, pixels, &[n, cams.len(), 2])?,
+        to_numpy(py, depth, &[n, cams.len()])?,
+    ))
+}
+
+/// Pixels `(N, V, 2)` (view `v` in camera `v`) -> undistorted normalised coordinates `(N, V, 2)`.
+#[pyfunction]
+fn undistort_pixels<'py>(
+    py: Python<'py>,
+    cameras: &Cameras,
+    pixels: PyReadonlyArray3<'py, f64>,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let v = cameras.inner.len();
+    check_shape(
+        "pixels",
+        pixels.shape(),
+        &[None, Some(v), Some(2)],
+        &format!("(N, {v}, 2)"),
+    )?;
+    let data = contiguous(&pixels, "pixels")?;
+    let out = py.detach(|| triangulation::undistort_pixels(&cameras.inner, data));
+    to_numpy(py, out, pixels.shape())
+}
+
+type TriangulationResult<'py> = (
+    Bound<'py, PyArrayDyn<f64>>,
+    Bound<'py, PyArrayDyn<bool>>,
+    Bound<'py, PyArrayDyn<f64>>,
+    Bound<'py, PyArrayDyn<f64>>,
+);
+
+/// Triangulates `N` points (see `triangulation::triangulate`): points `(N, 3)`, used views
+/// `(N, V)`, residuals `(N, V)` and RMS `(N,)`.
+#[pyfunction]
+fn triangulate_points<'py>(
+    py: Python<'py>,
+    cameras: &Cameras,
+    pixels: PyReadonlyArray3<'py, f64>,
+    weights: PyReadonlyArray2<'py, f64>,
+    gates: PyReadonlyArray2<'py, f64>,
+    steps: usize,
+) -> PyResult<TriangulationResult<'py>> {
+    let v = cameras.inner.len();
+    check_shape(
+        "pixels",
+        pixels.shape(),
+        &[None, Some(v), Some(2)],
+        &format!("(N, {v}, 2)"),
+    )?;
+    let n = pixels.shape()[0];
+    let text = format!("({n}, {v})");
+    check_shape("weights", weights.shape(), &[Some(n), Some(v)], &text)?;
+    check_shape("gates", gates.shape(), &[Some(n), Some(v)], &text)?;
+    let (px, w, g) = (
+        contiguous(&pixels, "pixels")?,
+        contiguous(&weights, "weights")?,
+        contiguous(&gates, "gates")?,
+    );
+    let out = py.detach(|| triangulation::triangulate(&cameras.inner, px, w, g, steps));
+    Ok((
+        to_numpy(py, out.points, &[n, 3])?,
+        to_numpy(py, out.used, &[n, v])?,
+        to_numpy(py, out.residual_px, &[n, v])?,
+        to_numpy(py, out.rms_px, &[n])?,
+    ))
+}
+
+type PeaksResult<'py> = (
+    Bound<'py, PyArrayDyn<f64>>,
+    Bound<'py, PyArrayDyn<f32>>,
+    Bound<'py, PyArrayDyn<i64>>,
+);
+
+/// Per pose, view and joint the sub-pixel heatmap peak nearest to `centres` `(K, V, J, 2)`
+/// (heatmap coordinates) within `radii` `(K, V, J)`, where `search` `(K, V, J)`: positions
+/// `(K, V, J, 2)` (NaN: none), values `(K, V, J)` (0: none), keys `(K, V, J)` (flat index into
+/// `heatmaps` `(V, H, W, J)`, -1: none).
+#[pyfunction]
+fn heatmap_peaks<'py>(
+    py: Python<'py>,
+    heatmaps: PyReadonlyArray4<'py, f32>,
+    centres: numpy::PyReadonlyArray4<'py, f64>,
+    radii: PyReadonlyArray3<'py, i64>,
+    search: PyReadonlyArray3<'py, bool>,
+    min_peak: f32,
+) -> PyResult<PeaksResult<'py>> {
+    let &[views, height, width, joints] = heatmaps.shape() else {
+        unreachable!("a 4-D array")
+    };
+    let k = centres.shape()[0];
+    let text = format!("({k}, {views}, {joints})");
+    check_shape(
+        "centres",
+        centres.shape(),
+        &[Some(k), Some(views), Some(joints), Some(2)],
+        &format!("({k}, {views}, {joints}, 2)"),
+    )?;
+    check_shape(
+        "radii",
+        radii.shape(),
+        &[Some(k), Some(views), Some(joints)],
+        &text,
+    )?;
+    check_shape(
+        "search",
+        search.shape(),
+        &[Some(k), Some(views), Some(joints)],
+        &text,
+    )?;
+    let stack = HeatmapStack {
+        data: contiguous(&heatmaps, "heatmaps")?,
+        views,
+        height,
+        width,
+        joints,
+    };
+    let (c, r, s) = (
+        contiguous(&centres, "centres")?,
+        contiguous(&radii, "radii")?,
+        contiguous(&search, "search")?,
+    );
+    let out = py.detach(|| pose_peaks(&stack, c, r, s, min_peak));
+    Ok((
+        to_numpy(py, out.positions, &[k, views, joints, 2])?,
+        to_numpy(py, out.values, &[k, views, joints])?,
+        to_numpy(py, out.keys, &[k, views, joints])?,
+    ))
+}
+
 /// The SIMD path the kernels run with on this CPU (`"avx512"`, `"avx2"` or `"baseline"`) and why.
 #[pyfunction]
 fn simd_path() -> (&'static str, String) {
@@ -399,8 +608,13 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Rig>()?;
     m.add_class::<SamplingTable>()?;
     m.add_class::<Heatmaps>()?;
+    m.add_class::<Cameras>()?;
     m.add_function(wrap_pyfunction!(project_points, m)?)?;
     m.add_function(wrap_pyfunction!(person_planes, m)?)?;
+    m.add_function(wrap_pyfunction!(project_pixels, m)?)?;
+    m.add_function(wrap_pyfunction!(undistort_pixels, m)?)?;
+    m.add_function(wrap_pyfunction!(triangulate_points, m)?)?;
+    m.add_function(wrap_pyfunction!(heatmap_peaks, m)?)?;
     m.add_function(wrap_pyfunction!(required_table_bytes, m)?)?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(requested_num_threads, m)?)?;

@@ -21,6 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .. import _core
 from ..geometry import HeatmapGeometry
 from ..keypoints import to_model_joints
 from ..skeletons import SKELETONS, get_skeleton
@@ -214,9 +215,10 @@ def heatmap_observations(proj: np.ndarray, front: np.ndarray, depth: np.ndarray,
     and ``max_window``. The peak is the local maximum of at least ``min_peak`` in the window
     nearest to the projected joint (the heatmaps hold every person; the highest peak in the
     window may be another person's joint); its position is refined by
-    a parabola through the logarithms of its neighbours (exact for a Gaussian), moved by
+    a parabola through the logarithms of its neighbours (exact for a Gaussian; float64), moved by
     ``evidence.peak_offset`` and mapped back to the original image. Weight: the peak value.
-    Keys: the peak's flat index in the ``(V, H, W, J)`` heatmaps."""
+    Keys: the peak's flat index in the ``(V, H, W, J)`` heatmaps. Heatmaps that are not float32
+    are read as float32 (a copy)."""
     hm = np.asarray(evidence.heatmaps)
     V, H, W, J = hm.shape
     K = proj.shape[0]
@@ -229,65 +231,13 @@ def heatmap_observations(proj: np.ndarray, front: np.ndarray, depth: np.ndarray,
     with np.errstate(divide="ignore", invalid="ignore"):
         reach = cams.focal[:, 0][None, :, None] * scale[None, :, None] * window_mm / np.where(front, depth, np.inf)
     radius = np.clip(np.round(np.nan_to_num(reach)), 2, max_window).astype(np.int64)   # (K, V, J)
-    r = int(max_window) + 1                     # one pixel more: the neighbours of the window's border
-    offsets = np.arange(-r, r + 1)
-    S = 2 * r + 1
-    centre = np.where(inside[..., None], np.round(np.nan_to_num(hp)), -10 * r).astype(np.int64)   # (K, V, J, 2)
-    xs = centre[..., 0, None] + offsets                                    # (K, V, J, S)
-    ys = centre[..., 1, None] + offsets
-    in_win = np.abs(offsets) <= radius[..., None] + 1
-    okx = in_win & (xs >= 0) & (xs < W)
-    oky = in_win & (ys >= 0) & (ys < H)
-    vidx = np.arange(V)[None, :, None, None, None]
-    jidx = np.arange(J)[None, None, :, None, None]
-    vals = hm[vidx, np.clip(ys, 0, H - 1)[..., :, None], np.clip(xs, 0, W - 1)[..., None, :], jidx]  # (K,V,J,S,S)
-    vals = np.where(oky[..., :, None] & okx[..., None, :], vals, -1.0)
-    # local maxima (>= their 8 neighbours) inside the window proper; of those the nearest to the
-    # projected joint (the highest may be another person's joint, the heatmaps hold everyone)
-    padded = np.pad(vals, [(0, 0)] * 3 + [(1, 1), (1, 1)], constant_values=-1.0)
-    peak_mask = vals >= min_peak
-    for dy in (0, 1, 2):
-        for dx in (0, 1, 2):
-            if dy != 1 or dx != 1:
-                peak_mask &= vals >= padded[..., dy:dy + S, dx:dx + S]
-    core = (np.abs(offsets) <= radius[..., None])
-    peak_mask &= core[..., :, None] & core[..., None, :] & (vals > -1.0)
-    d2 = (xs - hp[..., 0, None])[..., None, :] ** 2 + (ys - hp[..., 1, None])[..., :, None] ** 2
-    d2 = np.where(peak_mask, d2, np.inf).reshape(K, V, J, S * S)
-    flat = d2.argmin(axis=-1)
-    found = np.isfinite(np.take_along_axis(d2, flat[..., None], axis=-1)[..., 0])
-    iy, ix = flat // S, flat % S
-    peak = np.take_along_axis(vals.reshape(K, V, J, S * S), flat[..., None], axis=-1)[..., 0]
-    py = np.take_along_axis(ys, iy[..., None], axis=-1)[..., 0]
-    px = np.take_along_axis(xs, ix[..., None], axis=-1)[..., 0]
-    good = inside & found
-    sub = _subpixel(hm, np.clip(px, 0, W - 1), np.clip(py, 0, H - 1))
-    coords = np.stack([px, py], axis=-1) + sub + evidence.peak_offset
+    # the window search and the sub-pixel vertex run in the Rust core (rust/src/heatmap_peaks.rs)
+    positions, peak, keys = _core.heatmap_peaks(np.ascontiguousarray(hm, dtype=np.float32),
+                                                np.ascontiguousarray(hp), np.ascontiguousarray(radius),
+                                                np.ascontiguousarray(inside),
+                                                float(min_peak))
+    good = keys >= 0
+    coords = positions + evidence.peak_offset
     pixels = np.stack([geos[v].heatmap_to_image_points(coords[:, v].reshape(-1, 2)).reshape(K, J, 2)
                        for v in range(V)], axis=1)
-    keys = ((np.arange(V)[None, :, None] * H + py) * W + px) * J + np.arange(J)[None, None, :]
-    return Observations(np.where(good[..., None], pixels, np.nan), np.where(good, peak, 0.0),
-                        np.where(good, keys, -1).astype(np.int64))
-
-
-def _subpixel(hm: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-    """``(K, V, J, 2)`` sub-pixel offsets of the peaks at integer ``(px, py)``: per axis the vertex
-    of the parabola through the logs of the peak and its two neighbours (0 at the border or where
-    a neighbour is zero), clipped to half a pixel."""
-    V, H, W, J = hm.shape
-    v = np.arange(V)[None, :, None]
-    j = np.arange(J)[None, None, :]
-    c = hm[v, py, px, j]
-    out = []
-    for axis, (n, pos) in enumerate(((W, px), (H, py))):
-        lo = np.clip(pos - 1, 0, n - 1)
-        hi = np.clip(pos + 1, 0, n - 1)
-        a = hm[v, py, lo, j] if axis == 0 else hm[v, lo, px, j]
-        b = hm[v, py, hi, j] if axis == 0 else hm[v, hi, px, j]
-        ok = (pos > 0) & (pos < n - 1) & (a > 1e-6) & (b > 1e-6) & (c > 1e-6)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            la, lb, lc = np.log(np.where(ok, a, 1.0)), np.log(np.where(ok, b, 1.0)), np.log(np.where(ok, c, 1.0))
-            denom = la - 2 * lc + lb
-            delta = np.where(ok & (denom < -1e-12), 0.5 * (la - lb) / np.where(denom < -1e-12, denom, -1.0), 0.0)
-        out.append(np.clip(delta, -0.5, 0.5))
-    return np.stack(out, axis=-1)
+    return Observations(np.where(good[..., None], pixels, np.nan), peak, keys)
