@@ -15,7 +15,9 @@ import pytest
 
 from fastervoxelpose import CameraRig, HeatmapGeometry
 from fastervoxelpose.heatmap_render import render_heatmaps
-from fastervoxelpose.refine.association import HeatmapEvidence, heatmap_observations, pose_pixels
+from fastervoxelpose.refine import KeypointEvidence
+from fastervoxelpose.refine.association import (HeatmapEvidence, _pair_distances, flip_pairs, heatmap_observations,
+                                                keypoint_costs, pose_pixels, pose_sizes)
 from fastervoxelpose.refine.triangulation import RigArrays, project_pixels, triangulate, undistort_pixels
 from fastervoxelpose.rig_formats import load_rig
 from fastervoxelpose.training.data import resolve_rig
@@ -248,6 +250,18 @@ def ref_heatmap_observations(proj: np.ndarray, front: np.ndarray, depth: np.ndar
             np.where(good, keys, -1).astype(np.int64))
 
 
+def ref_keypoint_costs(proj: np.ndarray, front: np.ndarray, evidence: KeypointEvidence, pairs: np.ndarray,
+                       min_joints: int) -> np.ndarray:
+    det = np.where(evidence.scores[..., None] > 0, evidence.pixels, np.nan)   # (V, P, J, 2)
+    p = np.where(front[..., None], proj, np.nan)[:, :, None]                   # (K, V, 1, J, 2)
+    d, _ = _pair_distances(p, det[None], pairs)                                # (K, V, P, J)
+    size = pose_sizes(proj, front)[:, :, None]                                 # (K, V, 1)
+    shared = np.isfinite(d).sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        med = np.nanmedian(np.where(shared[..., None] > 0, d, 0.0), axis=-1) / size
+    return np.where((shared >= min_joints) & (size > 0), med, np.inf)
+
+
 # --- scenes -------------------------------------------------------------------------------------
 def observations(rig: CameraRig, centre: list[float], rng: np.random.Generator, n: int = 300
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -344,3 +358,34 @@ def test_heatmap_peaks_equal_the_reference(rng: np.random.Generator) -> None:
         np.testing.assert_array_equal(obs.keys, keys)
         np.testing.assert_array_equal(obs.weights, weights)
         np.testing.assert_allclose(obs.pixels, pixels, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("min_joints", [0, 4])
+def test_keypoint_costs_equal_the_reference(min_joints: int, rng: np.random.Generator) -> None:
+    """Eight people and the network's poses of six of them, 2D people with swapped legs or arms,
+    missing joints, false positives and fewer people in some views; poses partly behind a camera."""
+    rig = resolve_rig("builtin:shelf")
+    cams = RigArrays.from_rig(rig)
+    truth = np.array([0.0, 0, 900]) + rng.uniform(-1500, 1500, (8, 1, 3)) + rng.uniform(-500, 500, (8, 17, 3))
+    views = []
+    for v, cam in enumerate(rig):
+        px, ok = cam.project(truth.reshape(-1, 3))
+        det = np.concatenate([np.where(ok[:, None], px, 0.0), ok[:, None] * rng.uniform(0.2, 1, (len(ok), 1))],
+                             axis=1).reshape(8, 17, 3)
+        det[..., :2] += rng.normal(0, 3, det[..., :2].shape)
+        det[rng.random((8, 17)) < 0.15, 2] = 0.0
+        det[1, [11, 12, 13, 14, 15, 16]] = det[1, [12, 11, 14, 13, 16, 15]]     # legs swapped
+        det[2, [5, 6]] = det[2, [6, 5]]                                           # shoulders swapped
+        views.append(det[: 8 - v % 3])
+    evidence = KeypointEvidence.from_detections(views, "coco17", "coco17")
+    poses = truth[:6] + rng.normal(0, 40, truth[:6].shape)
+    poses[5, :4] = rig[0].centre + [0, 0, 0.0]                                    # at a camera: behind it
+    proj, front, _ = pose_pixels(cams, poses)
+    pairs = flip_pairs("coco17")
+    ours = keypoint_costs(proj, front, evidence, pairs, min_joints)
+    ref = ref_keypoint_costs(proj, front, evidence, pairs, min_joints)
+    assert np.isfinite(ref).mean() > 0.5 and (np.isinf(ref).any() or min_joints == 0)
+    np.testing.assert_array_equal(np.isinf(ours), np.isinf(ref))
+    np.testing.assert_allclose(ours, ref, atol=1e-12, rtol=1e-12)
+    with pytest.raises(ValueError, match="pairs"):
+        keypoint_costs(proj, front, evidence, np.array([[0, 99, 0]]), min_joints)

@@ -5,6 +5,7 @@
 //! table-driven kernels ([`backproject`]: volume, bird's-eye map, columns) and the on-the-fly
 //! person planes ([`person`]). The pyo3 binding lives in `python.rs` behind the `python` feature.
 
+pub mod association;
 pub mod backproject;
 pub mod camera;
 pub mod error;

@@ -7,6 +7,7 @@ use numpy::{PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, Py
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
+use crate::association::{self, Dims, FlipPair};
 use crate::backproject;
 use crate::camera::{Camera, PACKED_CAMERA_LEN};
 use crate::error::CoreError;
@@ -562,6 +563,81 @@ fn heatmap_peaks<'py>(
     ))
 }
 
+/// The association cost `(K, V, P)` of every pose, view and 2D person (see
+/// `association::keypoint_costs`): `proj` `(K, V, J, 2)`, `front` `(K, V, J)`, the 2D people's
+/// `pixels` `(V, P, J, 2)` and `scores` `(V, P, J)`, `pairs` `(L, 3)` (left, right, group 0/1).
+#[pyfunction]
+fn keypoint_costs<'py>(
+    py: Python<'py>,
+    proj: numpy::PyReadonlyArray4<'py, f64>,
+    front: PyReadonlyArray3<'py, bool>,
+    pixels: numpy::PyReadonlyArray4<'py, f64>,
+    scores: PyReadonlyArray3<'py, f64>,
+    pairs: PyReadonlyArray2<'py, i64>,
+    min_joints: usize,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let &[k, v, j, _] = proj.shape() else {
+        unreachable!("a 4-D array")
+    };
+    check_shape(
+        "proj",
+        proj.shape(),
+        &[None, None, None, Some(2)],
+        "(K, V, J, 2)",
+    )?;
+    check_shape(
+        "front",
+        front.shape(),
+        &[Some(k), Some(v), Some(j)],
+        &format!("({k}, {v}, {j})"),
+    )?;
+    let p = pixels.shape()[1];
+    check_shape(
+        "pixels",
+        pixels.shape(),
+        &[Some(v), None, Some(j), Some(2)],
+        &format!("({v}, P, {j}, 2)"),
+    )?;
+    check_shape(
+        "scores",
+        scores.shape(),
+        &[Some(v), Some(p), Some(j)],
+        &format!("({v}, {p}, {j})"),
+    )?;
+    check_shape("pairs", pairs.shape(), &[None, Some(3)], "(L, 3)")?;
+    let pairs = contiguous(&pairs, "pairs")?
+        .chunks_exact(3)
+        .map(|q| {
+            let fits = q[0] >= 0 && q[1] >= 0 && (q[0] as usize) < j && (q[1] as usize) < j;
+            if fits && (q[2] == 0 || q[2] == 1) {
+                Ok(FlipPair {
+                    left: q[0] as usize,
+                    right: q[1] as usize,
+                    group: q[2] as usize,
+                })
+            } else {
+                Err(PyValueError::new_err(format!(
+                    "pairs: expected joints in [0, {j}) and a group 0 or 1, got {q:?}"
+                )))
+            }
+        })
+        .collect::<PyResult<Vec<_>>>()?;
+    let dims = Dims {
+        poses: k,
+        views: v,
+        people: p,
+        joints: j,
+    };
+    let (pr, fr, px, sc) = (
+        contiguous(&proj, "proj")?,
+        contiguous(&front, "front")?,
+        contiguous(&pixels, "pixels")?,
+        contiguous(&scores, "scores")?,
+    );
+    let costs = py.detach(|| association::keypoint_costs(dims, pr, fr, px, sc, &pairs, min_joints));
+    to_numpy(py, costs, &[k, v, p])
+}
+
 /// The SIMD path the kernels run with on this CPU (`"avx512"`, `"avx2"` or `"baseline"`) and why.
 #[pyfunction]
 fn simd_path() -> (&'static str, String) {
@@ -615,6 +691,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(undistort_pixels, m)?)?;
     m.add_function(wrap_pyfunction!(triangulate_points, m)?)?;
     m.add_function(wrap_pyfunction!(heatmap_peaks, m)?)?;
+    m.add_function(wrap_pyfunction!(keypoint_costs, m)?)?;
     m.add_function(wrap_pyfunction!(required_table_bytes, m)?)?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(requested_num_threads, m)?)?;

@@ -165,15 +165,14 @@ def keypoint_costs(proj: np.ndarray, front: np.ndarray, evidence: KeypointEviden
         evidence: the 2D people.
         pairs: :func:`flip_pairs` of the skeleton.
         min_joints: joints a pose and a 2D person must share.
+
+    Returns:
+        ``(K, V, P)`` costs (the Rust core, ``rust/src/association.rs``).
     """
-    det = np.where(evidence.scores[..., None] > 0, evidence.pixels, np.nan)   # (V, P, J, 2)
-    p = np.where(front[..., None], proj, np.nan)[:, :, None]                   # (K, V, 1, J, 2)
-    d, _ = _pair_distances(p, det[None], pairs)                                # (K, V, P, J)
-    size = pose_sizes(proj, front)[:, :, None]                                 # (K, V, 1)
-    shared = np.isfinite(d).sum(axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        med = np.nanmedian(np.where(shared[..., None] > 0, d, 0.0), axis=-1) / size
-    return np.where((shared >= min_joints) & (size > 0), med, np.inf)
+    return _core.keypoint_costs(np.ascontiguousarray(proj, dtype=np.float64), np.ascontiguousarray(front, dtype=bool),
+                                np.ascontiguousarray(evidence.pixels, dtype=np.float64),
+                                np.ascontiguousarray(evidence.scores, dtype=np.float64),
+                                np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 3), int(min_joints))
 
 
 def keypoint_observations(proj: np.ndarray, front: np.ndarray, evidence: KeypointEvidence,
