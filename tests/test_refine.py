@@ -305,6 +305,9 @@ def test_bench_refine_prints_its_table(capsys) -> None:
     text = capsys.readouterr().out
     assert "per-point ms" in text and "<= 1.0 ms/person" in text
     assert len([line for line in text.splitlines() if line.strip()[:1].isdigit()]) == 2
+    assert main(["bench", "refine", "--people", "1", "--repeats", "1", "--reference"]) == 0
+    text = capsys.readouterr().out
+    assert "numpy ms/p" in text and len([line for line in text.splitlines() if line.strip()[:1].isdigit()]) == 1
 
 
 def test_shipped_models_carry_the_min_score_chosen_on_validation_scenes() -> None:

@@ -55,38 +55,63 @@ impl HeatmapStack<'_> {
     /// The local maximum (>= its 8 neighbours, at least `min_peak`) in the window nearest to its
     /// centre (the heatmaps hold every person: the highest peak may be another person's joint),
     /// the first in row-major window order on ties; `None` when the window has none.
+    ///
+    /// The window is searched in square rings around the rounded centre, nearest first, and the
+    /// search stops at the first ring that cannot hold a nearer cell (a cell of ring `r` is at
+    /// least `r - 0.5` from the centre): a joint's peak is usually within a ring or two, so few
+    /// of the window's cells are read (the heatmaps are channel-last: each cell is a cache line).
     pub fn peak(&self, view: usize, joint: usize, window: &Window, min_peak: f32) -> Option<Peak> {
         let [hx, hy] = window.centre;
         let (cx, cy) = (hx.round_ties_even() as i64, hy.round_ties_even() as i64);
-        let r = window.radius;
+        // (d2, y, x, value): ordered by distance, then row-major
         let mut best: Option<(f64, i64, i64, f32)> = None;
-        for y in (cy - r).max(0)..=(cy + r).min(self.height as i64 - 1) {
-            for x in (cx - r).max(0)..=(cx + r).min(self.width as i64 - 1) {
-                let value = self.at(view, joint, x, y);
-                if !(value >= min_peak && value > -1.0) {
-                    continue;
-                }
-                let local_max = (-1..=1).all(|dy| {
-                    (-1..=1).all(|dx| {
-                        (dx == 0 && dy == 0) || value >= self.padded(view, joint, x + dx, y + dy)
-                    })
-                });
-                if !local_max {
-                    continue;
-                }
-                let d2 = (x as f64 - hx).powi(2) + (y as f64 - hy).powi(2);
-                if best.is_none_or(|(b, ..)| d2 < b) {
-                    best = Some((d2, x, y, value));
+        for ring in 0..=window.radius.max(0) {
+            let reach = ring as f64 - 0.5;
+            if best.is_some_and(|(d2, ..)| d2 + 1e-9 < reach * reach) {
+                break;
+            }
+            for dy in -ring..=ring {
+                let step = if dy.abs() == ring {
+                    1
+                } else {
+                    (2 * ring).max(1) as usize
+                };
+                for dx in (-ring..=ring).step_by(step) {
+                    let (x, y) = (cx + dx, cy + dy);
+                    if x < 0 || y < 0 || x >= self.width as i64 || y >= self.height as i64 {
+                        continue;
+                    }
+                    let value = self.at(view, joint, x, y);
+                    if !(value >= min_peak && value > -1.0)
+                        || !self.local_max(view, joint, x, y, value)
+                    {
+                        continue;
+                    }
+                    let d2 = (x as f64 - hx).powi(2) + (y as f64 - hy).powi(2);
+                    let nearer =
+                        best.is_none_or(|(b, by, bx, _)| d2 < b || (d2 == b && (y, x) < (by, bx)));
+                    if nearer {
+                        best = Some((d2, y, x, value));
+                    }
                 }
             }
         }
-        best.map(|(_, x, y, value)| Peak {
+        best.map(|(_, y, x, value)| Peak {
             pixel: [x, y],
             position: [
                 x as f64 + self.vertex(view, joint, x, y, true),
                 y as f64 + self.vertex(view, joint, x, y, false),
             ],
             value,
+        })
+    }
+
+    /// Whether `value` at (x, y) is >= its 8 neighbours (off the heatmap: -1).
+    #[inline]
+    fn local_max(&self, view: usize, joint: usize, x: i64, y: i64, value: f32) -> bool {
+        (-1..=1).all(|dy| {
+            (-1..=1)
+                .all(|dx| (dx == 0 && dy == 0) || value >= self.padded(view, joint, x + dx, y + dy))
         })
     }
 
@@ -223,6 +248,21 @@ mod tests {
         };
         assert!(stack(&data, 40, 30).peak(0, 0, &narrow, 0.15).is_none());
         assert!(stack(&data, 40, 30).peak(0, 0, &window, 2.5).is_none());
+    }
+
+    #[test]
+    fn equally_near_peaks_go_to_the_first_in_row_major_order() {
+        let data = gaussians(
+            40,
+            30,
+            &[[20.0, 7.0], [14.0, 13.0], [26.0, 13.0], [20.0, 19.0]],
+        );
+        let window = Window {
+            centre: [20.0, 13.0],
+            radius: 8,
+        };
+        let peak = stack(&data, 40, 30).peak(0, 0, &window, 0.15).unwrap();
+        assert_eq!(peak.pixel, [20, 7]);
     }
 
     #[test]

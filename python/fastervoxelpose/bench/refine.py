@@ -2,7 +2,9 @@
 (:mod:`fastervoxelpose.refine`) per person per frame, on the real Shelf rig (5 cameras), for
 keypoint and heatmap evidence of 1-10 standing people, against a plain per-point loop (OpenCV
 undistortion, SVD DLT, scipy Gauss-Newton per joint) that triangulates the same joints from the
-same views, measured in the same run.
+same views, measured in the same run. ``--reference`` also times the stage on the numpy kernels
+it had before the Rust core (:mod:`.refine_reference`), interleaved call by call with the Rust
+one so that both see the same machine load.
 
 Target (docs/PERFORMANCE.md): <= 1 ms per person per frame on one core.
 """
@@ -10,7 +12,10 @@ Target (docs/PERFORMANCE.md): <= 1 ms per person per frame on one core.
 from __future__ import annotations
 
 import argparse
-from typing import Any
+import contextlib
+import statistics
+import time
+from typing import Any, Callable
 
 import cv2
 import numpy as np
@@ -22,6 +27,7 @@ from ..heatmap_render import render_heatmaps
 from ..refine import HeatmapEvidence, KeypointEvidence, Refiner
 from ..training.data import resolve_rig
 from .common import check_run_arguments, machine_summary, median_ms
+from .refine_reference import numpy_kernels
 
 __all__ = ["refine_benchmark", "per_point_triangulation"]
 
@@ -88,9 +94,26 @@ def per_point_triangulation(rig: CameraRig, pixels: np.ndarray, weights: np.ndar
     return out
 
 
-def refine_benchmark(people: tuple[int, ...] = (1, 2, 4, 8), repeats: int = 20, seed: int = 0) -> list[dict[str, Any]]:
+def rust_and_numpy_median_ms(call: Callable[[], object], repeats: int, warmup: int = 2) -> tuple[float, float]:
+    """Median ms of ``call`` on the Rust kernels and on the numpy ones (:func:`numpy_kernels`),
+    alternating call by call."""
+    times: tuple[list[float], list[float]] = ([], [])
+    for i in range(warmup + repeats):
+        for which in (0, 1):
+            with numpy_kernels() if which else contextlib.nullcontext():
+                start = time.perf_counter()
+                call()
+                elapsed = 1e3 * (time.perf_counter() - start)
+            if i >= warmup:
+                times[which].append(elapsed)
+    return statistics.median(times[0]), statistics.median(times[1])
+
+
+def refine_benchmark(people: tuple[int, ...] = (1, 2, 4, 8), repeats: int = 20, seed: int = 0,
+                     reference: bool = False) -> list[dict[str, Any]]:
     """Per people count: ms per frame of the refinement with keypoints and with heatmaps, and of
-    the per-point baseline on the same joints."""
+    the per-point baseline on the same joints; with ``reference``, also of the refinement on the
+    numpy kernels (``keypoints_numpy_ms``, ``heatmaps_numpy_ms``), interleaved with the Rust one."""
     rig = resolve_rig("builtin:shelf")
     geometry = HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))
     refiner = Refiner(rig, "coco17")
@@ -108,10 +131,15 @@ def refine_benchmark(people: tuple[int, ...] = (1, 2, 4, 8), repeats: int = 20, 
                                    peak_offset=0.5)
         px = np.stack(pixels, axis=1)                       # (n * 17, V, 2)
         w = np.stack(ok, axis=1).astype(float)
-        row = {"people": n,
-               "keypoints_ms": median_ms(lambda: refiner(candidates, scores, keypoints), repeats),
-               "heatmaps_ms": median_ms(lambda: refiner(candidates, scores, heatmaps), repeats),
-               "per_point_ms": median_ms(lambda: per_point_triangulation(rig, px, w), max(3, repeats // 5), 1)}
+        row: dict[str, Any] = {"people": n}
+        for name, evidence in (("keypoints", keypoints), ("heatmaps", heatmaps)):
+            def stage(evidence: KeypointEvidence | HeatmapEvidence = evidence) -> object:
+                return refiner(candidates, scores, evidence)
+            if reference:
+                row[f"{name}_ms"], row[f"{name}_numpy_ms"] = rust_and_numpy_median_ms(stage, repeats)
+            else:
+                row[f"{name}_ms"] = median_ms(stage, repeats)
+        row["per_point_ms"] = median_ms(lambda: per_point_triangulation(rig, px, w), max(3, repeats // 5), 1)
         rows.append(row)
     return rows
 
@@ -119,24 +147,34 @@ def refine_benchmark(people: tuple[int, ...] = (1, 2, 4, 8), repeats: int = 20, 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--people", type=int, nargs="+", default=[1, 2, 4, 8], help="people counts (1..10)")
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--reference", action="store_true",
+                        help="also time the stage on its numpy kernels (before the Rust core), interleaved")
 
 
 def run(args: argparse.Namespace) -> int:
     check_run_arguments(args.repeats)
     for n in args.people:
         check_run_arguments(args.repeats, n)
-    rows = refine_benchmark(tuple(args.people), args.repeats)
+    rows = refine_benchmark(tuple(args.people), args.repeats, reference=args.reference)
     print("Verification and refinement (fastervoxelpose.refine) on the real Shelf rig (5 cameras, 1032x776), "
-          f"standing people, median of {args.repeats} calls. Machine: {machine_summary()}")
+          f"standing people, median of {args.repeats} calls, one thread. Machine: {machine_summary()}")
     print("Baseline: a per-point loop (OpenCV undistortion, SVD DLT, scipy least squares) on the same joints, "
           "triangulation only.")
-    head = (f"{'people':>6}  {'keypoints ms':>12}  {'ms/person':>9}  {'heatmaps ms':>11}  {'ms/person':>9}  "
-            f"{'per-point ms':>12}  {'ratio':>6}  target")
+    if args.reference:
+        print("numpy: the same stage on its numpy kernels (before the Rust core), interleaved call by call.")
+    numpy_head = f"  {'numpy ms/p':>10}  {'x':>5}" if args.reference else ""
+    head = (f"{'people':>6}  {'keypoints ms':>12}  {'ms/person':>9}{numpy_head}  {'heatmaps ms':>11}  "
+            f"{'ms/person':>9}{numpy_head}  {'per-point ms':>12}  {'ratio':>6}  target")
     print(head)
     print("-" * len(head))
     for r in rows:
         n = r["people"]
-        print(f"{n:6d}  {r['keypoints_ms']:12.2f}  {r['keypoints_ms'] / n:9.2f}  {r['heatmaps_ms']:11.2f}  "
-              f"{r['heatmaps_ms'] / n:9.2f}  {r['per_point_ms']:12.2f}  {r['per_point_ms'] / r['keypoints_ms']:5.1f}x  "
-              f"<= {TARGET_MS_PER_PERSON:.1f} ms/person")
+        cells = []
+        for name in ("keypoints", "heatmaps"):
+            cell = f"{r[f'{name}_ms']:{12 if name == 'keypoints' else 11}.2f}  {r[f'{name}_ms'] / n:9.2f}"
+            if args.reference:
+                cell += f"  {r[f'{name}_numpy_ms'] / n:10.2f}  {r[f'{name}_numpy_ms'] / r[f'{name}_ms']:4.1f}x"
+            cells.append(cell)
+        print(f"{n:6d}  {cells[0]}  {cells[1]}  {r['per_point_ms']:12.2f}  "
+              f"{r['per_point_ms'] / r['keypoints_ms']:5.1f}x  <= {TARGET_MS_PER_PERSON:.1f} ms/person")
     return 0
