@@ -82,8 +82,9 @@ impl HeatmapStack<'_> {
                         continue;
                     }
                     let value = self.at(view, joint, x, y);
-                    if !(value >= min_peak && value > -1.0)
-                        || !self.local_max(view, joint, x, y, value)
+                    if !(value >= min_peak
+                        && value > -1.0
+                        && self.local_max(view, joint, x, y, value))
                     {
                         continue;
                     }
@@ -136,10 +137,11 @@ impl HeatmapStack<'_> {
         }
         let (la, lb, lc) = (a.ln(), b.ln(), c.ln());
         let denom = la - 2.0 * lc + lb;
-        if !(denom < -1e-12) {
-            return 0.0;
+        if denom < -1e-12 {
+            (0.5 * (la - lb) / denom).clamp(-0.5, 0.5)
+        } else {
+            0.0 // flat or not a maximum
         }
-        (0.5 * (la - lb) / denom).clamp(-0.5, 0.5)
     }
 }
 

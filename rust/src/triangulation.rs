@@ -173,7 +173,7 @@ fn dlt(cams: &[Camera], xy: &[f64], w: &[f64]) -> [f64; 3] {
     let mut m = [0.0; 6];
     let mut rhs = [0.0; 3];
     for (v, cam) in cams.iter().enumerate() {
-        if !(w[v] > 0.0) {
+        if w[v].is_nan() || w[v] <= 0.0 {
             continue;
         }
         let r = &cam.r;
@@ -288,8 +288,8 @@ fn leave_one_out(
     let mut best_score = f64::INFINITY;
     let mut best_x = [f64::NAN; 3];
     for left_out in 0..cams.len() {
-        if !(s.w[left_out] > 0.0) {
-            continue;
+        if s.w[left_out] <= 0.0 {
+            continue; // not observed (weights here are never NaN)
         }
         s.w_try.copy_from_slice(&s.w);
         s.w_try[left_out] = 0.0;
@@ -380,8 +380,8 @@ pub fn triangulate(
             leave_one_out(cams, &mut x, &xy, px, steps, &mut s);
         }
         let used = &mut out.used[views * i..views * (i + 1)];
-        for v in 0..views {
-            used[v] = s.w[v] > 0.0 && s.res[v].is_finite();
+        for ((u, w), r) in used.iter_mut().zip(&s.w).zip(&s.res) {
+            *u = *w > 0.0 && r.is_finite();
         }
         let res = &mut out.residual_px[views * i..views * (i + 1)];
         residuals(cams, &x, px, |v| observed[v], res);
@@ -475,7 +475,10 @@ mod tests {
         let pixels = observe(&cams, &[truth]);
         let t = triangulate(&cams, &pixels, &[1.0, 0.0, f64::NAN], &[2.0; 3], 3);
         assert!(t.points.iter().all(|c| c.is_nan()) && t.rms_px[0].is_nan());
-        assert!(t.residual_px.iter().all(|r| r.is_nan()), "no point, no residual");
+        assert!(
+            t.residual_px.iter().all(|r| r.is_nan()),
+            "no point, no residual"
+        );
         let mut off = pixels.clone();
         off[2] += 60.0;
         let t = triangulate(&cams[..2], &off[..4], &[1.0; 2], &[2.0; 2], 3);
