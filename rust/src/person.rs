@@ -11,7 +11,7 @@ use crate::camera::MIN_DEPTH_MM;
 use crate::error::{ensure_finite, CoreError, Result};
 use crate::heatmaps::{clamp_to_unit, Heatmaps};
 use crate::sampling::{fast_max, max_into, Aggregation, Tap, TapReader};
-use crate::simd::{call_best, isa_variants, with_channels, Channels};
+use crate::simd::{call_best, with_channels, Channels};
 use crate::table::MAX_VIEWS;
 use crate::views::Rig;
 
@@ -310,7 +310,7 @@ struct CubeJob<'a> {
 
 /// Samples the kept voxels of the cube rows of `chunk` (all kept y and z) and max-reduces them.
 #[inline(always)]
-fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
+fn planes_rows<C: Channels, const FUSED: bool>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
     let lanes = c.lanes();
     let [_, (j0, j1), (k0, k1)] = job.ranges;
     let (n, run) = (job.voxels, k1 - k0 + 1);
@@ -350,7 +350,7 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
                         pixel,
                         w: [w0, w1, w2, w3],
                     };
-                    reader.accumulate(acc, &tap);
+                    reader.accumulate_with::<FUSED>(acc, &tap);
                 }
             }
             // Aggregate and clamp the whole run at once, then max-reduce it into the
@@ -385,8 +385,23 @@ fn planes_rows<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
     }
 }
 
-isa_variants!(planes_rows => planes_rows_avx512, planes_rows_avx2;
-    (job: &CubeJob, chunk: &mut RowChunk) -> ());
+/// The SIMD variants of [`planes_rows`] (as `isa_variants!`, with fused multiply-adds in the
+/// gather where the CPU has FMA).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")]
+fn planes_rows_avx512<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
+    planes_rows::<C, true>(c, job, chunk)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn planes_rows_avx2<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
+    planes_rows::<C, true>(c, job, chunk)
+}
+
+fn planes_rows_baseline<C: Channels>(c: C, job: &CubeJob, chunk: &mut RowChunk) {
+    planes_rows::<C, false>(c, job, chunk)
+}
 
 fn planes_with<C: Channels>(c: C, job: &CubeJob) -> ChannelLastPlanes {
     let [(i0, i1), (j0, j1), (k0, k1)] = job.ranges;
@@ -408,7 +423,7 @@ fn planes_with<C: Channels>(c: C, job: &CubeJob) -> ChannelLastPlanes {
                 yz_block: vec![0.0; block_len],
             };
             call_best!(
-                planes_rows,
+                planes_rows_baseline,
                 planes_rows_avx512,
                 planes_rows_avx2,
                 c,

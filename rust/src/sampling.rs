@@ -193,6 +193,13 @@ impl<'a, C: Channels> TapReader<'a, C> {
     /// `acc[..lanes] += ` the weighted sum of the 2x2 window of `tap`.
     #[inline(always)]
     pub fn accumulate(&self, acc: &mut [f32], tap: &Tap) {
+        self.accumulate_with::<false>(acc, tap)
+    }
+
+    /// [`Self::accumulate`] with fused multiply-adds when `FUSED` (only where the `fma` target
+    /// feature is enabled; the sums round differently, by a few ulp).
+    #[inline(always)]
+    pub fn accumulate_with<const FUSED: bool>(&self, acc: &mut [f32], tap: &Tap) {
         let lanes = self.channels.lanes();
         let top = (tap.pixel as usize).min(self.last_top_left) * lanes;
         let bottom = top + self.row_stride;
@@ -205,7 +212,11 @@ impl<'a, C: Channels> TapReader<'a, C> {
                 self.values.get_unchecked(bottom..bottom + 2 * lanes),
             )
         };
-        accumulate_lanes(&mut acc[..lanes], upper, lower, tap.w);
+        if FUSED {
+            accumulate_lanes_fused(&mut acc[..lanes], upper, lower, tap.w);
+        } else {
+            accumulate_lanes(&mut acc[..lanes], upper, lower, tap.w);
+        }
     }
 }
 
@@ -220,6 +231,23 @@ fn accumulate_lanes(acc: &mut [f32], upper: &[f32], lower: &[f32], w: [f32; 4]) 
     let [w0, w1, w2, w3] = w;
     for j in 0..n {
         acc[j] += w0 * tl[j] + w1 * tr[j] + w2 * bl[j] + w3 * br[j];
+    }
+}
+
+/// [`accumulate_lanes`] as four chained fused multiply-adds (one rounding each instead of two):
+/// only for code compiled with the `fma` target feature, where `mul_add` is one instruction (a
+/// library call elsewhere).
+#[inline(always)]
+fn accumulate_lanes_fused(acc: &mut [f32], upper: &[f32], lower: &[f32], w: [f32; 4]) {
+    let n = acc.len();
+    let (tl, tr) = upper.split_at(n);
+    let (bl, br) = lower.split_at(n);
+    let [w0, w1, w2, w3] = w;
+    for j in 0..n {
+        acc[j] = w3.mul_add(
+            br[j],
+            w2.mul_add(bl[j], w1.mul_add(tr[j], w0.mul_add(tl[j], acc[j]))),
+        );
     }
 }
 
