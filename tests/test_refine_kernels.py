@@ -19,7 +19,8 @@ from fastervoxelpose.heatmap_render import render_heatmaps
 from fastervoxelpose.bench.refine_reference import (numpy_kernels, ref_heatmap_observations, ref_keypoint_costs,
                                                    ref_project, ref_triangulate, ref_undistort)
 from fastervoxelpose.refine import KeypointEvidence, Refiner
-from fastervoxelpose.refine.association import HeatmapEvidence, flip_pairs, heatmap_observations, keypoint_costs, pose_pixels
+from fastervoxelpose.refine.association import (HeatmapEvidence, flip_pairs, heatmap_observations, keypoint_costs,
+                                                pose_pixels)
 from fastervoxelpose.refine.triangulation import RigArrays, project_pixels, triangulate, undistort_pixels
 from fastervoxelpose.rig_formats import load_rig
 from fastervoxelpose.training.data import resolve_rig
@@ -180,7 +181,8 @@ def test_the_refiner_gives_the_numpy_kernels_poses(kind: str, rng: np.random.Gen
     for cam in rig:
         px, ok = cam.project(truth.reshape(-1, 3))
         px = px + rng.normal(0, 2.0, px.shape)
-        views.append(np.concatenate([np.where(ok[:, None], px, 0.0), ok[:, None].astype(float)], axis=1).reshape(6, 17, 3))
+        seen = np.concatenate([np.where(ok[:, None], px, 0.0), ok[:, None].astype(float)], axis=1)
+        views.append(seen.reshape(6, 17, 3))
     if kind == "keypoints":
         evidence = KeypointEvidence.from_detections(views, "coco17", "coco17")
     else:

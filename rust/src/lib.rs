@@ -3,7 +3,9 @@
 //! Plain Rust (no Python types): cameras and views ([`camera`], [`views`]), voxel spaces
 //! ([`space`]), bilinear taps ([`sampling`]), the per-rig sampling table ([`table`]), the
 //! table-driven kernels ([`backproject`]: volume, bird's-eye map, columns) and the on-the-fly
-//! person planes ([`person`]). The pyo3 binding lives in `python.rs` behind the `python` feature.
+//! person planes ([`person`]); the refinement stage's kernels ([`triangulation`],
+//! [`heatmap_peaks`], [`association`]). The pyo3 binding lives in `python.rs` behind the `python`
+//! feature.
 
 pub mod association;
 pub mod backproject;

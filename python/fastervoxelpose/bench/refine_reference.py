@@ -26,6 +26,7 @@ __all__ = ["ref_project", "ref_undistort", "ref_triangulate", "ref_keypoint_cost
 
 
 def ref_distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Normalised ``(..., V, 2)`` -> distorted normalised coordinates (OpenCV k1 k2 p1 p2 k3)."""
     k1, k2, p1, p2, k3 = (dist[:, i] for i in range(5))
     x, y = xy[..., 0], xy[..., 1]
     r2 = x * x + y * y
@@ -35,6 +36,7 @@ def ref_distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
 
 
 def ref_undistort(cams: RigArrays, pixels: np.ndarray) -> np.ndarray:
+    """:func:`~fastervoxelpose.refine.triangulation.undistort_pixels` (a global stop: until no point moves 1e-12)."""
     d = (pixels - cams.principal) / cams.focal
     if not np.any(cams.dist):
         return d
@@ -58,6 +60,7 @@ def ref_undistort(cams: RigArrays, pixels: np.ndarray) -> np.ndarray:
 
 
 def ref_project(cams: RigArrays, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~fastervoxelpose.refine.triangulation.project_pixels`."""
     cam = np.matmul(points[:, None, None, :] - cams.centre[None, :, None, :], cams.R.transpose(0, 2, 1)[None])[:, :, 0]
     z = cam[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -66,6 +69,7 @@ def ref_project(cams: RigArrays, points: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def ref_solve(M: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``M x = b`` per point for symmetric 3x3 ``M`` by the adjugate; NaN where near singular."""
     a, b_, c = M[:, 0, 0], M[:, 0, 1], M[:, 0, 2]
     d, e, f = M[:, 1, 1], M[:, 1, 2], M[:, 2, 2]
     adj = np.stack([d * f - e * e, c * e - b_ * f, b_ * e - c * d,
@@ -82,6 +86,7 @@ def ref_solve(M: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def ref_dlt(cams: RigArrays, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted linear triangulation (the normal equations of the DLT rows)."""
     R = cams.R
     a = xy[..., :, None] * R[None, :, 2, None, :] - R[None, :, :2, :]
     N, V = w.shape
@@ -94,6 +99,7 @@ def ref_dlt(cams: RigArrays, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 def ref_gauss_newton(cams: RigArrays, X: np.ndarray, xy: np.ndarray, w: np.ndarray, steps: int) -> np.ndarray:
+    """``steps`` Gauss-Newton steps on the weighted reprojection error (normalised x focal)."""
     R, f = cams.R, cams.focal
     N, V = w.shape
     w2 = np.repeat(w, 2, axis=1)
@@ -113,6 +119,7 @@ def ref_gauss_newton(cams: RigArrays, X: np.ndarray, xy: np.ndarray, w: np.ndarr
 
 
 def ref_residuals(cams: RigArrays, X: np.ndarray, pixels: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """Reprojection error with distortion ``(N, V)`` px; NaN where not observed or behind."""
     px, z = ref_project(cams, np.nan_to_num(X))
     r = np.linalg.norm(px - pixels, axis=-1)
     return np.where(observed & (z > 0) & np.isfinite(X[:, :1]), r, np.nan)
@@ -120,6 +127,7 @@ def ref_residuals(cams: RigArrays, X: np.ndarray, pixels: np.ndarray, observed: 
 
 def ref_leave_one_out(cams: RigArrays, xy: np.ndarray, w: np.ndarray, pixels: np.ndarray, steps: int
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Without the view whose removal fits the rest best: points, weights, residuals."""
     n, V = w.shape
     w2 = np.repeat(w[:, None, :], V, axis=1)
     w2[:, np.arange(V), np.arange(V)] = 0.0
@@ -138,7 +146,7 @@ def ref_leave_one_out(cams: RigArrays, xy: np.ndarray, w: np.ndarray, pixels: np
 
 def ref_triangulate(cams: RigArrays, pixels: np.ndarray, weights: np.ndarray, agree_px: np.ndarray | float,
                     steps: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """points, used, residual_px, rms_px."""
+    """:func:`~fastervoxelpose.refine.triangulation.triangulate`: points, used, residual_px, rms_px."""
     N, V = pixels.shape[:2]
     observed = (np.asarray(weights) > 0) & np.isfinite(pixels).all(axis=-1)
     w = np.where(observed, weights, 0.0)
@@ -243,6 +251,7 @@ def ref_heatmap_observations(proj: np.ndarray, front: np.ndarray, depth: np.ndar
 
 def ref_keypoint_costs(proj: np.ndarray, front: np.ndarray, evidence: KeypointEvidence, pairs: np.ndarray,
                        min_joints: int) -> np.ndarray:
+    """:func:`~fastervoxelpose.refine.association.keypoint_costs`."""
     det = np.where(evidence.scores[..., None] > 0, evidence.pixels, np.nan)   # (V, P, J, 2)
     p = np.where(front[..., None], proj, np.nan)[:, :, None]                   # (K, V, 1, J, 2)
     d, _ = _pair_distances(p, det[None], pairs)                                # (K, V, P, J)
