@@ -95,6 +95,16 @@ def test_triangulation_equals_the_reference(named_rig: tuple[str, CameraRig], st
     np.testing.assert_allclose(ours.rms_px, rms, atol=1e-9, rtol=0)
 
 
+def test_rig_arrays_pickle_and_copy_after_use(named_rig: tuple[str, CameraRig]) -> None:
+    import copy
+    import pickle
+    cams = RigArrays.from_rig(named_rig[1])
+    points = np.array([[100.0, -200.0, 900.0]])
+    before = project_pixels(cams, points)[0]
+    for clone in (pickle.loads(pickle.dumps(cams)), copy.deepcopy(cams)):
+        np.testing.assert_array_equal(project_pixels(clone, points)[0], before)
+
+
 def test_triangulation_checks_its_arguments(named_rig: tuple[str, CameraRig]) -> None:
     rig = named_rig[1]
     cams = RigArrays.from_rig(rig)

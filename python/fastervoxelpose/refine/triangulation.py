@@ -41,6 +41,10 @@ class RigArrays:
     def num_views(self) -> int:
         return len(self.R)
 
+    def __getstate__(self) -> dict[str, object]:
+        """Pickled (and deep-copied) without :attr:`core`, which is rebuilt on first use."""
+        return {name: value for name, value in self.__dict__.items() if name != "core"}
+
     @cached_property
     def core(self) -> _core.Cameras:
         """The cameras as the Rust core takes them (packed as :meth:`Camera.packed`, checked once)."""
