@@ -24,8 +24,8 @@ import torch
 from torch import nn
 
 from fastervoxelpose import Camera, CameraRig, HeatmapGeometry, Space
-from fastervoxelpose.checkpoints import load_checkpoint, save_checkpoint
-from fastervoxelpose.config import ModelConfig
+from fastervoxelpose.io.checkpoints import load_checkpoint, save_checkpoint
+from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose, PoseTargets
 
 logger = logging.getLogger("embed_in_pytorch")

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from fastervoxelpose.exports import export, read_trc
-from fastervoxelpose.inference import Person
-from fastervoxelpose.smoothing import OnlineSmoother
-from fastervoxelpose.trajectories import Trajectory, load_trajectories
+from fastervoxelpose.io.results import Person
+from fastervoxelpose.tracking.smoothing import OnlineSmoother
+from fastervoxelpose.tracking.trajectories import Trajectory, load_trajectories
 
 
 def acceleration_mm(positions_m: np.ndarray) -> float:

@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 
 from fastervoxelpose.datasets.panoptic import panoptic_to_world_mm
-from fastervoxelpose.rig_formats import load_panoptic
-from fastervoxelpose.skeletons import convert
+from fastervoxelpose.rigs.formats import load_panoptic
+from fastervoxelpose.core.skeletons import convert
 from fastervoxelpose.video.made_up import write_memory_detector
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "panoptic"

@@ -21,10 +21,11 @@ import sys
 import numpy as np
 import torch
 
-from fastervoxelpose.evaluation import heldout_scenes, pose_matches
+from fastervoxelpose.evaluation.heldout import pose_matches
+from fastervoxelpose.training.data import heldout_scenes
 from fastervoxelpose.refine import HeatmapEvidence, Refiner
 from fastervoxelpose.training.config import config_from_dict, load_config
-from fastervoxelpose.zoo import load_model, model_info, set_min_score
+from fastervoxelpose.runtime.zoo import load_model, model_info, set_min_score
 
 RIG_CONFIGS = {"shelf": "configs/shelf.yaml", "campus": "configs/campus.yaml", "panoptic": "configs/panoptic.yaml",
                "pose2sim": "configs/eval/pose2sim.yaml"}

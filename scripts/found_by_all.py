@@ -16,9 +16,10 @@ import argparse
 import numpy as np
 import torch
 
-from fastervoxelpose.evaluation import batches, heldout_scenes
-from fastervoxelpose.inference import load_model
-from fastervoxelpose.metrics import mpjpe_matrix
+from fastervoxelpose.evaluation.heldout import batches
+from fastervoxelpose.training.data import heldout_scenes
+from fastervoxelpose.runtime.loading import load_model
+from fastervoxelpose.evaluation.metrics import mpjpe_matrix
 from fastervoxelpose.training.config import load_config
 
 

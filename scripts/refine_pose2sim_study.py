@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fastervoxelpose.keypoints import OpenPoseFolders, to_model_joints
-from fastervoxelpose.rig_formats import load_rig
+from fastervoxelpose.io.keypoints import OpenPoseFolders, to_model_joints
+from fastervoxelpose.rigs.formats import load_rig
 
 P2S = Path("../shared/data/pose2sim_balancing")
 TRIAL = P2S / "S00_P00_SingleParticipant" / "S00_P00_T01_BalancingTrial"

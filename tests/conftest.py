@@ -30,7 +30,7 @@ def small_panoptic_checkpoint(path: Path) -> Path:
     """A seeded untrained Panoptic-preset model for the real HD frames at a quarter of the
     backbone's resolution (480x256 input, 120x64 heatmaps, 16^3 cubes, 2 people), saved to `path`."""
     from fastervoxelpose import HeatmapGeometry, ModelConfig
-    from fastervoxelpose.checkpoints import save_checkpoint
+    from fastervoxelpose.io.checkpoints import save_checkpoint
     from fastervoxelpose.models import FasterVoxelPose
 
     torch.manual_seed(0)

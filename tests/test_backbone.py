@@ -12,9 +12,9 @@ import torch
 
 from conftest import data_path
 from fastervoxelpose import Space, VolumeBuilder
-from fastervoxelpose.backbone import IMAGENET_MEAN, IMAGENET_STD, PoseResNet, letterbox_image, official_key
-from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.rig_formats import load_rig
+from fastervoxelpose.models.backbone import IMAGENET_MEAN, IMAGENET_STD, PoseResNet, letterbox_image, official_key
+from fastervoxelpose.core.config import ModelConfig
+from fastervoxelpose.rigs.formats import load_rig
 
 VIEWS = ["00_03", "00_06", "00_12", "00_13", "00_23"]
 
@@ -99,7 +99,7 @@ def test_letterboxed_real_frames_land_in_the_volume_where_the_cameras_say():
         diff = np.abs(letterbox_image(marked, input_size) - letterbox_image(img, input_size)).sum(0)
         pooled = torch.nn.functional.avg_pool2d(torch.from_numpy(diff)[None, None], 4)[0, 0].numpy()
         maps.append(pooled / max(pooled.max(), 1e-6))
-    from fastervoxelpose.geometry import HeatmapGeometry
+    from fastervoxelpose.core.geometry import HeatmapGeometry
     geometry = HeatmapGeometry.letterbox((1920, 1080), input_size, heatmap_size)
     heatmaps = np.stack(maps)[..., None].astype(np.float32)  # (V, H, W, 1)
     space = Space((4000.0, 4000.0, 2000.0), (0.0, 0.0, 1000.0), (41, 41, 21))

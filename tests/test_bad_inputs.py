@@ -28,14 +28,15 @@ import pytest
 import torch
 
 from conftest import data_path
-from fastervoxelpose.cameras import Camera, CameraRig
-from fastervoxelpose.checkpoints import save_checkpoint
+from fastervoxelpose.core.cameras import Camera, CameraRig
+from fastervoxelpose.io.checkpoints import save_checkpoint
 from fastervoxelpose.cli import main
-from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.inference import JsonlWriter, match_folders, read_jsonl
+from fastervoxelpose.core.config import ModelConfig
+from fastervoxelpose.io.results import JsonlWriter, read_jsonl
+from fastervoxelpose.io.sources import match_folders
 from fastervoxelpose.models import FasterVoxelPose
-from fastervoxelpose.rig_formats import load_rig
-from fastervoxelpose.skeletons import BODY25, BODY25B
+from fastervoxelpose.rigs.formats import load_rig
+from fastervoxelpose.core.skeletons import BODY25, BODY25B
 
 P2S_POSE = ("pose2sim_balancing", "S00_P00_SingleParticipant", "S00_P00_T01_BalancingTrial", "pose")
 P2S_CALIB = ("pose2sim_balancing", "S00_Calibration", "Calib_qualisys.toml")
@@ -215,7 +216,7 @@ def _nan_model(e: Env) -> str:
 def _onnx_folder(e: Env) -> str:
     folder = e.path("bad_onnx")
     folder.mkdir(exist_ok=True)
-    from fastervoxelpose.inference import ONNX_FILES, load_model
+    from fastervoxelpose.runtime.loading import ONNX_FILES, load_model
     model, _ = load_model(str(e.model))
     (folder / "config.json").write_text(json.dumps(model.config.to_dict()))
     for name in ONNX_FILES[1:]:
@@ -428,7 +429,7 @@ def _ten_views(e: Env) -> None:
 
 def _interrupt_after(monkeypatch: Any, frames: int) -> None:
     """Ctrl-C arrives while frame ``frames`` is being read (as a KeyboardInterrupt would)."""
-    import fastervoxelpose.infer_cli as infer_cli
+    import fastervoxelpose.cli.infer as infer_cli
 
     real = infer_cli.run_inference
 

@@ -177,7 +177,7 @@ def test_e2e_reports_every_module_and_variant_and_the_plots(tmp_path, capsys):
 
 
 def test_the_short_openmp_spin_is_a_default_the_user_can_override():
-    from fastervoxelpose.threading_defaults import SHORT_SPIN_COUNT, set_default_spin, spin_setting
+    from fastervoxelpose.core.threading_defaults import SHORT_SPIN_COUNT, set_default_spin, spin_setting
 
     env: dict[str, str] = {}
     set_default_spin(env)
@@ -202,7 +202,7 @@ def test_thread_settings_give_their_children_exactly_their_spin_variables():
 
 
 def test_benchmarks_note_libgomps_long_spin_only_when_it_is_on(monkeypatch):
-    from fastervoxelpose.threading_defaults import long_spin_note
+    from fastervoxelpose.core.threading_defaults import long_spin_note
 
     monkeypatch.delenv("GOMP_SPINCOUNT", raising=False)
     monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)

@@ -8,7 +8,7 @@ import pytest
 import scipy.io
 
 from fastervoxelpose import Camera, CameraRig
-from fastervoxelpose.rig_formats import load_panoptic, load_voxelpose_json
+from fastervoxelpose.rigs.formats import load_panoptic, load_voxelpose_json
 
 from conftest import PANOPTIC_HD5, data_path, look_at
 from reference import project as reference_project

@@ -13,10 +13,10 @@ import pytest
 import torch
 import yaml
 
-from fastervoxelpose.checkpoints import load_checkpoint
+from fastervoxelpose.io.checkpoints import load_checkpoint
 from fastervoxelpose.cli import main as cli_main
 from fastervoxelpose.training.campaign import Campaign, Plateau, is_flat, load_campaign
-from fastervoxelpose.training.campaign_cli import parse_duration, seconds_until
+from fastervoxelpose.cli.campaign import parse_duration, seconds_until
 
 from test_training import write_config
 

@@ -7,7 +7,7 @@ import pytest
 
 from conftest import data_path
 from fastervoxelpose.cli import COMMANDS, main
-from fastervoxelpose.rig_formats import load_rig
+from fastervoxelpose.rigs.formats import load_rig
 
 
 def test_help_for_every_command(capsys):
@@ -42,8 +42,8 @@ def test_check_draws_where_the_rig_sees(tmp_path, capsys):
                  "--space-size", "6000", "6000", "2000", "--picture", str(picture)]) == 0
     assert f"wrote {picture}" in capsys.readouterr().out
     assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    from fastervoxelpose.rig_check import seen_counts
-    from fastervoxelpose.space import Space
+    from fastervoxelpose.rigs.check import seen_counts
+    from fastervoxelpose.core.space import Space
     rig = load_rig(toml)
     counts = seen_counts(rig, Space((6000.0, 6000.0, 2000.0), (-900.0, 0.0, 800.0), (16, 16, 4)), (16, 16, 5))
     assert counts.shape == (16, 16, 5) and counts.min() >= 0 and counts.max() <= len(rig)
@@ -52,7 +52,7 @@ def test_check_draws_where_the_rig_sees(tmp_path, capsys):
 
 def test_check_warns_on_centimetres(tmp_path, capsys):
     rig = load_rig(data_path("pose2sim_balancing", "S00_Calibration", "Calib_qualisys.toml"), units_per_mm=1e-2)
-    from fastervoxelpose.rig_formats import save_canonical
+    from fastervoxelpose.rigs.formats import save_canonical
     save_canonical(rig, tmp_path / "cm.json")
     assert main(["calib", "check", "--rig", str(tmp_path / "cm.json"), "--space-center", "0", "0", "100",
                  "--space-size", "400", "400", "200", "--strict"]) == 1

@@ -13,11 +13,11 @@ import pytest
 import torch
 
 from conftest import DATA, data_path
-from fastervoxelpose.checkpoints import save_checkpoint
+from fastervoxelpose.io.checkpoints import save_checkpoint
 from fastervoxelpose.cli import main
-from fastervoxelpose.config import ModelConfig
+from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose
-from fastervoxelpose.zoo import available_models
+from fastervoxelpose.runtime.zoo import available_models
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
 

@@ -6,9 +6,9 @@ import json
 
 import torch
 
-from fastervoxelpose.checkpoints import load_checkpoint, save_checkpoint
+from fastervoxelpose.io.checkpoints import load_checkpoint, save_checkpoint
 from fastervoxelpose.cli import main
-from fastervoxelpose.config import ModelConfig
+from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose
 
 

@@ -16,13 +16,16 @@ import torch
 
 from conftest import data_path, small_panoptic_checkpoint
 from fastervoxelpose import VolumeBuilder
-from fastervoxelpose.checkpoints import save_checkpoint
+from fastervoxelpose.io.checkpoints import save_checkpoint
 from fastervoxelpose.cli import main
-from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.inference import (FrameInput, JsonlWriter, RootTracker, adapt_model, load_model,
-                                       match_folders, openpose_frames, read_jsonl, rig_geometry, run_inference)
+from fastervoxelpose.core.config import ModelConfig
+from fastervoxelpose.io.results import JsonlWriter, read_jsonl
+from fastervoxelpose.io.sources import FrameInput, match_folders, openpose_frames
+from fastervoxelpose.evaluation.tracking import RootTracker
+from fastervoxelpose.runtime.inference import run_inference
+from fastervoxelpose.runtime.loading import adapt_model, load_model, rig_geometry
 from fastervoxelpose.models import FasterVoxelPose
-from fastervoxelpose.rig_formats import load_rig
+from fastervoxelpose.rigs.formats import load_rig
 
 P2S = ("pose2sim_balancing",)
 P2S_POSE = P2S + ("S00_P00_SingleParticipant", "S00_P00_T01_BalancingTrial", "pose")
@@ -159,7 +162,7 @@ def test_same_evidence_same_poses_across_formats(tmp_path, model_path):
     # the same heatmaps as npz (F, V, J, H, W) + geometry
     rig = load_rig(calib, image_size=(1032, 776))
     model, _ = load_model(str(model_path))
-    from fastervoxelpose.inference import voxelpose_frames
+    from fastervoxelpose.io.sources import voxelpose_frames
     _, items = voxelpose_frames(pkl, rig, model, geometry=rig_geometry(model, rig))
     hm = np.stack([it.heatmaps.transpose(0, 3, 1, 2) for it in items])
     g = model.config.heatmap_geometry

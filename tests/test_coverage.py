@@ -10,14 +10,15 @@ import numpy as np
 import pytest
 import torch
 
-from fastervoxelpose.checkpoints import with_coverage_input
-from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.coverage import COVERAGE_CHANNELS, coverage_maps, image_masks
+from fastervoxelpose.io.checkpoints import with_coverage_input
+from fastervoxelpose.core.config import ModelConfig
+from fastervoxelpose.core.coverage import COVERAGE_CHANNELS, coverage_maps, image_masks
 from fastervoxelpose.models import FasterVoxelPose
 from fastervoxelpose.training.config import RandomRigs
-from fastervoxelpose.training.data import random_rig, resolve_rig
+from fastervoxelpose.rigs.formats import load_rig
+from fastervoxelpose.training.data import random_rig
 from fastervoxelpose.volume import VolumeBuilder
-from fastervoxelpose.zoo import load_model
+from fastervoxelpose.runtime.zoo import load_model
 
 
 def projection_count(builder: VolumeBuilder) -> np.ndarray:
@@ -66,7 +67,7 @@ def test_widened_start_weights_compute_what_the_narrow_ones_did():
     wide = FasterVoxelPose(cfg).eval()
     wide.load_state_dict(with_coverage_input(narrow.state_dict(), cfg))
     assert wide.birds_eye.trunk[0][0].weight.shape[1] == cfg.num_joints + COVERAGE_CHANNELS
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     w, h = cfg.heatmap_geometry.heatmap_size
     hm = torch.rand(1, len(rig), cfg.num_joints, h, w, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
@@ -85,7 +86,7 @@ def test_coverage_errors_name_the_argument():
     with pytest.raises(ValueError, match="coverage_input: expected true or false"):
         ModelConfig.shelf(coverage_input="yes")
     shelf = ModelConfig.shelf()
-    builder = VolumeBuilder(resolve_rig("builtin:shelf"), shelf.space, shelf.heatmap_geometry, aggregation="visible")
+    builder = VolumeBuilder(load_rig("builtin:shelf"), shelf.space, shelf.heatmap_geometry, aggregation="visible")
     with pytest.raises(ValueError, match="aggregation: coverage maps need 'mean'"):
         builder.coverage()
     state = load_model("shelf").state_dict()

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from fastervoxelpose.checkpoints import save_checkpoint
+from fastervoxelpose.io.checkpoints import save_checkpoint
 from fastervoxelpose.cli import main
-from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.inference import read_jsonl
+from fastervoxelpose.core.config import ModelConfig
+from fastervoxelpose.io.results import read_jsonl
 from fastervoxelpose.models import FasterVoxelPose
-from fastervoxelpose.zoo import available_models
+from fastervoxelpose.runtime.zoo import available_models
 
 
 
@@ -39,8 +39,8 @@ def test_demo_end_to_end_untrained_small_model(tmp_path, capsys):
 
 
 def test_demo_untrained_fallback_is_labelled(monkeypatch, tmp_path, capsys):
-    import fastervoxelpose.demo as demo
-    import fastervoxelpose.zoo as zoo
+    import fastervoxelpose.cli.demo as demo
+    import fastervoxelpose.runtime.zoo as zoo
 
     monkeypatch.setattr(zoo, "available_models", lambda: [])
     model, origin, trained = demo.demo_model(None)

@@ -13,7 +13,7 @@ import pytest
 import torch
 import yaml
 
-from fastervoxelpose.checkpoints import load_checkpoint
+from fastervoxelpose.io.checkpoints import load_checkpoint
 from fastervoxelpose.training import Trainer, config_from_dict
 from fastervoxelpose.training.loop import distributed_from_env, rank_indices
 

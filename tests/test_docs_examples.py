@@ -37,7 +37,7 @@ def test_api_embedding_example_runs(tmp_path, monkeypatch):
 
 
 def test_model_zoo_example_runs():
-    from fastervoxelpose.zoo import available_models, load_model
+    from fastervoxelpose.runtime.zoo import available_models, load_model
 
     if "shelf" not in available_models():
         pytest.skip("the shelf model is not shipped in this checkout")

@@ -13,16 +13,18 @@ import pytest
 import torch
 import yaml
 
-from fastervoxelpose.checkpoints import load_checkpoint, read_checkpoint_metadata, save_checkpoint
+from fastervoxelpose.core.skeletons import pose_root
+from fastervoxelpose.io.checkpoints import load_checkpoint, read_checkpoint_metadata, save_checkpoint
 from fastervoxelpose.cli import main as cli_main
-from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.evaluation import batches, evaluate_samples, format_table
+from fastervoxelpose.core.config import ModelConfig
+from fastervoxelpose.evaluation.heldout import batches, evaluate_samples, format_table
 from fastervoxelpose.models import FasterVoxelPose
-from fastervoxelpose.models.training import box_targets, root_positions
+from fastervoxelpose.models.losses import box_targets
 from fastervoxelpose.training import build_model_config, config_from_dict
 from fastervoxelpose.training.average import average_runs
-from fastervoxelpose.training.data import SceneDataset, load_pose_sources, resolve_rig
-from fastervoxelpose import zoo
+from fastervoxelpose.rigs.formats import load_rig
+from fastervoxelpose.training.data import SceneDataset, load_pose_sources
+from fastervoxelpose.runtime import zoo
 
 from test_training import TINY, _restore_torch_threads  # noqa: F401 (autouse fixture)
 
@@ -44,7 +46,7 @@ class Oracle(torch.nn.Module):
         poses = torch.stack([torch.as_tensor(s["poses"]) for s in chunk]).float()
         n = torch.as_tensor([s["num_people"] for s in chunk])
         valid = torch.arange(poses.shape[1])[None] < n[:, None]
-        roots = root_positions(poses, self.config.root_joints)
+        roots = pose_root(poses, self.config.root_joints)
         vis = torch.stack([torch.as_tensor(s["visibility"]) for s in chunk]).float()
         boxes = box_targets(poses, roots, vis, self.config.box_margin_mm, self.config.cube_size_mm,
                             self.config.visibility_threshold) * self.config.cube_size_mm
@@ -55,7 +57,7 @@ class Oracle(torch.nn.Module):
 def tiny_dataset(count: int = 6):
     cfg = config_from_dict(TINY)
     model_cfg = build_model_config(cfg.model)
-    rig = resolve_rig(cfg.data.rig)
+    rig = load_rig(cfg.data.rig)
     ds = SceneDataset(load_pose_sources(cfg.data, "coco17").train, rig, model_cfg, cfg.data, seed=5, length=count)
     return model_cfg, rig, ds
 
@@ -158,7 +160,7 @@ def test_zoo_main_records_what_the_run_started_from_down_to_the_shipped_model(tm
     save_checkpoint(FasterVoxelPose(model_cfg), second / "final.safetensors",
                     extra={"step": 3, "elapsed_s": 0.5,
                            "training_config": {"model": {"init": str(first / "final.safetensors")}}})
-    assert zoo.main([str(second), "shelf", "--out-dir", str(tmp_path / "w"), "--command", "continue"]) == 0
+    assert cli_main(["ship", str(second), "shelf", "--out-dir", str(tmp_path / "w"), "--command", "continue"]) == 0
     extra = json.loads((tmp_path / "w" / "shelf.json").read_text())["extra"]
     shipped = zoo.model_info("shelf")["extra"]
     assert (extra["steps"], extra["training_seconds"], extra["command"]) == (3, 0.5, "continue")
@@ -219,14 +221,14 @@ def test_average_is_the_mean_of_runs_from_the_same_weights_and_ships_with_its_me
     metrics = tmp_path / "eval.json"
     metrics.write_text(json.dumps({"results": {str(a / "final.safetensors"): {"pcp3d": 0.1},
                                                str(tmp_path / "soup" / "final.safetensors"): {"pcp3d": 0.7}}}))
-    assert zoo.main([str(tmp_path / "soup"), "universal", "--out-dir", str(tmp_path / "w"),
+    assert cli_main(["ship", str(tmp_path / "soup"), "universal", "--out-dir", str(tmp_path / "w"),
                      "--metrics", str(metrics)]) == 0
     shipped = json.loads((tmp_path / "w" / "universal.json").read_text())["extra"]
     assert shipped["steps"] == 10 and len(shipped["soup_of"]) == 2 and shipped["metrics"]["pcp3d"] == 0.7
     others = tmp_path / "others.json"
     others.write_text(json.dumps({"results": {"p.safetensors": {}, "q.safetensors": {}}}))
     with pytest.raises(SystemExit, match="none of them"):
-        zoo.main([str(a), "universal", "--out-dir", str(tmp_path / "w2"), "--metrics", str(others)])
+        cli_main(["ship", str(a), "universal", "--out-dir", str(tmp_path / "w2"), "--metrics", str(others)])
     assert shipped["learning_curve"]["members"][0]["val"] == [{"step": "4", "pcp3d": "0.5"}]
     assert [row["step"] for row in shipped["learning_curve"]["members"][0]["train"]] == ["0", "10", "20"]
 
@@ -265,7 +267,7 @@ class OracleWithGhosts(Oracle):
 
 
 def test_three_stages_from_one_network_run():
-    from fastervoxelpose.evaluation import evaluate_stages
+    from fastervoxelpose.evaluation.heldout import evaluate_stages
 
     model_cfg, rig, ds = tiny_dataset()
     samples = [ds[i] for i in range(len(ds))]

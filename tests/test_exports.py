@@ -13,11 +13,11 @@ from scipy.signal import butter, filtfilt
 from fastervoxelpose.exports import FORMATS, export, read_trc, write_c3d, write_csv, write_trc
 from fastervoxelpose.exports.bvh import bvh_skeleton, forward_kinematics, solve_rotations, write_bvh
 from fastervoxelpose.exports.markers import MARKER_NAMES, marker_set, world_to_y_up, y_up_to_world
-from fastervoxelpose.rig_formats import load_pose2sim_toml
-from fastervoxelpose.keypoints import read_openpose_json
-from fastervoxelpose.skeletons import convert, get_skeleton
-from fastervoxelpose.smoothing import ButterworthConfig, butterworth, segments
-from fastervoxelpose.trajectories import Trajectory, collect_trajectories
+from fastervoxelpose.rigs.formats import load_pose2sim_toml
+from fastervoxelpose.io.keypoints import read_openpose_json
+from fastervoxelpose.core.skeletons import convert, get_skeleton
+from fastervoxelpose.tracking.smoothing import ButterworthConfig, butterworth, segments
+from fastervoxelpose.tracking.trajectories import Trajectory, collect_trajectories
 
 from conftest import data_path
 
@@ -307,7 +307,7 @@ def test_the_python_example_of_exports_md_runs(tmp_path, monkeypatch):
     import re
     from pathlib import Path
 
-    from fastervoxelpose.inference import FrameResult, JsonlWriter, Person
+    from fastervoxelpose.io.results import FrameResult, JsonlWriter, Person
 
     monkeypatch.chdir(tmp_path)
     track = random_track(T=30, track_id=0)
@@ -325,7 +325,7 @@ def test_the_python_example_of_exports_md_runs(tmp_path, monkeypatch):
 def test_refined_confidence_becomes_a_per_joint_value() -> None:
     """The refinement's [views, rms_px] per joint: 3+ views trusted fully, 2 views 2/3, the
     network's kept joint (0 views) 1/3, all times the person's score."""
-    from fastervoxelpose.trajectories import collect_trajectories, joint_confidence
+    from fastervoxelpose.tracking.trajectories import collect_trajectories, joint_confidence
 
     refined = [[4, 3.2], [2, 9.0], [0, None]]
     np.testing.assert_allclose(joint_confidence(0.9, refined, 3), [0.9, 0.6, 0.3])

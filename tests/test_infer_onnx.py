@@ -16,10 +16,10 @@ import torch
 pytest.importorskip("onnxruntime")
 
 from conftest import data_path, small_panoptic_checkpoint  # noqa: E402
-from fastervoxelpose.checkpoints import save_checkpoint  # noqa: E402
+from fastervoxelpose.io.checkpoints import save_checkpoint  # noqa: E402
 from fastervoxelpose.cli import main  # noqa: E402
-from fastervoxelpose.config import ModelConfig  # noqa: E402
-from fastervoxelpose.inference import read_jsonl  # noqa: E402
+from fastervoxelpose.core.config import ModelConfig  # noqa: E402
+from fastervoxelpose.io.results import read_jsonl
 from fastervoxelpose.models import FasterVoxelPose  # noqa: E402
 
 P2S = ("pose2sim_balancing",)
@@ -162,7 +162,7 @@ def test_errors_name_the_argument(tmp_path, model_path, export_dir, capsys, monk
 def test_onnx_backend_on_images_through_the_backbone(tmp_path, capsys):
     """--images: the real Panoptic HD frames through one PoseResNet-50 (saved, so that both runs
     use the same weights) into either backend: the same people and poses."""
-    from fastervoxelpose.backbone import PoseResNet
+    from fastervoxelpose.models.backbone import PoseResNet
 
     root = data_path("panoptic", "hd_frames_160422")
     model = small_panoptic_checkpoint(tmp_path / "pan.safetensors")
@@ -184,7 +184,7 @@ def test_onnx_backend_on_images_through_the_backbone(tmp_path, capsys):
 def test_onnx_and_torch_give_the_same_refined_poses(tmp_path):
     """The shipped universal model on the real Pose2Sim trial, refined (the default): both backends
     give the same verified people and the same re-triangulated joints and confidences."""
-    from fastervoxelpose.zoo import available_models
+    from fastervoxelpose.runtime.zoo import available_models
 
     if "universal" not in available_models():
         pytest.skip("the shipped 'universal' model is not installed")

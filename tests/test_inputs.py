@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fastervoxelpose.geometry import HeatmapGeometry
-from fastervoxelpose.heatmap_render import person_sigmas, render_heatmaps, render_view
-from fastervoxelpose.keypoints import (OpenPoseFolders, frame_number, heatmaps_from_keypoints,
+from fastervoxelpose.core.geometry import HeatmapGeometry
+from fastervoxelpose.core.heatmap_render import person_sigmas, render_heatmaps, render_view
+from fastervoxelpose.io.keypoints import (OpenPoseFolders, frame_number, heatmaps_from_keypoints,
                                        read_coco_keypoints, read_openpose_json, read_voxelpose_predictions,
                                        to_model_joints)
-from fastervoxelpose.rig_formats import load_pose2sim_toml
+from fastervoxelpose.rigs.formats import load_pose2sim_toml
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 P2S = DATA / "pose2sim_balancing"

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from fastervoxelpose.metrics import (PCP3D, PCP_PARTS, PanopticAP, average_precision, detection_metrics,
+from fastervoxelpose.evaluation.metrics import (PCP3D, PCP_PARTS, PanopticAP, average_precision, detection_metrics,
                                      ground_box_iou, match_by_distance, mpjpe_matrix, part_correct)
-from fastervoxelpose.skeletons import coco17_to_shelf14
+from fastervoxelpose.core.skeletons import coco17_to_shelf14
 
 
 def person(offset=(0.0, 0.0, 0.0), joints=3) -> np.ndarray:

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fastervoxelpose.mocap import (LANDMARKS, PosePrior, canonicalise, landmarks_from_motion, landmarks_to_skeleton,
+from fastervoxelpose.datasets.mocap import (LANDMARKS, PosePrior, canonicalise, landmarks_from_motion, landmarks_to_skeleton,
                                    load_cmu_poses, read_amc, read_asf, read_bvh, within_limits)
-from fastervoxelpose.mocap.landmarks import PARENTS, L
-from fastervoxelpose.mocap.prior import bend, crouch, mirror, perturb_angles, reach, scale_body
+from fastervoxelpose.datasets.mocap.landmarks import PARENTS, L
+from fastervoxelpose.datasets.mocap.prior import bend, crouch, mirror, perturb_angles, reach, scale_body
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 MOCAP = DATA / "mocap_cmu"

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from fastervoxelpose.checkpoints import load_checkpoint, save_checkpoint
-from fastervoxelpose.config import ModelConfig
+from fastervoxelpose.io.checkpoints import load_checkpoint, save_checkpoint
+from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose
 from fastervoxelpose.models.networks import BirdsEyeNet, PlaneNet
 

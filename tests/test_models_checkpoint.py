@@ -1,7 +1,7 @@
 """Checkpoints: safetensors + JSON round trip, and the official ``.pth.tar`` layout loader.
 
 The official-layout state dict is generated here by small stand-in modules that carry the
-attribute names assumed in :mod:`fastervoxelpose.checkpoints` (derived from the architecture
+attribute names assumed in :mod:`fastervoxelpose.io.checkpoints` (derived from the architecture
 description, not from the official code), filled with distinct random values."""
 
 import dataclasses
@@ -10,9 +10,9 @@ import pytest
 import torch
 from torch import nn
 
-from fastervoxelpose.checkpoints import (load_checkpoint, load_official_state_dict, read_checkpoint_metadata,
+from fastervoxelpose.io.checkpoints import (load_checkpoint, load_official_state_dict, read_checkpoint_metadata,
                                          save_checkpoint)
-from fastervoxelpose.config import ModelConfig
+from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose, PoseTargets
 
 from test_models_support import batch, panoptic_rig, small_config

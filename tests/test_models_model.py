@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from fastervoxelpose import Space
-from fastervoxelpose.config import ModelConfig
+from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose, PoseTargets
-from fastervoxelpose.models.training import match_proposals, substitute_boxes
+from fastervoxelpose.models.losses import match_proposals, substitute_boxes
 
 from test_models_support import batch, panoptic_rig, small_config
 

@@ -104,7 +104,7 @@ def test_sub_bin_height_refinement_gain_on_target_shaped_maps():
     105.26 mm, sigma 200 mm targets), with a little noise: the integer bin's error is about a
     quarter bin (26 mm), the refined one well under half of that."""
     from fastervoxelpose import Space
-    from fastervoxelpose.models.training import height_target
+    from fastervoxelpose.models.losses import height_target
     torch.manual_seed(0)
     space = Space((8000.0, 8000.0, 2000.0), (0.0, -500.0, 800.0), (80, 80, 20))
     z0, dz = space.origin_mm[2], space.spacing_mm[2]

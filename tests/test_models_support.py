@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from fastervoxelpose import HeatmapGeometry, Space
-from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.rig_formats import load_panoptic
+from fastervoxelpose.core.config import ModelConfig
+from fastervoxelpose.rigs.formats import load_panoptic
 
 from conftest import PANOPTIC_HD5, data_path
 

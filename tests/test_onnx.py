@@ -16,17 +16,19 @@ import torch
 
 pytest.importorskip("onnxruntime")
 
-from fastervoxelpose.checkpoints import save_checkpoint  # noqa: E402
+from fastervoxelpose.io.checkpoints import save_checkpoint  # noqa: E402
 from fastervoxelpose.cli import main  # noqa: E402
-from fastervoxelpose.config import ModelConfig  # noqa: E402
-from fastervoxelpose.export_cli import export_onnx  # noqa: E402
-from fastervoxelpose.geometry import HeatmapGeometry  # noqa: E402
+from fastervoxelpose.core.config import ModelConfig  # noqa: E402
+from fastervoxelpose.runtime.export import export_onnx  # noqa: E402
+from fastervoxelpose.core.geometry import HeatmapGeometry  # noqa: E402
 from fastervoxelpose.models import FasterVoxelPose  # noqa: E402
-from fastervoxelpose.onnx_backend import OnnxModel, benchmark  # noqa: E402
-from fastervoxelpose.space import Space  # noqa: E402
-from fastervoxelpose.synthetic import HeatmapSynthesizer, PlacementRules, SceneGenerator  # noqa: E402
-from fastervoxelpose.training.data import resolve_rig, standing_coco17  # noqa: E402
-from fastervoxelpose.zoo import available_models, load_model  # noqa: E402
+from fastervoxelpose.runtime.onnx import OnnxModel
+from fastervoxelpose.bench.onnx import benchmark  # noqa: E402
+from fastervoxelpose.core.space import Space  # noqa: E402
+from fastervoxelpose.datasets.synthetic import HeatmapSynthesizer, PlacementRules, SceneGenerator  # noqa: E402
+from fastervoxelpose.rigs.formats import load_rig
+from fastervoxelpose.training.data import standing_coco17  # noqa: E402
+from fastervoxelpose.runtime.zoo import available_models, load_model  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 #: Tolerance: poses, roots and boxes are world millimetres (|x| up to ~5000 mm, where float32's
@@ -71,7 +73,7 @@ def assert_outputs_match(ref, got) -> None:
 
 def test_export_matches_torch_and_has_dynamic_axes(tmp_path):
     model = small_model()
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     paths = export_onnx(model, tmp_path / "onnx")
     assert sorted(p.name for p in paths) == ["birds_eye.onnx", "config.json", "height.onnx", "plane.onnx",
                                              "weight.onnx"]
@@ -96,7 +98,7 @@ def test_export_matches_torch_and_has_dynamic_axes(tmp_path):
 
 def test_coverage_input_model_matches_torch(tmp_path):
     model = small_model(coverage_input=True)
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     export_onnx(model, tmp_path / "onnx")
     onnx_model = OnnxModel(tmp_path / "onnx", threads=1)
     assert onnx_model.config.coverage_input
@@ -110,7 +112,7 @@ def test_inference_imports_no_torch(tmp_path):
     """The backend runs in a process where ``import torch`` raises, and reproduces the torch
     model's poses saved by this (torch) process."""
     model = small_model(1)
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     export_onnx(model, tmp_path / "onnx")
     rig.to_json(tmp_path / "rig.json")
     hm = scene_heatmaps(model, rig, 2, seed=4)
@@ -127,8 +129,8 @@ def test_inference_imports_no_torch(tmp_path):
                 return None
         sys.meta_path.insert(0, NoTorch())
         import numpy as np
-        from fastervoxelpose.cameras import CameraRig
-        from fastervoxelpose.onnx_backend import OnnxModel
+        from fastervoxelpose.core.cameras import CameraRig
+        from fastervoxelpose.runtime.onnx import OnnxModel
         ref = np.load({str(tmp_path / 'ref.npz')!r})
         out = OnnxModel({str(tmp_path / 'onnx')!r}, threads=1)(ref["heatmaps"], CameraRig.from_json({str(tmp_path / 'rig.json')!r}))
         v = ref["valid"]
@@ -153,7 +155,7 @@ def test_shipped_model_through_the_cli_and_the_benchmark(tmp_path, capsys):
     assert main(["export", "onnx", "--model", "shelf", "--out", str(tmp_path / "shelf")]) == 0
     assert "weight.onnx" in capsys.readouterr().out
     model = load_model("shelf")
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     hm = scene_heatmaps(model, rig, 1, seed=2)
     result = benchmark(tmp_path / "shelf", model, hm, rig, repeats=1, threads=1)
     assert result["torch_ms"] > 0 and result["onnx_ms"] > 0 and result["same_valid"] == 1.0
@@ -170,8 +172,8 @@ def test_errors_name_the_argument(tmp_path, capsys):
     assert main(["export", "onnx", "--model", str(tmp_path / "m.safetensors"), "--out", str(tmp_path / "o")]) == 0
     assert json.loads((tmp_path / "o" / "config.json").read_text())["cube_voxels"] == 8
     onnx_model = OnnxModel(tmp_path / "o")
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     with pytest.raises(ValueError, match="heatmaps: expected"):
         onnx_model(np.zeros((1, 5, 38, 50, 15), np.float32), rig)
     with pytest.raises(ValueError, match="rig: camera .* image size"):
-        onnx_model(np.zeros((1, 3, 38, 50, 17), np.float32), resolve_rig("builtin:campus"))
+        onnx_model(np.zeros((1, 3, 38, 50, 17), np.float32), load_rig("builtin:campus"))

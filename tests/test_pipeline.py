@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from fastervoxelpose import FasterVoxelPose, Pipeline, TrackerConfig
-from fastervoxelpose.inference import FrameInput
-from fastervoxelpose.pipeline import FrameFeed
+from fastervoxelpose.io.sources import FrameInput
+from fastervoxelpose.runtime.pipeline import FrameFeed
 
 from test_models_support import batch, panoptic_rig, small_config
 

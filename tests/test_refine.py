@@ -15,14 +15,13 @@ import pytest
 from conftest import look_at
 from fastervoxelpose import Camera, CameraRig, HeatmapGeometry
 from fastervoxelpose.bench.refine import per_point_triangulation
-from fastervoxelpose.heatmap_render import render_heatmaps
+from fastervoxelpose.core.heatmap_render import render_heatmaps
 from fastervoxelpose.refine import (HeatmapEvidence, KeypointEvidence, RefineConfig, Refiner, check_mode,
                                     refine_poses)
 from fastervoxelpose.refine.association import flip_pairs
 from fastervoxelpose.refine.triangulation import RigArrays, triangulate, undistort_pixels
-from fastervoxelpose.rig_formats import load_rig
-from fastervoxelpose.skeletons import get_skeleton
-from fastervoxelpose.training.data import resolve_rig
+from fastervoxelpose.rigs.formats import load_rig
+from fastervoxelpose.core.skeletons import get_skeleton
 
 COCO = get_skeleton("coco17")
 PACKAGE_DATA = Path(str(resources.files("fastervoxelpose").joinpath("data")))
@@ -74,7 +73,7 @@ def reference_triangulate(rig: CameraRig, pixels: np.ndarray, weights: np.ndarra
 
 @pytest.mark.parametrize("name", ["shelf", "panoptic", "pose2sim"])
 def test_undistortion_matches_opencv(name: str, rng: np.random.Generator) -> None:
-    rig = pose2sim_rig() if name == "pose2sim" else resolve_rig(f"builtin:{name}")
+    rig = pose2sim_rig() if name == "pose2sim" else load_rig(f"builtin:{name}")
     cams = RigArrays.from_rig(rig)
     if name != "shelf":
         assert np.any(cams.dist), "the distortion case needs a rig with a lens model"
@@ -90,7 +89,7 @@ def test_undistortion_matches_opencv(name: str, rng: np.random.Generator) -> Non
 @pytest.mark.parametrize("name", ["shelf", "panoptic", "pose2sim"])
 def test_triangulation_matches_the_reference_and_recovers_perfect_points(name: str,
                                                                           rng: np.random.Generator) -> None:
-    rig = pose2sim_rig() if name == "pose2sim" else resolve_rig(f"builtin:{name}")
+    rig = pose2sim_rig() if name == "pose2sim" else load_rig(f"builtin:{name}")
     cams = RigArrays.from_rig(rig)
     centre = {"shelf": [0, 0, 900], "panoptic": [0, 0, 900], "pose2sim": [-900, 0, 900]}[name]
     points = np.asarray(centre, float) + rng.uniform(-800, 800, (40, 3))
@@ -131,7 +130,7 @@ def test_one_outlier_view_is_left_out(rng: np.random.Generator) -> None:
 # --- association, verification and refinement on keypoints -------------------------------------
 @pytest.fixture(scope="module")
 def shelf_scene() -> tuple[CameraRig, list[np.ndarray]]:
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     people = [standing_person(-600, -200, 1.0, 0.3), standing_person(700, 400, 1.08, 2.0, arm=300),
               standing_person(0, 900, 0.95, -1.0, arm=-150)]
     return rig, people
@@ -213,7 +212,7 @@ def test_classic_ghosts_of_two_people_in_two_views_are_removed() -> None:
 
 @pytest.mark.parametrize("name", ["panoptic", "pose2sim"])
 def test_distorted_rigs_refine_to_below_one_millimetre(name: str, rng: np.random.Generator) -> None:
-    rig = pose2sim_rig() if name == "pose2sim" else resolve_rig("builtin:panoptic")
+    rig = pose2sim_rig() if name == "pose2sim" else load_rig("builtin:panoptic")
     centre = (-1400, 0) if name == "pose2sim" else (0, 0)
     person = standing_person(*centre, 1.0, 0.5)
     result = refine_poses(perturbed(person, rng)[None], np.array([0.9]), rig, evidence(detections(rig, [person])),
@@ -270,17 +269,19 @@ def test_pipeline_and_run_inference_refine_alike() -> None:
     """The shipped universal model on the packaged Pose2Sim frames: ``Pipeline`` and
     ``run_inference`` give the same verified, refined people (confidence included), and the
     participant is re-triangulated from the views."""
-    from fastervoxelpose.inference import adapt_model, load_model, openpose_frames, rig_geometry, run_inference
-    from fastervoxelpose.pipeline import Pipeline
-    from fastervoxelpose.space import Space
-    from fastervoxelpose.zoo import adapt_to, available_models
+    from fastervoxelpose.io.sources import openpose_frames
+    from fastervoxelpose.runtime.inference import run_inference
+    from fastervoxelpose.runtime.loading import adapt_model, load_model, rig_geometry
+    from fastervoxelpose.runtime.pipeline import Pipeline
+    from fastervoxelpose.core.space import Space
+    from fastervoxelpose.runtime.zoo import available_models
 
     if "universal" not in available_models():
         pytest.skip("the shipped 'universal' model is not installed")
     rig = pose2sim_rig()
     model, _ = load_model("universal")
     geometry = rig_geometry(model, rig)
-    adapt_to(model, Space((6000.0, 6000.0, 2000.0), (-900.0, 0.0, 800.0), model.config.space.voxels), geometry)
+    model.adapt(Space((6000.0, 6000.0, 2000.0), (-900.0, 0.0, 800.0), model.config.space.voxels), geometry, regrid=True)
     adapt_model(model, geometry)
     _, frames = openpose_frames(PACKAGE_DATA / "demo" / "pose2sim" / "pose", rig, model, "body25b",
                                 geometry=geometry, limit=2)
@@ -311,7 +312,7 @@ def test_shipped_models_carry_the_min_score_chosen_on_validation_scenes() -> Non
     """Each shipped model's default ``min_score`` is the one scripts/choose_min_score.py chose on
     validation scenes (seed 1000003, not the test seed) for precision@500 >= 95 % after
     refinement, stored in its metadata with the curves it was chosen on."""
-    from fastervoxelpose.zoo import available_models, model_info
+    from fastervoxelpose.runtime.zoo import available_models, model_info
 
     checked = 0
     for name in available_models():

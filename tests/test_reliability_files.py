@@ -14,11 +14,11 @@ import torch
 from safetensors.torch import save_file
 
 from fastervoxelpose import CameraRig, HeatmapGeometry, Space
-from fastervoxelpose.checkpoints import load_checkpoint, read_checkpoint_metadata, save_checkpoint
-from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.keypoints import read_coco_keypoints, read_openpose_json
+from fastervoxelpose.io.checkpoints import load_checkpoint, read_checkpoint_metadata, save_checkpoint
+from fastervoxelpose.core.config import ModelConfig
+from fastervoxelpose.io.keypoints import read_coco_keypoints, read_openpose_json
 from fastervoxelpose.models import FasterVoxelPose
-from fastervoxelpose.rig_formats import (load_canonical, load_opencv_yaml, load_panoptic, load_pose2sim_toml,
+from fastervoxelpose.rigs.formats import (load_canonical, load_opencv_yaml, load_panoptic, load_pose2sim_toml,
                                          load_voxelpose_json, save_canonical, save_opencv_yaml, save_panoptic,
                                          save_pose2sim_toml, save_voxelpose_json)
 from fastervoxelpose.training.checkpointing import load_training_checkpoint

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fastervoxelpose import Camera, CameraRig, HeatmapGeometry, Space, VolumeBuilder
-from fastervoxelpose.config import ModelConfig
+from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose
 
 from conftest import look_at, random_rig

@@ -22,8 +22,8 @@ from typing import Any
 import pytest
 import torch
 
-from fastervoxelpose.checkpoints import load_checkpoint
-from fastervoxelpose.inference import JsonlWriter, read_jsonl
+from fastervoxelpose.io.checkpoints import load_checkpoint
+from fastervoxelpose.io.results import JsonlWriter, read_jsonl
 from fastervoxelpose.training import Trainer, latest_checkpoint, load_config
 from fastervoxelpose.training import checkpointing
 from fastervoxelpose.training.checkpointing import list_checkpoints, load_training_checkpoint

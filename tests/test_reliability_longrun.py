@@ -12,8 +12,8 @@ import numpy as np
 import torch
 
 from fastervoxelpose import HeatmapGeometry, Space
-from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.inference import JsonlWriter, read_jsonl
+from fastervoxelpose.core.config import ModelConfig
+from fastervoxelpose.io.results import JsonlWriter, read_jsonl
 from fastervoxelpose.models import FasterVoxelPose
 
 from conftest import random_rig

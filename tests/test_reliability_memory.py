@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from fastervoxelpose import HeatmapGeometry, Space, VolumeBuilder, _core
-from fastervoxelpose.config import ModelConfig
+from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose
 
 from conftest import random_rig

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fastervoxelpose import Camera, CameraRig
-from fastervoxelpose.rig_formats import (PANOPTIC_TO_Z_UP, load_canonical, load_opencv_yaml, load_panoptic,
+from fastervoxelpose.rigs.formats import (PANOPTIC_TO_Z_UP, load_canonical, load_opencv_yaml, load_panoptic,
                                          load_pose2sim_toml, load_voxelpose_json, save_canonical,
                                          save_opencv_yaml, save_panoptic, save_pose2sim_toml,
                                          save_voxelpose_json, voxelpose_camera_dict)
@@ -261,7 +261,7 @@ def test_bad_files_name_the_file_and_field(tmp_path: Path) -> None:
 
 
 def test_load_rig_tells_formats_apart(tmp_path: Path) -> None:
-    from fastervoxelpose.rig_formats import load_rig
+    from fastervoxelpose.rigs.formats import load_rig
     rig = random_rig(7, k3=False)
     save_canonical(rig, tmp_path / "rig.json")
     save_pose2sim_toml(rig, tmp_path / "calib.toml")
@@ -274,7 +274,25 @@ def test_load_rig_tells_formats_apart(tmp_path: Path) -> None:
     assert_same_rig(load_rig(tmp_path / "vp.json", image_size=(1920, 1080)), rig, tol=0.0, names=False)
     assert_same_rig(load_rig(tmp_path / "pan.json", names=rig.names), rig, tol=1e-9)
     assert_same_rig(load_rig(tmp_path / "easymocap"), rig, tol=1e-9)
-    with pytest.raises(ValueError, match="pass names="):
+    with pytest.raises(ValueError, match="^names: a Panoptic calibration holds many cameras"):
         load_rig(tmp_path / "pan.json")
+    (tmp_path / "rig.txt").write_text("not a rig")
     with pytest.raises(ValueError, match="unknown rig format"):
         load_rig(tmp_path / "rig.txt")
+    with pytest.raises(FileNotFoundError, match="^path: .*nope.json does not exist"):
+        load_rig(tmp_path / "nope.json")
+
+
+def test_load_rig_takes_builtin_names_and_an_explicit_format(tmp_path: Path) -> None:
+    from fastervoxelpose.rigs.formats import BUILTIN_RIGS, DATA_DIR, load_rig
+    for name, file in BUILTIN_RIGS.items():
+        assert_same_rig(load_rig(f"builtin:{name}"), load_rig(DATA_DIR / file), tol=0.0)
+    with pytest.raises(ValueError, match=r"^path: unknown built-in rig 'gym' \(known: \['campus', 'panoptic', 'shelf'\]\)"):
+        load_rig("builtin:gym")
+    rig = random_rig(3, k3=False)
+    save_pose2sim_toml(rig, tmp_path / "calib.toml")
+    assert_same_rig(load_rig(tmp_path / "calib.toml", format="pose2sim"), rig, tol=1e-12)
+    save_panoptic(rig, tmp_path / "pan.json")
+    assert_same_rig(load_rig(tmp_path / "pan.json", names=rig.names, format="panoptic"), rig, tol=1e-9)
+    with pytest.raises(ValueError, match=r"^format: expected one of \('auto', "):
+        load_rig(tmp_path / "calib.toml", format="yaml")

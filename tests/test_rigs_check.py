@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from fastervoxelpose import Camera, CameraRig, Space
-from fastervoxelpose.rig_check import check_rig
-from fastervoxelpose.rig_formats import load_panoptic, load_pose2sim_toml, load_voxelpose_json
+from fastervoxelpose.rigs.check import check_rig
+from fastervoxelpose.rigs.formats import load_panoptic, load_pose2sim_toml, load_voxelpose_json
 
 from conftest import DATA, PANOPTIC_HD5, need
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fastervoxelpose.skeletons import (SKELETONS, coco17_to_shelf14, conversion_matrix, convert, get_skeleton)
+from fastervoxelpose.core.skeletons import (SKELETONS, coco17_to_shelf14, conversion_matrix, convert, get_skeleton)
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

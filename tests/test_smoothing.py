@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from fastervoxelpose import FasterVoxelPose, Pipeline, TrackerConfig
-from fastervoxelpose.inference import FrameInput, Person
-from fastervoxelpose.smoothing import OneEuroConfig, OneEuroFilter, OnlineSmoother
+from fastervoxelpose.io.results import Person
+from fastervoxelpose.io.sources import FrameInput
+from fastervoxelpose.tracking.smoothing import OneEuroConfig, OneEuroFilter, OnlineSmoother
 
 from test_models_support import batch, panoptic_rig, small_config
 

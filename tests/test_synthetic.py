@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fastervoxelpose.core.skeletons import pose_root
 from fastervoxelpose import Camera, CameraRig, HeatmapGeometry, Space
 from fastervoxelpose.datasets import heatmaps_from_poses
-from fastervoxelpose.mocap import PosePrior, load_cmu_poses
-from fastervoxelpose.synthetic import (DetectorErrors, HeatmapAugmentation, HeatmapSynthesizer, PlacementRules,
-                                       PosePool, SceneGenerator, SyntheticStream, box_iou, root_of)
+from fastervoxelpose.datasets.mocap import PosePrior, load_cmu_poses
+from fastervoxelpose.datasets.synthetic import (DetectorErrors, HeatmapAugmentation, HeatmapSynthesizer, PlacementRules,
+                                       PosePool, SceneGenerator, SyntheticStream, box_iou)
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SPACE = Space((8000.0, 8000.0, 2000.0), (450.0, -320.0, 800.0), (80, 80, 20))
@@ -76,7 +77,7 @@ def test_placement_rules_hold(prior: PosePrior) -> None:
         for i in range(len(p)):
             for j in range(i):
                 assert box_iou(boxes[i], boxes[j]) < 0.01
-        roots = root_of(p, "coco17").copy()
+        roots = pose_root(p, "coco17").copy()
         roots[:, 2] = 1000.0
         assert np.all(gen.views_seeing(roots) >= 2)                        # >= 2 cameras see each person
         assert p[..., 2].min() > -1e-6                                     # on the floor, z up

@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fastervoxelpose import tracking_eval as te
-from fastervoxelpose.skeletons import get_skeleton
-from fastervoxelpose.tracking import PoseTracker, TrackerConfig, model_skeleton, skeleton_root
+from fastervoxelpose.core.skeletons import pose_root
+from fastervoxelpose.evaluation import tracking as te
+from fastervoxelpose.core.skeletons import get_skeleton
+from fastervoxelpose.tracking.tracker import PoseTracker, TrackerConfig, model_skeleton
 
 from conftest import DATA
 
@@ -145,7 +146,7 @@ def test_roots_nan_joints_and_unknown_skeletons(rng):
     tracker = PoseTracker("coco17", TrackerConfig(min_hits=1))
     holey = a.copy()
     holey[[0, 9, 15]] = np.nan
-    assert tracker.update(a[None], roots=skeleton_root(a, COCO)[None], scores=[0.9], frame=0) == [0]
+    assert tracker.update(a[None], roots=pose_root(a, COCO)[None], scores=[0.9], frame=0) == [0]
     assert tracker.update(holey[None], frame=1) == [0]
     toy = model_skeleton("toy4", 4)
     assert toy.num_joints == 4 and toy.limbs == ()
@@ -218,7 +219,7 @@ def test_sequences_keep_the_separation(trials):
     gt = te.make_sequence(trials, te.SequenceConfig(people=4, frames=90, min_separation_mm=500), rng)
     assert gt.shape == (90, 4, 17, 3)
     assert 500 - 1e-6 <= te.min_separation(gt) <= 525 + 1e-6
-    speed = np.linalg.norm(np.diff(skeleton_root(gt, COCO)[..., :2], axis=0), axis=-1) * 30
+    speed = np.linalg.norm(np.diff(pose_root(gt, COCO)[..., :2], axis=0), axis=-1) * 30
     assert np.nanmedian(speed) > 100  # people move (mm/s)
 
 

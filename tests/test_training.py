@@ -15,7 +15,7 @@ import pytest
 import torch
 import yaml
 
-from fastervoxelpose.checkpoints import load_checkpoint
+from fastervoxelpose.io.checkpoints import load_checkpoint
 from fastervoxelpose.cli import main as cli_main
 from fastervoxelpose.training import Trainer, config_from_dict, latest_checkpoint, learning_rate, load_config
 from fastervoxelpose.training.checkpointing import list_checkpoints

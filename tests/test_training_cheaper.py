@@ -9,7 +9,7 @@ import platform
 import pytest
 import torch
 
-from fastervoxelpose.allocator import keep_freed_memory
+from fastervoxelpose.training.allocator import keep_freed_memory
 from fastervoxelpose.models import FasterVoxelPose, PoseTargets
 from fastervoxelpose.training import Trainer, load_config
 from fastervoxelpose.training.loop import joint_subset

@@ -8,16 +8,18 @@ import pytest
 import torch
 import yaml
 
-from fastervoxelpose.config import ModelConfig
-from fastervoxelpose.geometry import HeatmapGeometry
+from fastervoxelpose.core.config import ModelConfig
+from fastervoxelpose.core.geometry import HeatmapGeometry
 from fastervoxelpose.models import FasterVoxelPose
-from fastervoxelpose.space import Space
-from fastervoxelpose.synthetic import PosePool
+from fastervoxelpose.core.space import Space
+from fastervoxelpose.datasets.synthetic import PosePool
 from fastervoxelpose.training import Trainer, config_from_dict
 from fastervoxelpose.training.config import DataSection, ModelSection, RandomRigs, build_model_config
-from fastervoxelpose.training.data import (RandomRigDataset, collate, random_rig, regrid_space, resolve_rig,
+from fastervoxelpose.rigs.formats import load_rig
+from fastervoxelpose.core.space import regrid_space
+from fastervoxelpose.training.data import (RandomRigDataset, collate, random_rig, 
                                            standing_coco17)
-from fastervoxelpose.zoo import adapt_to, available_models
+from fastervoxelpose.runtime.zoo import available_models
 
 TINY_RANDOM = {
     "name": "tiny_universal",
@@ -119,13 +121,13 @@ def test_training_on_random_rigs_runs_and_init_loads_weights(tmp_path):
     doc["run"]["steps"] = 1
     doc["model"]["init"] = str(first.final_path)
     trainer = Trainer(config_from_dict(doc))
-    from fastervoxelpose.checkpoints import load_checkpoint
+    from fastervoxelpose.io.checkpoints import load_checkpoint
     start = load_checkpoint(first.final_path).state_dict()
     for k, v in trainer.model.state_dict().items():
         assert torch.equal(v, start[k]), k
     # the final weights record what they started from as it was when training read it
     second = trainer.train()
-    from fastervoxelpose.checkpoints import read_checkpoint_metadata
+    from fastervoxelpose.io.checkpoints import read_checkpoint_metadata
     record = read_checkpoint_metadata(second.final_path)["extra"]["init"]
     assert (record["from"], record["steps"]) == (str(first.final_path), 4)
     # weights without the coverage input start a model with it: the coverage channels at zero
@@ -151,9 +153,9 @@ def test_adapt_to_another_space_and_geometry_runs_the_same_weights():
                       heatmap_geometry=HeatmapGeometry.letterbox((1032, 776), (200, 152), (50, 38)),
                       num_joints=17, skeleton="coco17", root_joints=(11, 12), cube_voxels=8, max_people=2)
     model = FasterVoxelPose(cfg).eval()
-    campus = resolve_rig("builtin:campus")
+    campus = load_rig("builtin:campus")
     geometry = HeatmapGeometry.letterbox((360, 288), (160, 128), (40, 32))
-    adapt_to(model, Space((6000.0, 6000.0, 2000.0), (3000.0, 4500.0, 1000.0), (16, 16, 8)), geometry)
+    model.adapt(Space((6000.0, 6000.0, 2000.0), (3000.0, 4500.0, 1000.0), (16, 16, 8)), geometry, regrid=True)
     assert model.config.space.voxels == (24, 24, 8)  # 6 m at the model's 266.7 mm spacing
     np.testing.assert_allclose(model.config.space.spacing_mm, cfg.space.spacing_mm)
     out = model(torch.rand(1, len(campus), 17, 32, 40), campus)
@@ -162,9 +164,9 @@ def test_adapt_to_another_space_and_geometry_runs_the_same_weights():
 
 @pytest.mark.skipif("universal" not in available_models(), reason="the shipped 'universal' model is not installed")
 def test_shipped_universal_model_runs_on_a_rig_and_space_it_never_saw():
-    from fastervoxelpose.zoo import load_universal, model_info
+    from fastervoxelpose.runtime.zoo import load_universal, model_info
 
-    campus = resolve_rig("builtin:campus")
+    campus = load_rig("builtin:campus")
     model = load_universal(campus, Space((12000.0, 12000.0, 2000.0), (3000.0, 4500.0, 1000.0), (80, 80, 20)),
                            heatmap_size=(200, 160))
     assert model.config.space.voxels == (120, 120, 20) and model.config.heatmap_geometry.image_size == (360, 288)
@@ -196,7 +198,7 @@ def test_each_study_control_trains_where_eval_adapt_points_the_universal_model(r
     trained = build_model_config(control.model)
     model = FasterVoxelPose(build_model_config(universal.model))
     wanted = build_model_config(target.model)
-    adapt_to(model, wanted.space, wanted.heatmap_geometry)
+    model.adapt(wanted.space, wanted.heatmap_geometry, regrid=True)
     assert trained.space.voxels == model.config.space.voxels
     np.testing.assert_allclose(trained.space.size_mm, model.config.space.size_mm, rtol=1e-12)
     np.testing.assert_allclose(trained.space.center_mm, model.config.space.center_mm)

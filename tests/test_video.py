@@ -163,7 +163,7 @@ def test_infer_videos_on_real_panoptic_frames_to_exports_overlay_and_rerun(tmp_p
     assert c3d["parameters"]["SUBJECTS"]["NAMES"]["value"] == ["P0", "P1", "P2"]
     assert c3d["data"]["points"].shape[2] == 3
     # the overlay: 3 frames per camera at half size, the tracks' colours drawn at their joints
-    from fastervoxelpose.rig_formats import load_panoptic
+    from fastervoxelpose.rigs.formats import load_panoptic
     from fastervoxelpose.video.overlay import track_colour
     rig = load_panoptic(root / "camera_parameters.json", PANOPTIC_HD5)
     cap = cv2.VideoCapture(str(tmp_path / "overlay" / "00_06.mp4"))
@@ -200,8 +200,8 @@ def test_rerun_viewer_path_logs_people_by_track_id(tmp_path, monkeypatch):
     rr = pytest.importorskip("rerun")
     from rerun.chunk import RrdReader
 
-    from fastervoxelpose import viz
-    from fastervoxelpose.inference import Person
+    from fastervoxelpose.video import pictures as viz
+    from fastervoxelpose.io.results import Person
 
     monkeypatch.setattr(rr.RecordingStream, "spawn", lambda self, *a, **k: self.save(str(tmp_path / "viewer.rrd")))
     monkeypatch.setattr(viz, "_RECORDING", None)

@@ -9,8 +9,9 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from fastervoxelpose import Space  # noqa: E402
-from fastervoxelpose.training.data import resolve_rig, standing_coco17  # noqa: E402
-from fastervoxelpose.viz import plot_bev, plot_planes, plot_skeletons_3d, plot_views  # noqa: E402
+from fastervoxelpose.rigs.formats import load_rig
+from fastervoxelpose.training.data import standing_coco17  # noqa: E402
+from fastervoxelpose.video.pictures import plot_bev, plot_planes, plot_skeletons_3d, plot_views  # noqa: E402
 
 
 def rgb(fig) -> np.ndarray:
@@ -32,7 +33,7 @@ def test_bev_boxes_and_views(tmp_path):
     fig.savefig(tmp_path / "bev.png")
     plt.close(fig)
 
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     person = standing_coco17()[0] + [450.0, -320.0, 0.0]
     fig = plot_views(rig, person[None], "coco17")
     axes = fig.axes
@@ -54,7 +55,7 @@ def test_planes_and_3d(tmp_path):
     assert len(fig.axes) == 3
     fig.savefig(tmp_path / "planes.png")
     plt.close(fig)
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     fig = plt.figure()
     ax = fig.add_subplot(projection="3d")
     plot_skeletons_3d(person[None], "coco17", Space((8000.0, 8000.0, 2000.0), (450.0, -320.0, 800.0), (8, 8, 4)),

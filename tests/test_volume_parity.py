@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from fastervoxelpose import HeatmapGeometry, Space, VolumeBuilder
-from fastervoxelpose.rig_formats import load_panoptic, load_voxelpose_json
+from fastervoxelpose.rigs.formats import load_panoptic, load_voxelpose_json
 
 import reference
 from conftest import PANOPTIC_HD5, data_path, random_rig

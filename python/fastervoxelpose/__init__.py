@@ -6,15 +6,18 @@ and the model (:class:`FasterVoxelPose` built from a :class:`ModelConfig`, retur
 :class:`PoseOutput`; :class:`PoseTargets` for training); the Rust core's threads
 (:func:`set_num_threads`, :func:`get_num_threads`, the :func:`num_threads` context manager).
 
-The torch-backed names load on first use, so that ``fastervoxelpose.onnx_backend`` runs
+The torch-backed names load on first use, so that ``fastervoxelpose.runtime.onnx`` runs
 without PyTorch installed."""
 
 from typing import Any
 
-from .cameras import Camera, CameraRig
-from .config import ModelConfig
-from .geometry import HeatmapGeometry
-from .space import Space
+from . import _moved
+from .core.cameras import Camera, CameraRig
+from .core.config import ModelConfig
+from .core.geometry import HeatmapGeometry
+from .core.space import Space
+
+_moved.install()  # the import paths of the flat layout (docs/ARCHITECTURE.md)
 
 __all__ = ["Camera", "CameraRig", "HeatmapGeometry", "Space", "VolumeBuilder", "PersonPlanes", "FasterVoxelPose",
            "ModelConfig", "PoseOutput", "PoseTargets", "Pipeline", "PipelineResult", "PoseTracker", "TrackerConfig",
@@ -22,9 +25,10 @@ __all__ = ["Camera", "CameraRig", "HeatmapGeometry", "Space", "VolumeBuilder", "
 __version__ = "0.1.0"
 
 _LAZY = {"FasterVoxelPose": ".models", "PoseOutput": ".models", "PoseTargets": ".models",
-         "VolumeBuilder": ".volume", "PersonPlanes": ".volume", "Pipeline": ".pipeline", "PipelineResult": ".pipeline",
-         "PoseTracker": ".tracking", "TrackerConfig": ".tracking",
-         "set_num_threads": ".parallel", "get_num_threads": ".parallel", "num_threads": ".parallel"}
+         "VolumeBuilder": ".volume", "PersonPlanes": ".volume",
+         "Pipeline": ".runtime.pipeline", "PipelineResult": ".runtime.pipeline",
+         "PoseTracker": ".tracking.tracker", "TrackerConfig": ".tracking.tracker",
+         "set_num_threads": ".core.kernels", "get_num_threads": ".core.kernels", "num_threads": ".core.kernels"}
 
 
 def __getattr__(name: str) -> Any:

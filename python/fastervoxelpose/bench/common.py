@@ -17,9 +17,9 @@ from typing import Any, Callable, TypeVar
 import numpy as np
 import torch
 
-from ..cameras import Camera, CameraRig
-from ..geometry import HeatmapGeometry
-from ..heatmap_render import render_heatmaps
+from ..core.cameras import Camera, CameraRig
+from ..core.geometry import HeatmapGeometry
+from ..core.heatmap_render import render_heatmaps
 
 #: A standing person in panoptic15 order, root on the floor, facing +y (mm).
 STANDING_PANOPTIC15 = np.array([
@@ -115,11 +115,12 @@ def machine_summary() -> str:
 def rust_simd_path() -> str:
     """The SIMD path the Rust kernels chose on this CPU and why, e.g. ``"avx2 (the CPU has avx2
     and fma but not avx512f, ...)"``."""
-    from .. import _core
+    from ..core import kernels
 
-    if not hasattr(_core, "simd_path"):  # a compiled core older than this package
+    chosen = kernels.simd_path()
+    if chosen is None:
         return "unknown (the compiled Rust core predates simd_path: rebuild it, scripts/setup.sh)"
-    path, reason = _core.simd_path()
+    path, reason = chosen
     return f"{path} ({reason})"
 
 

@@ -18,9 +18,9 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ..geometry import HeatmapGeometry
-from ..parallel import get_num_threads
-from ..space import Space
+from ..core.geometry import HeatmapGeometry
+from ..core.kernels import get_num_threads
+from ..core.space import Space
 from ..volume import VolumeBuilder
 from ..volume._inputs import HeatmapInput, as_float32_numpy
 from .common import flushes_denormals, machine_summary, panoptic_rig, scene_heatmaps, scene_poses, write_json

@@ -31,14 +31,14 @@ from typing import Any, Callable, Iterator, Literal, Sequence
 import numpy as np
 import torch
 
-from ..cameras import CameraRig
-from ..config import ModelConfig
+from ..core.cameras import CameraRig
+from ..core.config import ModelConfig
+from ..core.threading_defaults import long_spin_note, spin_setting
 from ..models import FasterVoxelPose
+from ..models.losses import gather_cells
 from ..models.ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from ..models.proposals import height_from_heatmap, top_k_peaks
-from ..models.training import gather_cells
 from ..volume import VolumeBuilder
-from ..threading_defaults import long_spin_note, spin_setting
 from .common import (check_run_arguments, flushes_denormals, hardware, load_average, panoptic_rig, scene_heatmaps,
                      scene_poses, write_json)
 
@@ -90,7 +90,7 @@ def panoptic_model(cube_voxels: int = 64, name: str = "panoptic") -> tuple[Faste
     """The shipped Panoptic model's weights in a model with ``cube_voxels`` person cubes (the
     networks are fully convolutional, so the same weights run at any cube size), or an untrained
     Panoptic-preset model when the weights are not installed. Returns the model and what it is."""
-    from ..zoo import available_models, load_model
+    from ..runtime.zoo import available_models, load_model
 
     if name in available_models():
         shipped = load_model(name)
@@ -98,8 +98,8 @@ def panoptic_model(cube_voxels: int = 64, name: str = "panoptic") -> tuple[Faste
         model.load_state_dict(shipped.state_dict())
         what = f"shipped '{name}' weights (trained at {shipped.config.cube_voxels}^3), run at {cube_voxels}^3"
     else:
-        from ..geometry import HeatmapGeometry
-        from ..space import Space
+        from ..core.geometry import HeatmapGeometry
+        from ..core.space import Space
 
         config = ModelConfig(space=Space((8000.0, 8000.0, 2000.0), (0.0, -500.0, 800.0), (80, 80, 20)),
                              heatmap_geometry=HeatmapGeometry.letterbox((1920, 1080), (960, 512), (240, 128)),

@@ -16,11 +16,11 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..cameras import CameraRig
-from ..geometry import HeatmapGeometry
-from ..heatmap_render import render_heatmaps
+from ..core.cameras import CameraRig
+from ..core.geometry import HeatmapGeometry
+from ..core.heatmap_render import render_heatmaps
 from ..refine import HeatmapEvidence, KeypointEvidence, Refiner
-from ..training.data import resolve_rig
+from ..rigs.formats import load_rig
 from .common import check_run_arguments, machine_summary, median_ms
 
 __all__ = ["refine_benchmark", "per_point_triangulation"]
@@ -91,7 +91,7 @@ def per_point_triangulation(rig: CameraRig, pixels: np.ndarray, weights: np.ndar
 def refine_benchmark(people: tuple[int, ...] = (1, 2, 4, 8), repeats: int = 20, seed: int = 0) -> list[dict[str, Any]]:
     """Per people count: ms per frame of the refinement with keypoints and with heatmaps, and of
     the per-point baseline on the same joints."""
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     geometry = HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))
     refiner = Refiner(rig, "coco17")
     rng = np.random.default_rng(seed)

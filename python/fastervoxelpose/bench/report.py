@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..threading_defaults import set_default_spin
+from ..core.threading_defaults import set_default_spin
 from .common import hardware, load_average
 
 __all__ = ["SUITE_ARGS", "run_all", "write_report", "plot_reports"]

@@ -1,5 +1,5 @@
 """``fastervoxelpose bench scaling``: how the end-to-end time grows with people, cameras, space
-and the JLN cube (the paper's appendix table and §4.3).
+and the JLN cube (the paper's appendix table and docs/METHOD.md §4.3).
 
 * people 1..10 on the Panoptic rig (8 x 8 m, 80x80x20, 64^3 cubes);
 * cameras 3, 5, 8, 12 (synthetic HD rings, :func:`~.common.ring_rig`) x spaces 8 x 8 m
@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..space import Space
+from ..core.space import Space
 from .common import (check_run_arguments, flushes_denormals, hardware, load_average, panoptic_rig, peak_rss_mb,
                      ring_rig, scattered_people, scene_heatmaps, scene_poses, write_json)
 from .end_to_end import STAGES, FrameRunner, Sections, panoptic_model

@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from ..threading_defaults import SHORT_SPIN_COUNT
+from ..core.threading_defaults import SHORT_SPIN_COUNT
 from .common import hardware, load_average, write_json
 
 __all__ = ["Setting", "SETTINGS", "threads_benchmark"]

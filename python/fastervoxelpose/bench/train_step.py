@@ -109,7 +109,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..training.cli import parse_overrides
+    from ..cli.train import parse_overrides
 
     base = parse_overrides(args.overrides)
     settings = [s for s in SETTINGS if not args.only or s.label in args.only]

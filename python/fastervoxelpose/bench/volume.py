@@ -14,13 +14,12 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from ..geometry import HeatmapGeometry
-from ..space import Space
+from ..core.geometry import HeatmapGeometry
+from ..core.space import Space
+from ..core.threading_defaults import long_spin_note
 from ..volume import VolumeBuilder
-from ..threading_defaults import long_spin_note
 from .common import (PEOPLE, flushes_denormals, machine_summary, panoptic_rig, rust_simd_path, scene_heatmaps,
                      scene_poses, time_calls, write_json)
-
 
 STATISTICS = ("median", "min")
 

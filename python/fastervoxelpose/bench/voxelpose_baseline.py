@@ -1,5 +1,5 @@
 """``fastervoxelpose bench voxelpose``: the VoxelPose (ECCV 2020) baseline on the same inputs and
-machine as Faster VoxelPose (reference-method.md §15), untrained weights (timing only).
+machine as Faster VoxelPose (docs/METHOD.md §15), untrained weights (timing only).
 
 * CPN: the whole-space volume (J, 80, 80, 20) -> V2VNet(J -> 1) -> root cube; 3x3x3 max-pool NMS;
   the top 10 cells -> proposals.
@@ -27,9 +27,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..cameras import CameraRig
-from ..config import ModelConfig
-from ..space import Space
+from ..core.cameras import CameraRig
+from ..core.config import ModelConfig
+from ..core.space import Space
 from ..volume import VolumeBuilder
 from .common import (check_run_arguments, flushes_denormals, hardware, load_average, panoptic_rig, scene_heatmaps,
                      scene_poses, write_json)

@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 import torch
 
-from ..config import ModelConfig
+from ..core.config import ModelConfig
 from ..models import FasterVoxelPose
 from .common import hardware, load_average, write_json
 from .scaling import count_macs, count_parameters

@@ -7,9 +7,9 @@ from typing import Sequence
 
 import numpy as np
 
-from ..cameras import CameraRig
-from ..geometry import HeatmapGeometry
-from ..heatmap_render import render_heatmaps
+from ..core.cameras import CameraRig
+from ..core.geometry import HeatmapGeometry
+from ..core.heatmap_render import render_heatmaps
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,7 @@ def heatmaps_from_poses(poses_mm: np.ndarray, rig: CameraRig, geometries: Sequen
                         min_visibility: float = 0.0) -> np.ndarray:
     """Projects ``(P, J, 3)`` poses into every view and renders ``(V, H, W, J)`` float32 heatmaps.
     A joint is drawn when its visibility > ``min_visibility``, it is in front of the camera and it
-    falls inside the image and the heatmap (§9.2). Points behind a camera are never drawn."""
+    falls inside the image and the heatmap (docs/METHOD.md §9.2). Points behind a camera are never drawn."""
     poses_mm = np.asarray(poses_mm, dtype=np.float64)
     P, J, _ = poses_mm.shape
     vis = np.ones((P, J), dtype=bool) if visibility is None else np.asarray(visibility) > min_visibility

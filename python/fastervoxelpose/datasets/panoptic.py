@@ -17,8 +17,8 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from ..geometry import HeatmapGeometry
-from ..rig_formats import PANOPTIC_TO_Z_UP, load_panoptic
+from ..core.geometry import HeatmapGeometry
+from ..rigs.formats import PANOPTIC_TO_Z_UP, load_panoptic
 from .frame import Frame, heatmaps_from_poses
 
 log = logging.getLogger(__name__)

@@ -9,10 +9,11 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from ..geometry import HeatmapGeometry
-from ..keypoints import heatmaps_from_keypoints, read_voxelpose_predictions
-from ..rig_formats import load_voxelpose_json
+from ..core.geometry import HeatmapGeometry
+from ..io.keypoints import heatmaps_from_keypoints, read_voxelpose_predictions
+from ..rigs.formats import load_voxelpose_json
 from .frame import Frame, heatmaps_from_poses
+
 
 @dataclass(frozen=True)
 class DatasetSpec:

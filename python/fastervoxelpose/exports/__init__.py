@@ -1,12 +1,12 @@
 """Exports of tracked 3D poses: TRC, C3D, BVH and CSV (docs/EXPORTS.md).
 
-:func:`export` writes one format from per-track :class:`~fastervoxelpose.trajectories.Trajectory`
-objects (:func:`~fastervoxelpose.trajectories.collect_trajectories` makes them from inference
+:func:`export` writes one format from per-track :class:`~fastervoxelpose.tracking.trajectories.Trajectory`
+objects (:func:`~fastervoxelpose.tracking.trajectories.collect_trajectories` makes them from inference
 results or a poses JSONL), Butterworth-smoothed by default
-(:func:`~fastervoxelpose.smoothing.butterworth`). TRC and BVH hold one subject per file
+(:func:`~fastervoxelpose.tracking.smoothing.butterworth`). TRC and BVH hold one subject per file
 (``<stem>_P<id>.trc``); C3D and CSV hold every track in one file, one subject per track.
 
->>> from fastervoxelpose.trajectories import load_trajectories
+>>> from fastervoxelpose.tracking.trajectories import load_trajectories
 >>> from fastervoxelpose.exports import export
 >>> export("trc", load_trajectories("poses.jsonl"), "out/poses", fps=60)  # doctest: +SKIP
 [PosixPath('out/poses_P0.trc'), PosixPath('out/poses_P1.trc')]
@@ -18,8 +18,8 @@ import logging
 from pathlib import Path
 from typing import Sequence
 
-from ..smoothing import ButterworthConfig, smooth_trajectories
-from ..trajectories import Trajectory
+from ..tracking.smoothing import ButterworthConfig, smooth_trajectories
+from ..tracking.trajectories import Trajectory
 from .bvh import write_bvh
 from .c3d import subject_name, write_c3d
 from .csv import write_csv

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..trajectories import Trajectory
+from ..tracking.trajectories import Trajectory
 from .markers import marker_set, world_to_y_up
 
 __all__ = ["PARENTS", "BvhSkeleton", "bvh_skeleton", "solve_rotations", "write_bvh", "forward_kinematics"]

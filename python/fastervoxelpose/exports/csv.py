@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..trajectories import Trajectory
+from ..tracking.trajectories import Trajectory
 from .markers import marker_set
 
 __all__ = ["write_csv", "csv_columns"]

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..skeletons import get_skeleton
-from ..trajectories import Trajectory
+from ..core.skeletons import get_skeleton
+from ..tracking.trajectories import Trajectory
 
 __all__ = ["MARKER_NAMES", "MarkerSet", "marker_set", "world_to_y_up", "y_up_to_world"]
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..trajectories import Trajectory
+from ..tracking.trajectories import Trajectory
 from .markers import marker_set, world_to_y_up
 
 __all__ = ["write_trc", "read_trc", "TrcData"]

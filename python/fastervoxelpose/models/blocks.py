@@ -1,4 +1,4 @@
-"""Building blocks shared by the 2D and 1D networks (reference-method.md §4.1).
+"""Building blocks shared by the 2D and 1D networks (docs/METHOD.md §4.1).
 
 Every block takes ``dim`` (1 or 2) so the bird's-eye network, the plane network and the height
 network are built from the same code: the 1D blocks are the 2D ones with ``Conv1d``/``BatchNorm1d``.

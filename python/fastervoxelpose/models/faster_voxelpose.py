@@ -1,6 +1,6 @@
 """The end-to-end model: multi-view heatmaps and a camera rig in, 3D poses out.
 
-Pipeline of one frame (reference-method.md §0, docs/api.md):
+Pipeline of one frame (docs/METHOD.md §0, docs/api.md):
 
 1. bird's-eye map (J, X, Y) of the view-averaged volume               [volume core]
 2. :class:`BirdsEyeNet`: root heatmap, box size, sub-voxel offset     [CNN]
@@ -15,7 +15,7 @@ Deviations from the reference code (each on purpose):
 * The person cube is centred exactly on the proposal (the reference snaps it to a 31.7 mm grid).
 * The output score is the detector's (2D peak x 1D peak), which also decides validity; the
   reference overwrites the output score with the joint network's mean softmax peak, returned
-  here separately as ``joint_confidence`` (reference-method.md §16).
+  here separately as ``joint_confidence`` (docs/METHOD.md §16).
 * Non-maxima are -inf in the top-K (not 0), and the flat-index split is right for non-square
   grids; see :mod:`.proposals`.
 * Target and loss deviations are listed in :mod:`.training`.
@@ -34,14 +34,17 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..cameras import CameraRig
-from ..config import ModelConfig
+from ..core.cameras import CameraRig
+from ..core.config import ModelConfig
+from ..core.geometry import HeatmapGeometry
+from ..core.skeletons import pose_root
+from ..core.space import Space
 from ..volume import NoGradientWarning, PreparedHeatmaps, VolumeBuilder
+from .losses import (PoseTargets, bev_target, box_targets, gather_cells, height_target, joint_losses, masked_l1,
+                     match_proposals, substitute_boxes)
 from .networks import BirdsEyeNet, BirdsEyeOutput, HeightNet, PlaneNet, WeightNet
 from .ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from .proposals import height_from_heatmap, top_k_peaks
-from .training import (PoseTargets, bev_target, box_targets, gather_cells, height_target, joint_losses,
-                       masked_l1, match_proposals, root_positions, substitute_boxes)
 
 __all__ = ["FasterVoxelPose", "PoseOutput", "PreparedInput"]
 
@@ -123,7 +126,7 @@ class FasterVoxelPose(nn.Module):
     """Faster VoxelPose (ECCV 2022) as a PyTorch module.
 
     Args:
-        config: a :class:`fastervoxelpose.config.ModelConfig`.
+        config: a :class:`fastervoxelpose.core.config.ModelConfig`.
 
     Call it with heatmaps ``(B, V, J, H, W)`` (or channel-last ``(B, V, H, W, J)``; numpy or
     torch) and the :class:`CameraRig` of the V views; see :meth:`forward`. The volume core's
@@ -154,6 +157,25 @@ class FasterVoxelPose(nn.Module):
         return state
 
     # --- public -----------------------------------------------------------------------------
+    def adapt(self, space: Space | None = None, geometry: HeatmapGeometry | None = None,
+              min_score: float | None = None, regrid: bool = False) -> "FasterVoxelPose":
+        """Points the model at another capture space / heatmap geometry / score threshold, the
+        weights unchanged (:meth:`ModelConfig.adapted <fastervoxelpose.core.config.ModelConfig.adapted>`:
+        the arguments, and the errors).
+
+        Returns:
+            ``self``.
+        """
+        self.config = self.config.adapted(space, geometry, min_score, regrid)
+        if space is not None or geometry is not None:
+            self.clear_builders()
+        return self
+
+    def clear_builders(self) -> None:
+        """Drops the cached per-rig volume builders: their sampling tables belong to the space and
+        geometry they were built for, and the cache is keyed by rig only."""
+        self._builders.clear()
+
     def optimize_for_inference(self, bf16: bool = True) -> "FasterVoxelPose":
         """Eval mode, channels-last weights and (with ``bf16``) bfloat16 autocast around the CNNs.
 
@@ -220,7 +242,7 @@ class FasterVoxelPose(nn.Module):
         matched = None
         losses: dict[str, torch.Tensor] = {}
         if targets is not None:
-            gt_roots = root_positions(targets.poses, cfg.root_joints)
+            gt_roots = pose_root(targets.poses, cfg.root_joints)
             gt_boxes = box_targets(targets.poses, gt_roots, targets.weights, cfg.box_margin_mm,
                                    cfg.cube_size_mm, cfg.visibility_threshold)
             matched = match_proposals(roots, peaks.is_peak, gt_roots, targets.mask, cfg.match_radius_mm)
@@ -363,7 +385,7 @@ class FasterVoxelPose(nn.Module):
         cfg, w = self.config, self.config.loss_weights
         if cfg.train_proposals == "ground_truth":
             mask = targets.joint_people
-            gt_roots = root_positions(targets.poses, cfg.root_joints)
+            gt_roots = pose_root(targets.poses, cfg.root_joints)
             gt_boxes = box_targets(targets.poses, gt_roots, targets.weights, cfg.box_margin_mm,
                                    cfg.cube_size_mm, cfg.visibility_threshold)
             joints = self._joints(frames, builder, layout, gt_roots, gt_boxes * cfg.cube_size_mm, mask)

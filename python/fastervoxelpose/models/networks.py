@@ -1,4 +1,4 @@
-"""The four networks of Faster VoxelPose (reference-method.md §4.2, §4.4, §5).
+"""The four networks of Faster VoxelPose (docs/METHOD.md §4.2, §4.4, §5).
 
 * :class:`BirdsEyeNet` (HDN 2D, the reference's ``CenterNet``): bird's-eye map -> root heatmap,
   box size and (optionally, as in the paper) sub-voxel offset.
@@ -98,7 +98,7 @@ class WeightNet(nn.Module):
 
     conv3(1 -> 32) -> BN -> max-pool 2 -> ReLU -> global average -> Linear(32 -> 64) -> ReLU ->
     Linear(64 -> 1) -> sigmoid. PyTorch's default initialisation, as the reference (its init
-    function is never called, reference-method.md §5).
+    function is never called, §5).
     """
 
     def __init__(self, channels: int = 32, hidden: int = 64):

@@ -1,4 +1,4 @@
-"""Soft-argmax and the per-axis weighted fusion of the three plane predictions (reference-method.md §5)."""
+"""Soft-argmax and the per-axis weighted fusion of the three plane predictions (docs/METHOD.md §5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Proposals from the detection network's outputs (reference-method.md §4.3-§4.5).
+"""Proposals from the detection network's outputs (docs/METHOD.md §4.3-§4.5).
 
 Everything here works in voxel indices of the capture space; the model converts to world mm.
 """
@@ -28,7 +28,7 @@ def top_k_peaks(heatmap: torch.Tensor, k: int) -> Peaks:
     the K largest kept cells of each map.
 
     The flat index ``f`` of an ``X x Y`` map splits as ``ix = f // Y``, ``iy = f % Y``: the
-    reference splits with X, which is wrong for non-square grids (reference-method.md §4.3).
+    reference splits with X, which is wrong for non-square grids (docs/METHOD.md §4.3).
     Non-maxima are set to -inf (the reference sets them to 0, which would rank them above
     negative raw maxima).
     """

@@ -25,8 +25,8 @@ from typing import Sequence
 
 import numpy as np
 
-from ..cameras import CameraRig
-from ..geometry import HeatmapGeometry
+from ..core.cameras import CameraRig
+from ..core.geometry import HeatmapGeometry
 from .association import (HeatmapEvidence, KeypointEvidence, Observations, flip_pairs, heatmap_observations,
                           keypoint_costs, keypoint_observations, pose_pixels, pose_sizes)
 from .triangulation import RigArrays, Triangulation, triangulate

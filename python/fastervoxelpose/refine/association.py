@@ -21,9 +21,9 @@ from typing import Sequence
 
 import numpy as np
 
-from ..geometry import HeatmapGeometry
-from ..keypoints import to_model_joints
-from ..skeletons import SKELETONS, get_skeleton
+from ..core.geometry import HeatmapGeometry
+from ..io.keypoints import to_model_joints
+from ..core.skeletons import SKELETONS, get_skeleton
 from .triangulation import RigArrays, project_pixels
 
 __all__ = ["KeypointEvidence", "HeatmapEvidence", "Observations", "pose_pixels", "keypoint_costs",
@@ -121,7 +121,7 @@ _LOWER_BODY = ("hip", "knee", "ankle", "heel", "toe")
 
 def flip_pairs(skeleton: str) -> np.ndarray:
     """``(L, 3)`` the left/right joint pairs of ``skeleton`` and their group (0 upper body, 1
-    lower body); none for a skeleton that is not one of :data:`fastervoxelpose.skeletons.SKELETONS`."""
+    lower body); none for a skeleton that is not one of :data:`fastervoxelpose.core.skeletons.SKELETONS`."""
     if skeleton not in SKELETONS:
         return np.zeros((0, 3), dtype=np.int64)
     sk = get_skeleton(skeleton)

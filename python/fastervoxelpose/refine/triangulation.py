@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..cameras import CameraRig
+from ..core.cameras import CameraRig
 
 __all__ = ["RigArrays", "Triangulation", "undistort_pixels", "triangulate"]
 

@@ -10,22 +10,21 @@ the mean of unrelated weights is not a model.
 
 writes ``<output>/final.safetensors``, a checkpoint like a run's: ``step`` and ``elapsed_s`` are
 the members' sums (the compute it cost), ``training_config`` the first member's, and ``soup_of``
-lists each member's final weights, steps, training time and seed. ``python -m fastervoxelpose.zoo``
+lists each member's final weights, steps, training time and seed. ``fastervoxelpose ship``
 ships it like a run (its learning curve: the members').
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import torch
 
-from ..checkpoints import load_checkpoint, read_checkpoint_metadata, save_checkpoint, training_init
+from ..io.checkpoints import load_checkpoint, read_checkpoint_metadata, save_checkpoint, training_init
 
-__all__ = ["average_runs", "add_arguments", "run"]
+__all__ = ["average_runs"]
 
 log = logging.getLogger(__name__)
 
@@ -77,12 +76,3 @@ def average_runs(run_dirs: Sequence[str | Path], output: str | Path) -> Path:
     return path
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("runs", nargs="+", help="training run folders (each with final.safetensors), same network "
-                                                "and same model.init")
-    parser.add_argument("--output", required=True, help="folder for final.safetensors")
-
-
-def run(args: argparse.Namespace) -> int:
-    print(average_runs(args.runs, args.output))
-    return 0

@@ -16,7 +16,7 @@ candidate to ship, and its last validation row is a point of the model's learnin
   ``plateau.min_delta`` (relative) over its last ``plateau.patience`` stages is done; the campaign
   gives its time to the others, always training the model with the fewest finished stages.
 * **Portable state**: after every finished stage, and when the time limit cuts one short,
-  ``<state_dir>/<model>.safetensors`` (fp16, via :func:`fastervoxelpose.zoo.export_model`) and
+  ``<state_dir>/<model>.safetensors`` (fp16, via :func:`fastervoxelpose.runtime.zoo.export_model`) and
   ``<state_dir>/ledger.json`` (the stages, their validation rows, steps and training seconds) are
   rewritten. They are small enough to commit; a campaign on another machine without the local
   stage folders continues from them (stage ``k + 1`` from the committed weights of stage ``k``,
@@ -34,8 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from .._validation import read_yaml_mapping
-from ..checkpoints import read_checkpoint_metadata
+from ..core.validation import read_yaml_mapping
+from ..io.checkpoints import read_checkpoint_metadata
 from .checkpointing import latest_checkpoint
 from .config import TrainingConfig, load_config
 
@@ -293,7 +293,7 @@ class Campaign:
     def _save_state(self, model: CampaignModel, history: list[StageRecord]) -> None:
         """Rewrites ``<state_dir>/<model>.safetensors`` (the last stage's final weights, fp16) and
         the model's ledger entry."""
-        from ..zoo import export_model
+        from ..runtime.zoo import export_model
 
         last = history[-1]
         self.cfg.state_dir.mkdir(parents=True, exist_ok=True)

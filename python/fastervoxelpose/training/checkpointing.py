@@ -2,8 +2,8 @@
 
 A checkpoint is a folder ``<run>/checkpoints/step-XXXXXXXX/`` holding
 
-* ``model.safetensors``: the weights and the model config (:func:`fastervoxelpose.checkpoints.save_checkpoint`,
-  loadable on its own with :func:`~fastervoxelpose.checkpoints.load_checkpoint`);
+* ``model.safetensors``: the weights and the model config (:func:`fastervoxelpose.io.checkpoints.save_checkpoint`,
+  loadable on its own with :func:`~fastervoxelpose.io.checkpoints.load_checkpoint`);
 * ``optimizer.pt``: the optimizers' state dicts and the torch RNG state;
 * ``meta.json``: step, elapsed training time, the training config, the last losses.
 
@@ -25,7 +25,7 @@ from typing import Any, Mapping
 
 import torch
 
-from ..checkpoints import load_checkpoint, save_checkpoint
+from ..io.checkpoints import load_checkpoint, save_checkpoint
 from ..models import FasterVoxelPose
 
 __all__ = ["save_training_checkpoint", "latest_checkpoint", "load_training_checkpoint", "list_checkpoints"]

@@ -20,10 +20,10 @@ from typing import Any, Literal, Optional
 
 import yaml  # type: ignore[import-untyped]
 
-from .._validation import read_yaml_mapping
-from ..config import ModelConfig
-from ..geometry import HeatmapGeometry
-from ..space import Space
+from ..core.config import ModelConfig
+from ..core.geometry import HeatmapGeometry
+from ..core.space import Space
+from ..core.validation import read_yaml_mapping
 
 __all__ = ["ModelSection", "RandomRigs", "DataSection", "OptimSection", "RunSection", "TrainingConfig", "load_config",
            "build_model_config", "PRESETS"]
@@ -33,7 +33,7 @@ PRESETS = ("panoptic", "shelf", "campus", "none")
 
 @dataclass
 class ModelSection:
-    """``preset``: ``panoptic`` / ``shelf`` / ``campus`` (reference §7.1) or ``none`` (then
+    """``preset``: ``panoptic`` / ``shelf`` / ``campus`` (docs/METHOD.md §7.1) or ``none`` (then
     ``overrides`` must hold a whole :meth:`ModelConfig.to_dict`); ``overrides``: keys of
     :meth:`ModelConfig.to_dict`, merged into the preset (nested dicts key by key); ``init``: start from
     these weights, a shipped model name (``shelf``...) or a checkpoint path (the networks must
@@ -124,7 +124,7 @@ class DataSection:
         pool_size, pool_seed: the augmented pose pool drawn once.
         max_people: people per scene, 1..max_people (reference: Shelf 10, Campus 5).
         heatmap_sigma: the 2D Gaussian sigma in heatmap px (reference: 3, Campus 4).
-        detector_noise: the synthetic detector errors and §9.4 augmentation (off: clean 'gt').
+        detector_noise: the synthetic detector errors and docs/METHOD.md §9.4 augmentation (off: clean 'gt').
         false_positives: add one-view false-positive people (with ``detector_noise``).
         panoptic_sequences, panoptic_interval: Panoptic folders and frame stride.
         workers: data-loader worker processes (0: in the training process).
@@ -163,7 +163,7 @@ class OptimSection:
             detector's matched proposals (reference). With a random detector almost nothing
             matches at first, so this gives the joint network useful steps from step 0.
         hdn_accumulation: 1 (every step), or the reference's 4 with its "drop the 4th batch" quirk
-            reproduced (§6.3).
+            reproduced (docs/METHOD.md §6.3).
         grad_clip: max gradient norm per network (0: off).
         joint_people: the joint network trains on at most this many people of each scene, drawn
             at random per sample (0: all). Its cost grows with the people it sees (1-10 per
@@ -205,7 +205,7 @@ class RunSection:
         time_limit_s: stop after this much training time (0: no limit), with a checkpoint and
             the final weights written as at the last step.
         keep_freed_memory: on the CPU, glibc keeps freed memory for the next step instead of
-            unmapping and page-faulting every large tensor again (:mod:`fastervoxelpose.allocator`;
+            unmapping and page-faulting every large tensor again (:mod:`fastervoxelpose.training.allocator`;
             the numbers computed are the same).
     """
 
@@ -365,7 +365,7 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Tr
 
 
 def _campus() -> ModelConfig:
-    """Campus (§7.1): 12 x 12 x 2 m at (3000, 4500, 1000), 17 COCO joints, 360x288 images
+    """Campus (docs/METHOD.md §7.1): 12 x 12 x 2 m at (3000, 4500, 1000), 17 COCO joints, 360x288 images
     letterboxed to 800x640, 200x160 heatmaps, top-5, min score 0.1."""
     return ModelConfig(space=Space((12000.0, 12000.0, 2000.0), (3000.0, 4500.0, 1000.0), (80, 80, 20)),
                        heatmap_geometry=HeatmapGeometry.letterbox((360, 288), (800, 640), (200, 160)),

@@ -17,39 +17,24 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from ..cameras import Camera, CameraRig
-from ..config import ModelConfig
-from ..geometry import HeatmapGeometry
-from ..rig_formats import load_rig
-from ..space import Space
-from ..synthetic import (DetectorErrors, HeatmapAugmentation, HeatmapSynthesizer, PlacementRules, PosePool,
-                         SceneGenerator)
-from .config import DataSection, RandomRigs
+from ..core.cameras import Camera, CameraRig
+from ..core.config import ModelConfig
+from ..core.geometry import HeatmapGeometry
+from ..core.space import Space
+from ..core.validation import argument_names
+from ..datasets.synthetic import (DetectorErrors, HeatmapAugmentation, HeatmapSynthesizer, PlacementRules, PosePool,
+                                  SceneGenerator)
+from ..models import FasterVoxelPose
+from ..rigs.formats import load_rig
+from .config import DataSection, RandomRigs, TrainingConfig, build_model_config
 
-__all__ = ["DATA_DIR", "resolve_rig", "standing_coco17", "PoseSources", "load_pose_sources", "SceneDataset",
-           "PanopticDataset", "RigSetup", "regrid_space", "random_rig", "RandomRigDataset", "collate",
-           "build_datasets"]
+__all__ = ["standing_coco17", "PoseSources", "load_pose_sources", "SceneDataset",
+           "PanopticDataset", "RigSetup", "random_rig", "RandomRigDataset", "collate",
+           "build_datasets", "heldout_scenes"]
 
 log = logging.getLogger(__name__)
 
 #: The package's data folder (rig calibrations).
-DATA_DIR = Path(__file__).resolve().parents[1] / "data"
-BUILTIN_RIGS = {"shelf": "shelf_rig.json", "campus": "campus_rig.json", "panoptic": "panoptic_160906_hd5.json"}
-
-
-def resolve_rig(spec: str, names: Sequence[str] | None = None) -> CameraRig:
-    """A rig from ``builtin:<shelf|campus|panoptic>`` or a file path (any supported format)."""
-    if spec.startswith("builtin:"):
-        key = spec.split(":", 1)[1]
-        if key not in BUILTIN_RIGS:
-            raise ValueError(f"data.rig: unknown built-in rig {key!r} (known: {sorted(BUILTIN_RIGS)})")
-        return load_rig(DATA_DIR / BUILTIN_RIGS[key])
-    path = Path(spec)
-    if not path.exists():
-        raise FileNotFoundError(f"data.rig: {path} does not exist")
-    return load_rig(path, names=names)
-
-
 def standing_coco17() -> np.ndarray:
     """``(1, 17, 3)`` one upright COCO-17 person (mm, feet on the floor), needing no data."""
     z = np.array([1600, 1650, 1650, 1620, 1620, 1450, 1450, 1150, 1150, 900, 900, 950, 950, 500, 500, 80, 80.0])
@@ -84,7 +69,7 @@ def load_pose_sources(data: DataSection, skeleton: str) -> PoseSources:
         except (KeyError, TypeError, IndexError) as exc:
             raise ValueError(f"data.pose_file: {path}: expected a list of {{'pose': (J, 3)}} ({exc})") from exc
         return PoseSources(PosePool(poses), None)
-    from ..mocap import PosePrior, load_cmu_poses
+    from ..datasets.mocap import PosePrior, load_cmu_poses
 
     folder = Path(str(data.mocap))
     if not folder.exists():
@@ -101,7 +86,7 @@ def load_pose_sources(data: DataSection, skeleton: str) -> PoseSources:
     pool = PosePool(prior.augmented_pool(data.pool_size, data.pool_seed, skeleton))
     holdout = None
     if hold:
-        from ..mocap import landmarks_to_skeleton
+        from ..datasets.mocap import landmarks_to_skeleton
         holdout = PosePool(landmarks_to_skeleton(np.concatenate(list(hold.values())), skeleton))
     log.info("poses: %d training (augmented from %d mocap), %d held out (%s)", len(pool.poses),
              sum(len(v) for v in train), 0 if holdout is None else len(holdout.poses), ", ".join(data.holdout_trials))
@@ -154,24 +139,6 @@ class RigSetup:
         return dataclasses.replace(base, space=self.space, heatmap_geometry=self.geometry)
 
 
-def regrid_space(space: Space, spacing_mm: Sequence[float], size_mm: Sequence[float] | None = None,
-                 center_mm: Sequence[float] | None = None) -> Space:
-    """A space of (about) ``size_mm`` around ``center_mm`` (default: ``space``'s) with the grid
-    spacing ``spacing_mm``: each axis gets the voxel count nearest ``size / spacing + 1`` rounded
-    to a multiple of 4 (the networks' stride), and the size becomes ``(count - 1) x spacing``
-    exactly. E.g. the Campus space (12 x 12 x 2 m) at the Shelf spacing (101.27 mm) gets
-    120 x 120 x 20 voxels."""
-    size = np.asarray(space.size_mm if size_mm is None else size_mm, dtype=np.float64)
-    spacing = np.asarray(spacing_mm, dtype=np.float64)
-    if spacing.shape != (3,) or np.any(spacing <= 0):
-        raise ValueError(f"spacing_mm: expected three spacings > 0 mm, got {list(spacing_mm)}")
-    counts = np.maximum(4, 4 * np.round((size / spacing + 1) / 4)).astype(int)
-    c = np.asarray(space.center_mm if center_mm is None else center_mm, dtype=np.float64)
-    sizes = (counts - 1) * spacing
-    return Space((float(sizes[0]), float(sizes[1]), float(sizes[2])), (float(c[0]), float(c[1]), float(c[2])),
-                 (int(counts[0]), int(counts[1]), int(counts[2])))
-
-
 def _look_at(centre: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
     """World->camera rotation of a camera at ``centre`` looking at ``target`` (image y down,
     world z up), rolled by ``roll`` radians about the optical axis."""
@@ -202,7 +169,7 @@ def random_rig(spec: RandomRigs, base: Space, rng: np.random.Generator, key: tup
     space = Space(((nx - 1) * spacing[0], (ny - 1) * spacing[1], (nz - 1) * spacing[2]), tuple(centre), (nx, ny, nz))
     image = tuple(int(v) for v in spec.image_sizes[int(rng.integers(len(spec.image_sizes)))])
     hm = tuple(int(v) for v in spec.heatmap_sizes[int(rng.integers(len(spec.heatmap_sizes)))])
-    geometry = HeatmapGeometry.letterbox(image, (4 * hm[0], 4 * hm[1]), hm)  # type: ignore[arg-type]
+    geometry = HeatmapGeometry.letterbox(image, heatmap_size=hm)  # type: ignore[arg-type]
     n = int(rng.integers(spec.cameras[0], spec.cameras[1] + 1))
     half = 0.5 * (space.size_mm[0] + space.size_mm[1]) / 2
     phase = rng.uniform(0, 2 * np.pi)
@@ -326,7 +293,8 @@ def build_datasets(data: DataSection, model: ModelConfig, seed: int, train_lengt
     if data.source == "panoptic":
         train = PanopticDataset(data.panoptic_sequences, data.rig_names, model, data, seed, train_length)
         return train, None, train.rig
-    rig = resolve_rig(data.rig, data.rig_names)
+    with argument_names({"path": "data.rig"}):
+        rig = load_rig(data.rig, data.rig_names)
     sources = load_pose_sources(data, model.skeleton)
     train_ds: torch.utils.data.Dataset
     if data.random_rigs is not None:
@@ -337,3 +305,19 @@ def build_datasets(data: DataSection, model: ModelConfig, seed: int, train_lengt
     if val_length > 0:
         val = SceneDataset(sources.holdout or sources.train, rig, model, data, val_seed, val_length)
     return train_ds, val, rig
+
+
+def heldout_scenes(model: FasterVoxelPose, tcfg: TrainingConfig, scenes: int, seed: int, clean: bool = False,
+                   adapt: bool = False) -> tuple[CameraRig, SceneDataset]:
+    """The rig and the held-out synthetic scenes of training config ``tcfg`` for ``model``
+    (``fastervoxelpose eval --data synthetic``): people from the held-out mocap trials, detector
+    noise unless ``clean``; with ``adapt``, the model is first pointed at the config's capture
+    space and heatmap geometry (:meth:`~fastervoxelpose.models.FasterVoxelPose.adapt`)."""
+    with argument_names({"path": "data.rig"}):
+        rig = load_rig(tcfg.data.rig, tcfg.data.rig_names)
+    if adapt:
+        target = build_model_config(tcfg.model)
+        model.adapt(target.space, target.heatmap_geometry, regrid=True)
+    sources = load_pose_sources(tcfg.data, model.config.skeleton)
+    return rig, SceneDataset(sources.holdout or sources.train, rig, model.config, tcfg.data, seed, scenes,
+                             noise=not clean)

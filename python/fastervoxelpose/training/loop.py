@@ -1,4 +1,4 @@
-"""The training loop: HDN and JLN trained jointly (reference-method.md §6.3).
+"""The training loop: HDN and JLN trained jointly (docs/METHOD.md §6.3).
 
 Two Adam optimizers, one over the detection networks (bird's-eye + height: HDN) and one over
 the joint networks (plane + weight: JLN); the joint network always sees detached proposals, so
@@ -40,9 +40,9 @@ from typing import Any, Iterator
 import numpy as np
 import torch
 
-from ..checkpoints import save_checkpoint
-from ..config import ModelConfig
-from ..evaluation import batches, evaluate_samples
+from ..core.config import ModelConfig
+from ..evaluation.heldout import batches, evaluate_samples
+from ..io.checkpoints import save_checkpoint
 from ..models import FasterVoxelPose, PoseTargets
 from .checkpointing import latest_checkpoint, list_checkpoints, load_training_checkpoint, save_training_checkpoint
 from .config import TrainingConfig, build_model_config
@@ -208,7 +208,7 @@ class Trainer:
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError("run.device: 'cuda' requested but no CUDA device is available")
         if r.keep_freed_memory and self.device.type == "cpu":
-            from ..allocator import keep_freed_memory
+            from .allocator import keep_freed_memory
             keep_freed_memory()
         self.dist = distributed_from_env()
         if self.dist is not None:
@@ -255,8 +255,8 @@ class Trainer:
     def _init_weights(self, source: str) -> None:
         """``model.init``: a shipped model name or a checkpoint path; the shapes must match, except
         that weights without coverage input start a model with it (:func:`with_coverage_input`)."""
-        from ..checkpoints import load_checkpoint, with_coverage_input
-        from ..zoo import MODELS, lineage, load_model
+        from ..io.checkpoints import load_checkpoint, with_coverage_input
+        from ..runtime.zoo import MODELS, lineage, load_model
 
         init = load_model(source) if source in MODELS else load_checkpoint(source)
         # the record of these weights as they are now: a shipped name may later name other weights
@@ -337,7 +337,7 @@ class Trainer:
             self.model.config = setup.model_config(self.model.config)
             rig = setup.rig
             if setup.key != self._setup_key:
-                self.model._builders.clear()  # the builder cache is keyed by rig, not by space
+                self.model.clear_builders()  # the builder cache is keyed by rig, not by space
                 self._setup_key = setup.key
         out = self.net(batch["heatmaps"].to(self.device), rig, self._targets(batch, subset=True))
         zero = torch.zeros((), device=self.device)
@@ -375,7 +375,7 @@ class Trainer:
         model = self.model
         model.eval()
         if self._setup_key is not None:  # cached builders may hold a random step's space
-            model._builders.clear()
+            model.clear_builders()
             self._setup_key = None
         l1, n = 0.0, 0
         model.config = self._configs["ground_truth"]

@@ -1,6 +1,6 @@
 """Detected frames as inference input: each synchronised image set through a
 :class:`~.detector.PoseDetector`, then the existing keypoint path (the detections rendered as the
-model's heatmaps, :func:`fastervoxelpose.keypoints.heatmaps_from_keypoints`)."""
+model's heatmaps, :func:`fastervoxelpose.io.keypoints.heatmaps_from_keypoints`)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,10 @@ from typing import Iterator
 
 import numpy as np
 
-from ..geometry import HeatmapGeometry
-from ..inference import FrameInput, InferenceModel
-from ..keypoints import heatmaps_from_keypoints
+from ..core.geometry import HeatmapGeometry
+from ..io.sources import FrameInput
+from ..runtime.loading import InferenceModel
+from ..io.keypoints import heatmaps_from_keypoints
 from .detector import PoseDetector
 from .reader import SyncedCameras
 

@@ -13,8 +13,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..cameras import CameraRig
-from ..skeletons import get_skeleton
+from ..core.cameras import CameraRig
+from ..core.skeletons import get_skeleton
 
 __all__ = ["OverlayWriter", "track_colour"]
 

@@ -23,8 +23,8 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from ..cameras import CameraRig
-from ..keypoints import frame_number
+from ..core.cameras import CameraRig
+from ..io.keypoints import frame_number
 
 __all__ = ["VIDEO_SUFFIXES", "IMAGE_SUFFIXES", "CameraSource", "SyncedCameras", "open_cameras"]
 

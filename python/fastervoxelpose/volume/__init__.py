@@ -11,12 +11,12 @@ from typing import Any, Callable, Iterator, Literal, Sequence
 import numpy as np
 import torch
 
-from .. import _core
-from .._validation import as_float_array, check_shape, positive_int
-from ..cameras import CameraRig
-from ..coverage import coverage_maps, image_masks
-from ..geometry import HeatmapGeometry
-from ..space import Space
+from ..core import kernels
+from ..core.cameras import CameraRig
+from ..core.coverage import coverage_maps, image_masks
+from ..core.geometry import HeatmapGeometry
+from ..core.space import Space
+from ..core.validation import as_float_array, check_shape, positive_int
 from ._inputs import HeatmapInput, Layout, as_channel_first_tensor, as_float32_numpy, resolve_heatmaps
 from .torch_backend import TorchBackend
 
@@ -24,7 +24,7 @@ __all__ = ["VolumeBuilder", "PersonPlanes", "PreparedHeatmaps", "PreparedBatch",
            "DEFAULT_MEMORY_LIMIT_BYTES", "MAX_ABS_HEATMAP_VALUE"]
 
 #: Default cap on one sampling table or one kernel output (2 GiB).
-DEFAULT_MEMORY_LIMIT_BYTES = 2 << 30
+DEFAULT_MEMORY_LIMIT_BYTES = kernels.DEFAULT_MEMORY_LIMIT_BYTES
 
 #: Largest accepted heatmap magnitude: with it, no sum over taps and views can overflow, so
 #: finite heatmaps always give finite evidence (heatmaps are normally within [0, 1]).
@@ -65,7 +65,7 @@ class PreparedHeatmaps:
     flushed (``nbytes`` of it); for the torch backend, the channel-first tensor (float32, or
     float64 for float64 heatmaps). ``dtype`` is the caller's: outputs are returned in it."""
 
-    data: Any  # _core.Heatmaps (rust) or a channel-first torch.Tensor (torch)
+    data: Any  # kernels.Heatmaps (rust) or a channel-first torch.Tensor (torch)
     joints: int
     is_torch: bool
     backend: Backend
@@ -171,14 +171,14 @@ class VolumeBuilder:
         self.memory_limit_bytes = positive_int(memory_limit_bytes, "memory_limit_bytes")
         self.views = _per_view_geometry(rig, geometry)
         self.heatmap_size = self.views[0].heatmap_size
-        self._core_rig = _core.Rig(rig.packed(), np.array([v.image_size for v in self.views], dtype=np.int64),
+        self._core_rig = kernels.Rig(rig.packed(), np.array([v.image_size for v in self.views], dtype=np.int64),
                                    np.stack([v.image_to_heatmap for v in self.views]), self.heatmap_size)
         if backend == "rust":
             # Checked here in exact integers too: the core's byte count is a usize product, which
             # wraps for absurd voxel counts (e.g. 2^32 x 2^32 x 2) and would pass its own check.
             self._check_memory(space.num_voxels * (len(rig) * _TAP_BYTES + 5),
                                f"the sampling table of {space.voxels} voxels x {len(rig)} views")
-            self._table = _core.SamplingTable(self._core_rig, space.size_mm, space.center_mm, space.voxels,
+            self._table = kernels.SamplingTable(self._core_rig, space.size_mm, space.center_mm, space.voxels,
                                               aggregation, self.memory_limit_bytes)
         else:
             table_bytes = space.num_voxels * len(rig) * 12
@@ -231,7 +231,7 @@ class VolumeBuilder:
 
     def _prepare_frame(self, hm: HeatmapInput) -> PreparedHeatmaps:
         if self.backend == "rust":
-            core_heatmaps = _core.Heatmaps(self._core_rig, as_float32_numpy(hm), hm.channel_last,
+            core_heatmaps = kernels.Heatmaps(self._core_rig, as_float32_numpy(hm), hm.channel_last,
                                            self.memory_limit_bytes)
             return PreparedHeatmaps(core_heatmaps, hm.joints, hm.is_torch, self.backend, hm.dtype)
         tensor = as_channel_first_tensor(hm)
@@ -271,7 +271,7 @@ class VolumeBuilder:
                                                      else self._torch.bev(frame.data)))
 
     def coverage(self) -> np.ndarray:
-        """The rig's coverage maps ``(2, X, Y)`` float32 (:func:`fastervoxelpose.coverage.coverage_maps`),
+        """The rig's coverage maps ``(2, X, Y)`` float32 (:func:`fastervoxelpose.core.coverage.coverage_maps`),
         computed once per builder; needs the ``"mean"`` aggregation."""
         if self.aggregation != "mean":
             raise ValueError(f"aggregation: coverage maps need 'mean' (the share of the views that see a voxel), "
@@ -340,7 +340,7 @@ class VolumeBuilder:
         self._check_memory(len(centres_array) * 3 * hm.joints * n * n * 4, f"planes of {len(centres_array)} cubes")
         bounds = self.space.bounds_mm if clip_to_space else None
         if self.backend == "rust":
-            planes, origins, spacing = _core.person_planes(
+            planes, origins, spacing = kernels.person_planes(
                 self._core_rig, hm.data, centres_array, boxes, size, n, self.aggregation,
                 None if bounds is None else np.ascontiguousarray(bounds), self.memory_limit_bytes)
             return PersonPlanes(_like(hm, planes), origins, spacing)

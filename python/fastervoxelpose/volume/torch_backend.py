@@ -9,9 +9,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..cameras import CameraRig
-from ..geometry import HeatmapGeometry
-from ..space import Space
+from ..core.cameras import CameraRig
+from ..core.geometry import HeatmapGeometry
+from ..core.space import Space
 
 #: Normalised grid coordinate used for samples that must read only padding.
 _OUTSIDE = -3.0

@@ -1,0 +1,306 @@
+"""Inference without PyTorch: the four networks in onnxruntime, the geometry in the Rust core.
+
+``fastervoxelpose export onnx --model NAME --out DIR`` writes ``birds_eye.onnx``,
+``height.onnx``, ``plane.onnx``, ``weight.onnx`` and ``config.json`` (the
+:class:`~fastervoxelpose.core.config.ModelConfig`); :class:`OnnxModel` runs a frame the way
+:class:`fastervoxelpose.models.FasterVoxelPose` does at inference (docs/METHOD.md §0):
+
+1. bird's-eye map of the view-averaged volume (``_core.SamplingTable.bev``), with
+   ``coverage_input`` followed by the rig's coverage maps (:mod:`fastervoxelpose.core.coverage`),
+2. ``birds_eye.onnx``, 3x3 NMS and top-K in numpy, height columns (``SamplingTable.columns``),
+3. ``height.onnx``, parabolic sub-bin height, roots, scores and boxes,
+4. the box-masked person planes (``_core.person_planes``), ``plane.onnx``, the soft-argmax,
+   ``weight.onnx`` and the per-axis weighted fusion, all in float32 numpy.
+
+This module imports numpy, onnxruntime and the package's torch-free parts only (``cameras``,
+``config``, ``coverage``, ``geometry``, ``space`` and the compiled ``_core``); it never imports torch.
+
+>>> from fastervoxelpose.runtime.onnx import OnnxModel   # doctest: +SKIP
+>>> model = OnnxModel("shelf_onnx/")                     # doctest: +SKIP
+>>> out = model(heatmaps, rig)   # heatmaps (B, V, H, W, J) or (B, V, J, H, W), numpy  # doctest: +SKIP
+>>> out.poses[out.valid]         # (P, J, 3) world mm                                  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..core import kernels
+from ..core.cameras import CameraRig
+from ..core.config import ModelConfig
+from ..core.coverage import coverage_maps, image_masks
+from ..core.geometry import HeatmapGeometry
+from ..core.space import Space
+
+__all__ = ["NETWORKS", "OnnxOutput", "OnnxModel", "top_k_peaks", "height_from_heatmap", "soft_argmax_2d",
+           "fuse_planes"]
+
+#: file stem -> (input names, output names) of the exported networks.
+NETWORKS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "birds_eye": (("bev",), ("heatmap", "size", "offset")),
+    "height": (("columns",), ("height",)),
+    "plane": (("planes",), ("maps",)),
+    "weight": (("maps",), ("weights",)),
+}
+_PLANE_AXES = ((0, 1), (0, 2), (1, 2))
+_MAX_CACHED_TABLES = 8
+
+
+@dataclass
+class OnnxOutput:
+    """The inference fields of :class:`fastervoxelpose.models.PoseOutput`, as numpy arrays:
+    ``poses`` (B, K, J, 3) mm (zero where not ``valid``), ``scores`` (B, K), ``valid`` (B, K),
+    ``roots`` (B, K, 3), ``boxes`` (B, K, 2) mm, ``plane_poses`` (B, K, 3, J, 2),
+    ``plane_weights`` (B, K, 3, J), ``joint_confidence`` (B, K), ``bev_heatmap`` (B, X, Y),
+    ``height_heatmaps`` (B, K, Z)."""
+
+    poses: np.ndarray
+    scores: np.ndarray
+    valid: np.ndarray
+    roots: np.ndarray
+    boxes: np.ndarray
+    plane_poses: np.ndarray
+    plane_weights: np.ndarray
+    joint_confidence: np.ndarray
+    bev_heatmap: np.ndarray
+    height_heatmaps: np.ndarray
+
+
+# --- numpy versions of the model's proposal and joint operations -------------------------------
+def top_k_peaks(heatmap: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(B, X, Y)`` -> cells ``(B, K, 2)`` int64, values ``(B, K)``, is_peak ``(B, K)``: 3x3
+    max-pool NMS (borders padded with -inf), non-maxima -inf, the K largest per map (ties by
+    the lower flat index), ``ix = f // Y``, ``iy = f % Y`` (as :func:`fastervoxelpose.models.proposals.top_k_peaks`)."""
+    b, nx, ny = heatmap.shape
+    if not 1 <= k <= nx * ny:
+        raise ValueError(f"k: expected 1 <= k <= {nx * ny} (cells of the map), got {k}")
+    padded = np.pad(heatmap, ((0, 0), (1, 1), (1, 1)), constant_values=-np.inf)
+    pooled = np.max(np.stack([padded[:, i:i + nx, j:j + ny] for i in range(3) for j in range(3)]), axis=0)
+    kept = np.where(heatmap == pooled, heatmap, np.float32(-np.inf)).reshape(b, -1)
+    flat = np.argsort(-kept, axis=1, kind="stable")[:, :k]
+    values = np.take_along_axis(kept, flat, axis=1)
+    cells = np.stack([flat // ny, flat % ny], axis=-1).astype(np.int64)
+    return cells, values, np.isfinite(values)
+
+
+def height_from_heatmap(maps: np.ndarray, refine: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(P, Z)`` -> fractional height bins ``(P,)`` and peak values ``(P,)``: the argmax,
+    refined by the vertex of the parabola through the peak and its neighbours (clamped to +-0.5,
+    not on the first/last bin or without a strict maximum), as the torch model."""
+    index = np.argmax(maps, axis=-1)
+    peak = np.take_along_axis(maps, index[:, None], -1)[:, 0]
+    if not refine:
+        return index.astype(maps.dtype), peak
+    z = maps.shape[-1]
+    left = np.take_along_axis(maps, np.clip(index - 1, 0, None)[:, None], -1)[:, 0]
+    right = np.take_along_axis(maps, np.clip(index + 1, None, z - 1)[:, None], -1)[:, 0]
+    curvature = left - 2 * peak + right
+    inner = (index > 0) & (index < z - 1) & (curvature < 0)
+    delta = np.float32(0.5) * (left - right) / np.where(inner, curvature, np.float32(1.0))
+    delta = np.where(inner, np.clip(delta, -0.5, 0.5), np.float32(0.0))
+    return index.astype(maps.dtype) + delta.astype(maps.dtype), peak
+
+
+def soft_argmax_2d(maps: np.ndarray, beta: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(..., H, W)`` -> expected (row, column) index of ``softmax(beta * map)`` ``(..., 2)``
+    and the softmax peak ``(...)``, in float32."""
+    h, w = maps.shape[-2:]
+    logits = np.float32(beta) * maps.reshape(*maps.shape[:-2], h * w).astype(np.float32)
+    logits = logits - logits.max(-1, keepdims=True)
+    e = np.exp(logits)
+    probs = (e / e.sum(-1, keepdims=True)).reshape(maps.shape)
+    rows = (probs.sum(-1) * np.arange(h, dtype=np.float32)).sum(-1)
+    cols = (probs.sum(-2) * np.arange(w, dtype=np.float32)).sum(-1)
+    return np.stack([rows, cols], axis=-1), probs.reshape(*maps.shape[:-2], h * w).max(-1)
+
+
+def fuse_planes(coords: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``(..., 3, J, 2)`` plane coordinates and ``(..., 3, J)`` weights -> ``(..., J, 3)``: each
+    axis the weighted mean of the two planes that contain it."""
+    axes = []
+    for axis in range(3):
+        (p, i), (q, k) = [(plane, pair.index(axis)) for plane, pair in enumerate(_PLANE_AXES) if axis in pair]
+        wp, wq = weights[..., p, :], weights[..., q, :]
+        axes.append((wp * coords[..., p, :, i] + wq * coords[..., q, :, k]) / (wp + wq))
+    return np.stack(axes, axis=-1)
+
+
+def _gather_cells(maps: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """``(B, C, X, Y)`` at ``(B, K, 2)`` cells -> ``(B, K, C)``."""
+    b = np.arange(maps.shape[0])[:, None]
+    return maps[b, :, cells[..., 0], cells[..., 1]]  # advanced indices first: (B, K, C)
+
+
+# --- the model -----------------------------------------------------------------------------------
+class OnnxModel:
+    """The exported networks of one model in onnxruntime sessions, plus the geometry.
+
+    Args:
+        folder: what ``fastervoxelpose export onnx`` wrote.
+        threads: onnxruntime intra-op threads (0: its default).
+        providers: onnxruntime execution providers (default: CPU).
+
+    ``config`` is the :class:`ModelConfig`; change it with :meth:`adapt` (another capture space
+    or heatmap geometry: the networks are fully convolutional). The Rust sampling tables are
+    cached per rig, like the torch model's volume builders.
+    """
+
+    def __init__(self, folder: str | Path, threads: int = 0, providers: Sequence[str] | None = None) -> None:
+        import onnxruntime as ort  # type: ignore[import-untyped]
+
+        self.folder = Path(folder)
+        cfg_path = self.folder / "config.json"
+        if not cfg_path.exists():
+            raise FileNotFoundError(f"folder: {cfg_path} does not exist (write it with 'fastervoxelpose export onnx')")
+        self.config = ModelConfig.from_dict(json.loads(cfg_path.read_text()))
+        options = ort.SessionOptions()
+        if threads:
+            options.intra_op_num_threads = int(threads)
+            options.inter_op_num_threads = 1
+        self.sessions: dict[str, Any] = {}
+        for name in NETWORKS:
+            path = self.folder / f"{name}.onnx"
+            if not path.exists():
+                raise FileNotFoundError(f"folder: {path} does not exist (write it with 'fastervoxelpose export onnx')")
+            try:
+                self.sessions[name] = ort.InferenceSession(str(path), options,
+                                                           providers=list(providers or ["CPUExecutionProvider"]))
+            except Exception as exc:  # onnxruntime's own types (InvalidProtobuf, Fail, ...), not a public base
+                first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                raise ValueError(f"folder: {path}: not a readable ONNX model ({type(exc).__name__}: {first[:200]}); "
+                                 "write the folder again with 'fastervoxelpose export onnx'") from None
+        self._tables: OrderedDict[tuple, tuple[Any, Any, np.ndarray | None]] = OrderedDict()
+
+    def adapt(self, space: Space | None = None, geometry: HeatmapGeometry | None = None,
+              min_score: float | None = None, regrid: bool = False) -> "OnnxModel":
+        """Points the model at another capture space / heatmap geometry / score threshold
+        (:meth:`ModelConfig.adapted <fastervoxelpose.core.config.ModelConfig.adapted>`). Returns ``self``."""
+        self.config = self.config.adapted(space, geometry, min_score, regrid)
+        self._tables.clear()
+        return self
+
+    def _run(self, name: str, x: np.ndarray) -> list[np.ndarray]:
+        inputs, _ = NETWORKS[name]
+        return self.sessions[name].run(None, {inputs[0]: np.ascontiguousarray(x, dtype=np.float32)})
+
+    def _geometry(self, rig: CameraRig) -> tuple[Any, Any, np.ndarray | None]:
+        """The rig's core rig, sampling table and (with ``coverage_input``) coverage maps."""
+        cfg = self.config
+        key = (rig.packed().tobytes(), tuple(rig.image_sizes), cfg.space, cfg.heatmap_geometry.heatmap_size,
+               cfg.heatmap_geometry.image_to_heatmap.tobytes(), cfg.aggregation)
+        found = self._tables.get(key)
+        if found is not None:
+            self._tables.move_to_end(key)
+            return found
+        g = cfg.heatmap_geometry
+        for i, cam in enumerate(rig):
+            if cam.image_size is not None and tuple(cam.image_size) != tuple(g.image_size):
+                raise ValueError(f"rig: camera {cam.name or i} has image size {cam.image_size}, the model's heatmap "
+                                 f"geometry is for {g.image_size} (use adapt(geometry=...))")
+        core_rig = kernels.Rig(rig.packed(), np.array([g.image_size] * len(rig), dtype=np.int64),
+                             np.stack([g.image_to_heatmap] * len(rig)), g.heatmap_size)
+        space = cfg.space
+        table = kernels.SamplingTable(core_rig, space.size_mm, space.center_mm, space.voxels, cfg.aggregation,
+                                    kernels.DEFAULT_MEMORY_LIMIT_BYTES)
+        coverage = None
+        if cfg.coverage_input:  # as VolumeBuilder.coverage: the volume of the image masks
+            masks = kernels.Heatmaps(core_rig, image_masks([g] * len(rig)), True, kernels.DEFAULT_MEMORY_LIMIT_BYTES)
+            coverage = coverage_maps(table.volume(masks)[0], len(rig))
+        self._tables[key] = (core_rig, table, coverage)
+        while len(self._tables) > _MAX_CACHED_TABLES:
+            self._tables.popitem(last=False)
+        return core_rig, table, coverage
+
+    def _channel_last(self, heatmaps: Any, rig: CameraRig) -> np.ndarray:
+        if not isinstance(rig, CameraRig):
+            raise ValueError(f"rig: expected a CameraRig, got {type(rig).__name__}")
+        hm = np.asarray(heatmaps)
+        if not np.issubdtype(hm.dtype, np.floating):
+            raise ValueError(f"heatmaps: expected floating-point values, got {hm.dtype}")
+        j = self.config.num_joints
+        w, h = self.config.heatmap_geometry.heatmap_size
+        v = len(rig)
+        expected = f"(B, V={v}, J={j}, H={h}, W={w}) or (B, V={v}, H={h}, W={w}, J={j})"
+        if hm.ndim != 5 or hm.shape[0] < 1 or hm.shape[1] != v:
+            raise ValueError(f"heatmaps: expected {expected}, got shape {hm.shape}")
+        if hm.shape[2:] == (h, w, j):
+            return np.ascontiguousarray(hm, dtype=np.float32)
+        if hm.shape[2:] == (j, h, w):
+            return np.ascontiguousarray(hm.transpose(0, 1, 3, 4, 2), dtype=np.float32)
+        raise ValueError(f"heatmaps: expected {expected}, got shape {hm.shape}")
+
+    def __call__(self, heatmaps: Any, rig: CameraRig) -> OnnxOutput:
+        """Estimates the 3D poses of a batch of frames (numpy heatmaps, either layout)."""
+        cfg = self.config
+        hm = self._channel_last(heatmaps, rig)
+        core_rig, table, coverage = self._geometry(rig)
+        batch, k, j = hm.shape[0], cfg.max_people, cfg.num_joints
+        space = cfg.space
+        origin = np.asarray(space.origin_mm, np.float32)
+        spacing = np.asarray(space.spacing_mm, np.float32)
+
+        # Each frame's heatmaps are checked and prepared once, for all three kernels.
+        frames = [kernels.Heatmaps(core_rig, hm[b], True, kernels.DEFAULT_MEMORY_LIMIT_BYTES) for b in range(batch)]
+        bev = np.stack([table.bev(frame) for frame in frames])
+        if coverage is not None:
+            bev = np.concatenate([bev, np.broadcast_to(coverage, (batch, *coverage.shape))], axis=1)
+        heat, size, offset = self._run("birds_eye", bev)
+        cells, values, is_peak = top_k_peaks(heat, k)
+        columns = np.stack([table.columns(frames[b], np.ascontiguousarray(cells[b])) for b in range(batch)])
+        height_maps = self._run("height", columns.reshape(batch * k, j, -1))[0].reshape(batch, k, -1)
+        z_bin, z_peak = height_from_heatmap(height_maps.reshape(batch * k, -1), cfg.height_refinement)
+        xy_bin = cells.astype(np.float32)
+        if cfg.offset_head:
+            xy_bin = xy_bin + np.clip(_gather_cells(offset, cells), -0.5, 0.5)
+        index = np.concatenate([xy_bin, z_bin.reshape(batch, k, 1)], axis=-1)
+        roots = origin + index * spacing
+        peak_value = np.where(is_peak, values, np.float32(0.0))
+        scores = np.where(is_peak, peak_value * z_peak.reshape(batch, k), np.float32(-np.inf)).astype(np.float32)
+        boxes = np.clip(_gather_cells(size, cells), 0.0, None)
+        valid = is_peak & (scores > cfg.min_score)
+        boxes_mm = (boxes * np.float32(cfg.cube_size_mm)).astype(np.float32)
+
+        poses = np.zeros((batch, k, j, 3), np.float32)
+        plane_poses = np.zeros((batch, k, 3, j, 2), np.float32)
+        plane_weights = np.zeros((batch, k, 3, j), np.float32)
+        confidence = np.zeros((batch, k), np.float32)
+        bounds = np.ascontiguousarray(space.bounds_mm) if cfg.clip_cubes_to_space else None
+        planes: list[np.ndarray] = []
+        origins: list[np.ndarray] = []
+        owners: list[tuple[int, int]] = []
+        plane_spacing = 0.0
+        for b in range(batch):
+            idx = np.flatnonzero(valid[b])
+            if len(idx) == 0:
+                continue
+            p, o, plane_spacing = kernels.person_planes(
+                core_rig, frames[b], np.ascontiguousarray(roots[b, idx], np.float64),
+                np.ascontiguousarray(boxes_mm[b, idx], np.float64), float(cfg.cube_size_mm), int(cfg.cube_voxels),
+                cfg.aggregation, bounds, kernels.DEFAULT_MEMORY_LIMIT_BYTES)
+            planes.append(p)
+            origins.append(np.asarray(o, np.float32))
+            owners.extend((b, int(i)) for i in idx)
+        if planes:
+            planes_a = np.concatenate(planes)  # (P, 3, J, N, N)
+            origins_a = np.concatenate(origins)  # (P, 3)
+            p_count, _, _, n, _ = planes_a.shape
+            maps = self._run("plane", planes_a.reshape(3 * p_count, j, n, n))[0]
+            idx2, peak = soft_argmax_2d(maps, cfg.beta)
+            weights = self._run("weight", maps)[0].reshape(p_count, 3, j)
+            idx2 = idx2.reshape(p_count, 3, j, 2)
+            plane_origin = np.stack([origins_a[:, list(pair)] for pair in _PLANE_AXES], axis=1)  # (P, 3, 2)
+            coords = plane_origin[:, :, None, :] + idx2 * np.float32(plane_spacing)
+            fused = fuse_planes(coords, weights)
+            conf = peak.reshape(p_count, 3 * j).mean(-1)
+            bi = np.array([o[0] for o in owners])
+            ki = np.array([o[1] for o in owners])
+            poses[bi, ki], plane_poses[bi, ki], plane_weights[bi, ki], confidence[bi, ki] = fused, coords, weights, conf
+        return OnnxOutput(poses=poses, scores=scores, valid=valid, roots=roots.astype(np.float32), boxes=boxes_mm,
+                          plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
+                          bev_heatmap=heat, height_heatmaps=height_maps)

@@ -1,0 +1,402 @@
+"""Streaming inference: a warm model, frames as they arrive, geometry overlapped with the CNNs.
+
+:class:`Pipeline` is built once from a model and a rig: it puts the model in eval mode, builds the
+rig's sampling tables (one warm-up frame) and keeps both for every later frame. Then
+
+* :meth:`Pipeline.process` runs one frame now and returns its :class:`PipelineResult`;
+* :meth:`Pipeline.run` takes an iterable of frames (a list, a generator reading files, a
+  :class:`FrameFeed` that a camera callback pushes into) and yields the results in order.
+
+In :meth:`Pipeline.run` a worker thread takes each frame from the source as it arrives and runs the
+first geometry stage (:meth:`fastervoxelpose.models.FasterVoxelPose.prepare`: the bird's-eye map,
+in the Rust core, which releases the GIL) while the calling thread runs the networks and the
+remaining geometry of the previous frame; a bounded queue (``queue_size`` prepared frames) keeps
+memory bounded and applies back-pressure to the source. Results are exactly those of
+``model(heatmaps, rig)`` frame by frame.
+
+Each result carries its latency (the frame's arrival, when the source handed it over, to the
+result) and stage times; :attr:`Pipeline.stats` summarises the last run (frames/s, latency
+percentiles). An exception in the source, the geometry or the networks stops the run and reaches
+the caller as the original exception, with a note naming the frame (``exc.__notes__``).
+:meth:`Pipeline.close` (or the ``with`` block) stops the worker.
+
+``fastervoxelpose bench pipeline`` (:mod:`fastervoxelpose.bench.pipeline`) measures serial vs
+pipelined frames/s on a shipped model (docs/TRACKING.md).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Iterator
+
+import numpy as np
+import torch
+
+from ..core.cameras import CameraRig
+from ..io.results import Person
+from ..io.sources import FrameInput
+from ..models import FasterVoxelPose
+from ..models.faster_voxelpose import PoseOutput, PreparedInput
+from ..refine import Evidence, RefineConfig, Refiner, check_mode
+from ..tracking.smoothing import OnlineSmoother
+from ..tracking.tracker import PoseTracker, TrackerConfig, model_skeleton
+from .inference import STREAM_TRACKING, frame_evidence_of, frame_people
+
+__all__ = ["Pipeline", "PipelineResult", "PipelineStats", "FrameFeed"]
+
+
+@dataclass
+class PipelineResult:
+    """One frame's result. ``index`` counts the frames of the run from 0; ``frame`` is the frame
+    number (:class:`~fastervoxelpose.runtime.inference.FrameInput` ``.frame``, else ``index``); ``people``
+    are the valid detections, best first, with track ids (``None`` while tentative or without
+    tracking); ``output`` the model's :class:`PoseOutput` (a batch of one). Times in seconds:
+    ``arrival_s`` (``time.perf_counter``) when the source handed the frame over, ``latency_s``
+    from then to this result, ``prepare_s`` the first geometry stage, ``network_s`` the rest of
+    the model and the tracker."""
+
+    index: int
+    frame: int
+    people: list[Person]
+    output: PoseOutput
+    arrival_s: float
+    latency_s: float
+    prepare_s: float
+    network_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        """The inference JSONL line of this frame (as ``fastervoxelpose infer`` writes it)."""
+        return {"frame": int(self.frame), "people": [p.to_json() for p in self.people]}
+
+
+@dataclass(frozen=True)
+class PipelineStats:
+    """A run's numbers: ``frames``, ``wall_s`` (first frame asked for to last result) and the
+    per-frame latencies and stage times, seconds."""
+
+    frames: int
+    wall_s: float
+    latencies_s: tuple[float, ...] = ()
+    prepare_s: tuple[float, ...] = ()
+    network_s: tuple[float, ...] = ()
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.wall_s if self.wall_s > 0 else float("nan")
+
+    def latency_ms(self, percentile: float) -> float:
+        return float(np.percentile(self.latencies_s, percentile) * 1e3) if self.latencies_s else float("nan")
+
+    def text(self) -> str:
+        if not self.frames:
+            return "0 frames"
+        return (f"{self.frames} frames in {self.wall_s:.2f} s: {self.fps:.2f} frames/s; latency median "
+                f"{self.latency_ms(50):.0f} ms, p95 {self.latency_ms(95):.0f} ms, max {self.latency_ms(100):.0f} ms; "
+                f"prepare {1e3 * float(np.mean(self.prepare_s)):.0f} ms/frame, networks "
+                f"{1e3 * float(np.mean(self.network_s)):.0f} ms/frame")
+
+
+class FrameFeed:
+    """A thread-safe frame source for push-style producers (a camera callback): ``put`` frames,
+    ``close`` at the end, and give the feed to :meth:`Pipeline.run`, which takes each frame as it
+    arrives. ``put`` blocks while ``maxsize`` frames wait (back-pressure)."""
+
+    _END = object()
+
+    def __init__(self, maxsize: int = 8):
+        if not isinstance(maxsize, int) or maxsize < 1:
+            raise ValueError(f"maxsize: expected an integer >= 1, got {maxsize!r}")
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize)
+        self._closed = False
+
+    def put(self, frame: Any, timeout: float | None = None) -> None:
+        if self._closed:
+            raise ValueError("FrameFeed.put: the feed is closed")
+        self._queue.put(frame, timeout=timeout)
+
+    def close(self) -> None:
+        """No more frames: the run ends after the frames already put."""
+        if not self._closed:
+            self._closed = True
+            self._queue.put(self._END)
+
+    def __iter__(self) -> Iterator[Any]:
+        while True:
+            item = self._queue.get()
+            if item is self._END:
+                return
+            yield item
+
+
+@dataclass
+class _Prepared:
+    index: int
+    frame: int
+    prepared: PreparedInput
+    arrival_s: float
+    prepare_s: float
+    evidence: Evidence | None = None
+
+
+@dataclass
+class _Failure:
+    index: int
+    frame: int | None
+    stage: str
+    error: BaseException
+
+
+_END = object()
+
+
+@dataclass
+class _Run:
+    """State shared by one run's worker and consumer."""
+
+    source: Iterator[Any]
+    out: "queue.Queue[Any]"
+    stop: threading.Event = field(default_factory=threading.Event)
+    thread: threading.Thread | None = None
+
+
+class Pipeline:
+    """Streaming 3D pose estimation with a warm model (see the module docstring).
+
+    Args:
+        model: a :class:`FasterVoxelPose` (put in eval mode; its device is kept).
+        rig: the cameras of every frame.
+        track: give people ids with a :class:`~fastervoxelpose.tracking.tracker.PoseTracker`.
+        tracker_config: the tracker's :class:`~fastervoxelpose.tracking.tracker.TrackerConfig` (default
+            :data:`fastervoxelpose.runtime.inference.STREAM_TRACKING`: ids from a person's third frame).
+        overlap: :meth:`run` prepares the next frame in a worker thread (False: all in the caller's
+            thread, frame by frame, for comparison).
+        queue_size: prepared frames that may wait for the networks (memory bound).
+        warm_up: run one empty frame at construction (builds the sampling tables).
+        stop_timeout_s: how long stopping a run waits for a worker blocked in the source.
+        smoother: an :class:`~fastervoxelpose.tracking.smoothing.OnlineSmoother` (One-Euro per track id)
+            applied to each frame's tracked people as it comes out (None: raw joints).
+        refine: verify and refine the poses with each frame's 2D evidence (``"full"``, the
+            default; ``"verify"``; ``"none"``: the network's poses alone), :mod:`fastervoxelpose.refine`.
+        refine_config: the refinement's :class:`~fastervoxelpose.refine.RefineConfig`.
+    """
+
+    def __init__(self, model: FasterVoxelPose, rig: CameraRig, *, track: bool = True,
+                 tracker_config: TrackerConfig | None = None, overlap: bool = True, queue_size: int = 2,
+                 warm_up: bool = True, stop_timeout_s: float = 5.0, smoother: OnlineSmoother | None = None,
+                 refine: str = "full", refine_config: RefineConfig | None = None):
+        if not isinstance(model, FasterVoxelPose):
+            raise ValueError(f"model: expected a FasterVoxelPose, got {type(model).__name__}")
+        if not isinstance(rig, CameraRig):
+            raise ValueError(f"rig: expected a CameraRig, got {type(rig).__name__}")
+        if not isinstance(queue_size, int) or isinstance(queue_size, bool) or queue_size < 1:
+            raise ValueError(f"queue_size: expected an integer >= 1, got {queue_size!r}")
+        self.model = model.eval()
+        self.rig = rig
+        self.overlap = bool(overlap)
+        self.queue_size = queue_size
+        self.stop_timeout_s = float(stop_timeout_s)
+        self.tracker = PoseTracker(model_skeleton(model.config.skeleton, model.config.num_joints),
+                                   tracker_config or STREAM_TRACKING) if track else None
+        self.smoother = smoother
+        self.refine = check_mode(refine)
+        self.refiner = Refiner(rig, model.config.skeleton, refine_config) if refine != "none" else None
+        self.stats = PipelineStats(0, 0.0)
+        self._run: _Run | None = None
+        self._closed = False
+        self._lock = threading.Lock()
+        if warm_up:
+            w, h = model.config.heatmap_geometry.heatmap_size
+            with torch.no_grad():
+                self.model(np.zeros((1, len(rig), model.config.num_joints, h, w), np.float32), rig)
+
+    # --- one frame ------------------------------------------------------------------------------
+    def process(self, frame: Any, index: int = 0) -> PipelineResult:
+        """Runs one frame (a :class:`~fastervoxelpose.runtime.inference.FrameInput`, or heatmaps ``(V, J, H,
+        W)`` / ``(V, H, W, J)``, numpy or torch) now, in this thread."""
+        self._check_open()
+        if self._run is not None:
+            raise RuntimeError("Pipeline.process: a run of this pipeline is in progress (its tracker is in use)")
+        arrival = time.perf_counter()
+        number = self._frame_number(frame, index)
+        prepared = self._prepare(frame)
+        t1 = time.perf_counter()
+        return self._finish(_Prepared(index, number, prepared, arrival, t1 - arrival, self._evidence(frame)))
+
+    def reset(self) -> None:
+        """Forgets the tracks (a new sequence); the tables and the model stay warm."""
+        if self.tracker is not None:
+            self.tracker.reset()
+        if self.smoother is not None:
+            self.smoother.reset()
+
+    # --- a stream ---------------------------------------------------------------------------------
+    def run(self, frames: Iterable[Any], callback: Callable[[PipelineResult], None] | None = None
+            ) -> Iterator[PipelineResult]:
+        """Yields the results of ``frames`` in order (and hands each to ``callback`` first). The
+        frames are taken from ``frames`` as they arrive; see the module docstring. Consume the
+        iterator (``for result in pipeline.run(...)``); leaving it early stops the worker."""
+        self._check_open()
+        with self._lock:
+            if self._run is not None:
+                raise RuntimeError("Pipeline.run: another run of this pipeline is in progress")
+            state = _Run(iter(frames), queue.Queue(self.queue_size))
+            self._run = state
+        return self._consume(state, callback)
+
+    def _consume(self, state: _Run, callback: Callable[[PipelineResult], None] | None) -> Iterator[PipelineResult]:
+        latencies: list[float] = []
+        prepare: list[float] = []
+        network: list[float] = []
+        start = time.perf_counter()
+        try:
+            if self.overlap:
+                state.thread = threading.Thread(target=self._worker, args=(state,), name="fastervoxelpose-pipeline",
+                                                daemon=True)
+                state.thread.start()
+                items: Iterator[Any] = self._queued(state)
+            else:
+                items = self._inline(state)
+            for item in items:
+                if isinstance(item, _Failure):
+                    _raise(item)
+                try:
+                    result = self._finish(item)
+                except Exception as exc:
+                    _raise(_Failure(item.index, item.frame, "networks", exc))
+                latencies.append(result.latency_s)
+                prepare.append(result.prepare_s)
+                network.append(result.network_s)
+                self.stats = PipelineStats(len(latencies), time.perf_counter() - start, tuple(latencies),
+                                           tuple(prepare), tuple(network))
+                if callback is not None:
+                    callback(result)
+                yield result
+        finally:
+            self._stop(state)
+
+    def _queued(self, state: _Run) -> Iterator[Any]:
+        while True:
+            item = state.out.get()
+            if item is _END:
+                return
+            yield item
+            if isinstance(item, _Failure):
+                return
+
+    def _inline(self, state: _Run) -> Iterator[Any]:
+        index = 0
+        while True:
+            item = self._take(state, index)
+            if item is _END:
+                return
+            yield item
+            if isinstance(item, _Failure):
+                return
+            index += 1
+
+    def _take(self, state: _Run, index: int) -> Any:
+        """The next frame of the source, prepared: a :class:`_Prepared`, a :class:`_Failure` or _END."""
+        try:
+            frame = next(state.source)
+        except StopIteration:
+            return _END
+        except Exception as exc:
+            return _Failure(index, None, "source", exc)
+        arrival = time.perf_counter()
+        number: int | None = None
+        try:
+            number = self._frame_number(frame, index)
+            prepared = self._prepare(frame)
+            evidence = self._evidence(frame)
+        except Exception as exc:
+            return _Failure(index, number, "geometry", exc)
+        return _Prepared(index, number, prepared, arrival, time.perf_counter() - arrival, evidence)
+
+    def _worker(self, state: _Run) -> None:
+        index = 0
+        while not state.stop.is_set():
+            item = self._take(state, index)
+            while not state.stop.is_set():
+                try:
+                    state.out.put(item, timeout=0.05)
+                    break
+                except queue.Full:
+                    continue
+            if item is _END or isinstance(item, _Failure):
+                return
+            index += 1
+
+    def _stop(self, state: _Run) -> None:
+        """Stops the worker; one blocked inside the source (waiting for a frame that does not come)
+        is left behind after ``stop_timeout_s`` (a daemon thread: it ends at its next frame)."""
+        state.stop.set()
+        if state.thread is not None:
+            deadline = time.perf_counter() + self.stop_timeout_s
+            while state.thread.is_alive() and time.perf_counter() < deadline:
+                try:  # unblock a worker waiting on the full queue
+                    while True:
+                        state.out.get_nowait()
+                except queue.Empty:
+                    pass
+                state.thread.join(timeout=0.05)
+        with self._lock:
+            if self._run is state:
+                self._run = None
+
+    # --- stages -----------------------------------------------------------------------------------
+    def _heatmaps(self, frame: Any) -> Any:
+        hm = frame.heatmaps if isinstance(frame, FrameInput) else frame
+        if isinstance(hm, (np.ndarray, torch.Tensor)) and hm.ndim == 4:
+            return hm[None]
+        shape = getattr(hm, "shape", None)
+        raise ValueError(f"frame: expected a FrameInput or heatmaps (V, J, H, W) / (V, H, W, J) of one frame, "
+                         f"got {type(hm).__name__}{'' if shape is None else f' of shape {tuple(shape)}'}")
+
+    def _prepare(self, frame: Any) -> PreparedInput:
+        with torch.no_grad():
+            return self.model.prepare(self._heatmaps(frame), self.rig)
+
+    def _evidence(self, frame: Any) -> Evidence | None:
+        return None if self.refiner is None else frame_evidence_of(self.model, frame)
+
+    def _finish(self, item: _Prepared) -> PipelineResult:
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            out = self.model(item.prepared, self.rig)
+        people = frame_people(self.model, out, self.tracker, item.frame, self.refiner, item.evidence, self.refine)
+        if self.smoother is not None:
+            people = self.smoother.smooth(item.frame, people)
+        done = time.perf_counter()
+        return PipelineResult(item.index, item.frame, people, out, item.arrival_s, done - item.arrival_s,
+                              item.prepare_s, done - t0)
+
+    @staticmethod
+    def _frame_number(frame: Any, index: int) -> int:
+        return int(frame.frame) if isinstance(frame, FrameInput) else index
+
+    # --- lifetime ---------------------------------------------------------------------------------
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError("Pipeline: it is closed")
+
+    def close(self) -> None:
+        """Stops a run in progress (its worker thread) and refuses new frames."""
+        state = self._run
+        if state is not None:
+            self._stop(state)
+        self._closed = True
+
+    def __enter__(self) -> "Pipeline":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _raise(failure: _Failure) -> None:
+    where = f"frame index {failure.index}" + ("" if failure.frame is None else f" (frame {failure.frame})")
+    failure.error.add_note(f"fastervoxelpose.Pipeline: in the {failure.stage} stage of {where}")
+    raise failure.error
