@@ -5,7 +5,7 @@ the paper's.
 :class:`FrameRunner` runs the inference path of :class:`~fastervoxelpose.models.FasterVoxelPose`
 stage by stage with a timing point between stages (synchronising CUDA there when the model is on a
 GPU). It uses the model's own networks and operations; ``people=None`` keeps the model's own
-validity rule and gives exactly ``model(...)``'s poses (``tests/test_bench.py`` checks that);
+validity rule and gives exactly ``model(...)``'s poses (``tests/bench/test_bench.py`` checks that);
 ``people=P`` runs the joint network on the P best-scoring proposals whatever their score, so that
 the workload is P people even with a weak detector (the timing then does not depend on the
 shipped model's recall).

@@ -22,7 +22,7 @@ of ``B / N``; gradients are averaged across ranks. Only rank 0 writes checkpoint
 final weights; every rank resumes from rank 0's newest checkpoint. The per-rank loss means
 (over each rank's people) and per-rank BatchNorm statistics are the two differences from one
 process; with ``optim.freeze_batchnorm`` and the same number of people per rank the runs are
-equal up to floating-point summation order (``tests/test_distributed.py``).
+equal up to floating-point summation order (``tests/training/test_distributed.py``).
 """
 
 from __future__ import annotations

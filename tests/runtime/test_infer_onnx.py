@@ -25,7 +25,7 @@ from fastervoxelpose.models import FasterVoxelPose  # noqa: E402
 P2S = ("pose2sim_balancing",)
 P2S_POSE = P2S + ("S00_P00_SingleParticipant", "S00_P00_T01_BalancingTrial", "pose")
 P2S_CALIB = P2S + ("S00_Calibration", "Calib_qualisys.toml")
-#: The output parity of tests/test_onnx.py, which infer inherits (it adds no arithmetic, only
+#: The output parity of tests/runtime/test_onnx.py, which infer inherits (it adds no arithmetic, only
 #: sorting by score and the tracker): world mm within 1e-4 relative, |a - b| <= 1e-4 max(|a|, 1 mm)
 #: (float32 resolves ~5e-4 mm at the 4-8 m of these coordinates, so a few float32 steps of the
 #: two runtimes' different summation orders must pass), scores within 1e-4 absolute.
@@ -37,7 +37,7 @@ JSONL_MM, JSONL_SCORE = 0.1 + 1e-6, 1e-4 + ATOL + 1e-9
 
 @pytest.fixture(scope="module")
 def model_path(tmp_path_factory) -> Path:
-    """The small untrained Shelf-space COCO-17 model of tests/test_cli_infer.py."""
+    """The small untrained Shelf-space COCO-17 model of tests/cli/test_cli_infer.py."""
     torch.manual_seed(0)
     path = tmp_path_factory.mktemp("model") / "small.safetensors"
     save_checkpoint(FasterVoxelPose(ModelConfig.shelf(cube_voxels=16, max_people=4)), path)

@@ -12,7 +12,7 @@ from fastervoxelpose.datasets.mocap import (LANDMARKS, PosePrior, canonicalise, 
 from fastervoxelpose.datasets.mocap.landmarks import PARENTS, L
 from fastervoxelpose.datasets.mocap.prior import bend, crouch, mirror, perturb_angles, reach, scale_body
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 MOCAP = DATA / "mocap_cmu"
 FAIR = MOCAP / "fairmotion_tests"
 HOLDOUT = "131_03"   # start-hop-stop: kept out of the training prior

@@ -197,7 +197,7 @@ def test_tracking_doc_examples_run(model, rig, frames, capsys):
     import re
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parents[1] / "docs" / "TRACKING.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "TRACKING.md").read_text()
     tracker_block, pipeline_block = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     exec(compile(tracker_block, "docs/TRACKING.md tracker", "exec"), {})
     assert capsys.readouterr().out.strip() == "[0, 1]"

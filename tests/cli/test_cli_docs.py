@@ -19,7 +19,7 @@ from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose
 from fastervoxelpose.runtime.zoo import available_models
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "cli.md"
 
 
 def commands() -> list[str]:

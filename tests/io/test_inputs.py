@@ -15,7 +15,7 @@ from fastervoxelpose.io.keypoints import (OpenPoseFolders, frame_number, heatmap
                                        to_model_joints)
 from fastervoxelpose.rigs.formats import load_pose2sim_toml
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 P2S = DATA / "pose2sim_balancing"
 P2S_POSE = P2S / "S00_P00_SingleParticipant" / "S00_P00_T01_BalancingTrial" / "pose"
 

@@ -19,7 +19,7 @@ from fastervoxelpose.video.reader import open_cameras
 
 from conftest import PANOPTIC_HD5, data_path, random_rig
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def small_rig(names, size=(64, 48)) -> CameraRig:

@@ -15,7 +15,7 @@ from fastervoxelpose.datasets.mocap import PosePrior, load_cmu_poses
 from fastervoxelpose.datasets.synthetic import (DetectorErrors, HeatmapAugmentation, HeatmapSynthesizer, PlacementRules,
                                        PosePool, SceneGenerator, SyntheticStream, box_iou)
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 SPACE = Space((8000.0, 8000.0, 2000.0), (450.0, -320.0, 800.0), (80, 80, 20))
 
 

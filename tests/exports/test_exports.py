@@ -315,7 +315,7 @@ def test_the_python_example_of_exports_md_runs(tmp_path, monkeypatch):
     with JsonlWriter("pose2sim/poses.jsonl") as writer:
         for f, j in zip(track.frames, track.joints):
             writer.write(FrameResult(int(f), [Person(0, 0.9, "coco17", j)]).to_json())
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "EXPORTS.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "EXPORTS.md").read_text()
     (block,) = re.findall(r"```python\n(.*?)```", doc, flags=re.S)
     exec(compile(block, "docs/EXPORTS.md", "exec"), {})
     assert sorted(p.name for p in Path("pose2sim").iterdir()) == [

@@ -28,7 +28,7 @@ from fastervoxelpose.runtime import zoo
 
 from test_training import TINY, _restore_torch_threads  # noqa: F401 (autouse fixture)
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
 
 class Oracle(torch.nn.Module):

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "embed_in_pytorch.py"
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "embed_in_pytorch.py"
 
 
 def test_embedding_example_runs():

@@ -20,7 +20,7 @@ from fastervoxelpose.cli import main as cli_main
 from fastervoxelpose.training import Trainer, config_from_dict, latest_checkpoint, learning_rate, load_config
 from fastervoxelpose.training.checkpointing import list_checkpoints
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 TINY = {
     "name": "tiny",

@@ -391,7 +391,7 @@ def _real_sigterm(e: Env) -> None:
     out = e.path("out/term.jsonl")
     argv = e.infer("--npz", str(e.path("out/term.npz")), "--max-frames", "40", out=str(out),
                    kp=data_path(*P2S_POSE))
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "python")}
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2] / "python")}
     proc = subprocess.Popen([sys.executable, "-m", "fastervoxelpose", *argv], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
@@ -625,7 +625,7 @@ def test_the_table_has_every_class() -> None:
 
 def test_reliability_doc_lists_the_suite() -> None:
     """docs/RELIABILITY.md gives the count per class of this table."""
-    text = (Path(__file__).resolve().parents[1] / "docs" / "RELIABILITY.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "RELIABILITY.md").read_text()
     counts = {k: sum(c.outcome == k for c in CASES) for k in ("error", "warning", "right")}
     assert f"one table of {len(CASES)} cases" in text
     for label, key in (("error", "error"), ("warning", "warning"), ("right answer", "right")):

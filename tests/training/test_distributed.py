@@ -17,7 +17,7 @@ from fastervoxelpose.io.checkpoints import load_checkpoint
 from fastervoxelpose.training import Trainer, config_from_dict
 from fastervoxelpose.training.loop import distributed_from_env, rank_indices
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 #: One person per scene (so every rank averages its losses over as many people as the others),
 #: the joint network on ground-truth proposals, frozen BatchNorm statistics: then 2 x 1 scenes

@@ -10,7 +10,7 @@ import pytest
 
 from fastervoxelpose.core.skeletons import (SKELETONS, coco17_to_shelf14, conversion_matrix, convert, get_skeleton)
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
 
 def test_named_sets_sizes_and_limbs() -> None:

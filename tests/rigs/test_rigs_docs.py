@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "cameras.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "cameras.md"
 
 
 def test_cameras_md_worked_example_runs() -> None:

@@ -5,7 +5,7 @@ the kernel really writes part of a line) the writer cuts the file back to whole 
 inside the write of a line longer than a page can tear that line (Linux stops a write at a page
 boundary on a fatal signal), leaving whole lines plus the torn start of the next, which
 read_jsonl drops. SIGKILL during training then ``--resume`` is
-tests/test_training.py::test_resume_after_sigkill_gives_the_uninterrupted_weights."""
+tests/training/test_training.py::test_resume_after_sigkill_gives_the_uninterrupted_weights."""
 
 from __future__ import annotations
 

@@ -30,7 +30,7 @@ from fastervoxelpose.rigs.formats import load_rig
 from fastervoxelpose.training.data import standing_coco17  # noqa: E402
 from fastervoxelpose.runtime.zoo import available_models, load_model  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 #: Tolerance: poses, roots and boxes are world millimetres (|x| up to ~5000 mm, where float32's
 #: own spacing is ~5e-4 mm), so they are compared relatively, |a - b| <= 1e-4 x max(|a|, 1 mm);
 #: scores, fusion weights and confidences (in [0, 1]) absolutely, |a - b| <= 1e-4.

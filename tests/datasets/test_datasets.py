@@ -11,7 +11,7 @@ import pytest
 from fastervoxelpose.datasets import PanopticSequence, ShelfCampus, panoptic_to_world_mm, read_actors_gt
 from fastervoxelpose.datasets.shelf_campus import SPECS
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
 
 def need(path: Path) -> Path:

@@ -191,7 +191,7 @@ def test_each_study_control_trains_where_eval_adapt_points_the_universal_model(r
 
     from fastervoxelpose.training.config import load_config
 
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[2]
     control = load_config(repo / "configs" / "matched" / f"{rig}.yaml")
     target = load_config(repo / STUDY_RIGS[rig])
     universal = load_config(repo / "configs" / "universal.yaml")
