@@ -347,3 +347,50 @@ def test_every_cited_method_section_exists() -> None:
 @pytest.mark.parametrize("name", sorted(n for n in modules() if not n.endswith("__main__")))
 def test_every_module_imports(name: str) -> None:
     importlib.import_module(name)
+
+
+#: What issue 18 asks for and this layout does not do yet, each with its reason. A test below
+#: pins each one, so it fails (and says to shorten this list) once the work is done, and fails
+#: when the debt grows.
+KNOWN_EXCEPTIONS = {
+    "two frame loops": "run_inference (torch and ONNX models) and Pipeline (torch only: it overlaps "
+                       "FasterVoxelPose.prepare with the networks) share frame_people and "
+                       "frame_evidence_of, but not the loop; one loop needs a prepare stage for OnnxModel",
+    "training fields in ModelConfig": "sigma_mm, match_radius_mm, box_tolerance, train_proposals and "
+                                      "loss_weights are read by FasterVoxelPose.forward's losses; moving "
+                                      "them needs a loss configuration passed to forward and a checkpoint "
+                                      "reader that drops them from old metadata",
+    "numpy twins of model ops": "runtime/onnx.py keeps numpy versions of top_k_peaks, height_from_heatmap, "
+                                "soft_argmax_2d and fuse_planes (models/ imports torch)",
+}
+
+
+def _callers_of(name: str) -> list[str]:
+    out = []
+    for module in modules().values():
+        for node in ast.walk(module.tree):
+            if isinstance(node, ast.ClassDef):
+                funcs = [(f"{node.name}.{f.name}", f) for f in node.body if isinstance(f, ast.FunctionDef)]
+            elif isinstance(node, ast.Module):
+                funcs = [(f.name, f) for f in node.body if isinstance(f, ast.FunctionDef)]
+            else:
+                continue
+            for label, func in funcs:
+                if any(isinstance(c, ast.Call) and getattr(c.func, "id", getattr(c.func, "attr", None)) == name
+                       for c in ast.walk(func)):
+                    out.append(f"{module.name}:{label}")
+    return sorted(out)
+
+
+def test_the_frame_loops_are_the_known_two() -> None:
+    assert "two frame loops" in KNOWN_EXCEPTIONS
+    assert _callers_of("frame_people") == ["fastervoxelpose.runtime.inference:run_inference",
+                                           "fastervoxelpose.runtime.pipeline:Pipeline._finish"]
+
+
+def test_the_training_fields_still_in_model_config_are_the_known_ones() -> None:
+    from fastervoxelpose.core.config import ModelConfig
+
+    assert "training fields in ModelConfig" in KNOWN_EXCEPTIONS
+    training = {"sigma_mm", "match_radius_mm", "box_tolerance", "train_proposals", "loss_weights"}
+    assert training <= set(ModelConfig.__dataclass_fields__), sorted(training - set(ModelConfig.__dataclass_fields__))

@@ -132,17 +132,17 @@ def test_errors_name_the_argument(tmp_path, model_path, export_dir, capsys, monk
     cfg = ModelConfig.panoptic(cube_voxels=16, max_people=4)
     (other / "config.json").write_text(json.dumps(cfg.to_dict()))
     err = error(capsys, infer(out, "--backend", "onnx", "--onnx", str(other), "--model", str(model_path)))
-    assert f"--onnx: {other} was exported from another model than --model" in err
+    assert f"--onnx: {other} was exported from another model than {str(model_path)!r} (--model)" in err
     assert "num_joints 17 (--model) vs 15 (--onnx)" in err and "skeleton 'coco17' (--model) vs 'panoptic15'" in err
     (other / "config.json").write_text("{\"num_joints\": 17}")
     assert "does not describe a model" in error(capsys, infer(out, "--backend", "onnx", "--onnx", str(other)))
 
     err = error(capsys, infer(out, "--backend", "onnx", "--onnx", str(export_dir), "--device", "mps"))
-    assert "--device: with --backend onnx expected cpu, cuda or cuda:N, got 'mps'" in err
+    assert "--device: with the ONNX backend expected cpu, cuda or cuda:N, got 'mps'" in err
     import onnxruntime as ort
     if "CUDAExecutionProvider" not in ort.get_available_providers():
         err = error(capsys, infer(out, "--backend", "onnx", "--onnx", str(export_dir), "--device", "cuda"))
-        assert "--device: cuda with --backend onnx needs onnxruntime's CUDAExecutionProvider" in err
+        assert "--device: cuda with the ONNX backend needs onnxruntime's CUDAExecutionProvider" in err
         assert "pip install onnxruntime-gpu" in err
 
     config = tmp_path / "infer.yaml"

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..core.validation import argument_names
 from ..io.results import JsonlWriter
 from ..io.sources import FrameInput, openpose_frames
 from ..refine import REFINE_MODES
@@ -55,7 +56,8 @@ def demo_model(spec: str | None) -> tuple[Any, str, bool]:
     from ..runtime.zoo import available_models
 
     if spec:
-        model, origin = load_model(spec)
+        with argument_names({"spec": "--model"}):
+            model, origin = load_model(spec)
         return model, origin, True
     for name in DEMO_MODELS:
         if name in available_models():

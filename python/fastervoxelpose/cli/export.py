@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..core.validation import argument_names
 from ..runtime.export import export_onnx, export_torchscript
 from ..runtime.loading import load_model
 
@@ -39,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     if args.checkpoint == "onnx":  # always the ONNX export (a checkpoint file named onnx: pass ./onnx)
         if not args.model or not args.out:
             raise ValueError("export onnx: --model NAME (a shipped model or checkpoint) and --out DIR are needed")
-        model, origin = load_model(args.model)
+        with argument_names({"spec": "--model"}):
+            model, origin = load_model(args.model)
         paths = export_onnx(model, args.out)
         size = sum(p.stat().st_size for p in paths) / 1e6
         print(f"model: {origin}; wrote {', '.join(p.name for p in paths)} to {args.out} ({size:.1f} MB)")
@@ -48,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--model: only used with 'export onnx', got a checkpoint {args.checkpoint!r} as well")
     if not (args.out or args.torchscript):
         raise ValueError("--out / --torchscript: give at least one")
-    model, origin = load_model(args.checkpoint)
+    with argument_names({"spec": "CHECKPOINT"}):
+        model, origin = load_model(args.checkpoint)
     print(f"model: {origin}, skeleton {model.config.skeleton}, {sum(p.numel() for p in model.parameters()):,} parameters")
     if args.out:
         from ..io.checkpoints import save_checkpoint

@@ -328,10 +328,29 @@ def _install_sigterm() -> Any:
     return signal.signal(signal.SIGTERM, on_term)
 
 
+def option_names(args: argparse.Namespace) -> dict[str, str]:
+    """The options under which ``infer`` hands its values to the library's arguments, for
+    :func:`~fastervoxelpose.core.validation.argument_names` (errors worded with the options)."""
+    names = {"spec": "--model", "model": "--model", "folder": "--onnx", "device": "--device",
+             "load_onnx_model": "--backend onnx", "backbone": "--backbone", "frame_pattern": "--frame-pattern",
+             "skeleton": "--skeleton", "rig": "--rig"}
+    for option, argument in (("keypoints", "root"), ("images", "root"), ("heatmaps", "path"), ("coco", "path"),
+                             ("predictions", "path")):
+        if getattr(args, option, None):
+            names[argument] = "--" + option
+    return names
+
+
 def run(args: argparse.Namespace) -> int:
     """``infer``: checks every option, file and the rig first, then streams the frames to a
     temporary file renamed over ``--out`` at the end (or at Ctrl-C / SIGTERM, with the frames
-    done, exit 130 / 143). Returns the exit code."""
+    done, exit 130 / 143). Library errors come worded with the options (:func:`option_names`).
+    Returns the exit code."""
+    with argument_names(option_names(args)):
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     import signal
 
     from .validation import PendingFile, check_device, check_infer_options

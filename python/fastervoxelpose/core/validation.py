@@ -103,15 +103,16 @@ def read_yaml_mapping(path: str | Path, label: str, expected: str = "a mapping")
 def argument_names(names: dict[str, str]) -> Iterator[None]:
     """Re-raises a library error under the caller's names for its arguments.
 
-    Library errors start with the argument's name (``"path: ... does not exist"``); a caller
-    that took the value under another name (``--rig`` on the command line, ``data.rig`` in a
-    training config) wraps the call: ``with argument_names({"path": "--rig"}): load_rig(...)``.
+    Library errors start with the argument's name (``"path: ... does not exist"``) and name other
+    arguments in parentheses (``"... (pattern)"``); a caller that took the values under other
+    names (``--rig`` on the command line, ``data.rig`` in a training config) wraps the call:
+    ``with argument_names({"path": "--rig"}): load_rig(...)``.
 
     Args:
         names: library argument name -> the caller's name for it.
 
     Raises:
-        ValueError, OSError: the error raised inside the block, its leading argument name replaced.
+        ValueError, OSError: the error raised inside the block, with the names replaced.
     """
     try:
         yield
@@ -119,5 +120,8 @@ def argument_names(names: dict[str, str]) -> Iterator[None]:
         message = str(exc)
         for library, caller in names.items():
             if message.startswith(library + ":"):
-                raise type(exc)(caller + message[len(library):]) from exc
-        raise
+                message = caller + message[len(library):]
+            message = message.replace(f"({library})", f"({caller})")
+        if message == str(exc):
+            raise
+        raise type(exc)(message) from exc

@@ -73,7 +73,7 @@ def frame_number(path: str | Path, pattern: str | None = None) -> int:
     if pattern is not None:
         m = _compile_frame_pattern(pattern).search(name)
         if m is None:
-            raise ValueError(f"--frame-pattern: {pattern!r} does not match the file name {name!r}")
+            raise ValueError(f"frame_pattern: {pattern!r} does not match the file name {name!r}")
         return int(m.group(1))
     m = _FRAME_NUMBER.search(name)
     if m is None:
@@ -85,9 +85,9 @@ def _compile_frame_pattern(pattern: str) -> re.Pattern[str]:
     try:
         rx = re.compile(pattern)
     except re.error as exc:
-        raise ValueError(f"--frame-pattern: {pattern!r} is not a regular expression ({exc})") from None
+        raise ValueError(f"frame_pattern: {pattern!r} is not a regular expression ({exc})") from None
     if rx.groups != 1:
-        raise ValueError(f"--frame-pattern: expected a regular expression with exactly one capture group "
+        raise ValueError(f"frame_pattern: expected a regular expression with exactly one capture group "
                          f"around the frame number (e.g. 'frame_(\\d+)'), got {pattern!r} with {rx.groups} groups")
     return rx
 
@@ -112,20 +112,20 @@ def frame_numbers(paths: Sequence[str | Path], pattern: str | None = None) -> di
         groups = [_DIGITS.findall(p.name) for p in files]
         for p, g in zip(files, groups):
             if not g:
-                raise ValueError(f"{p}: no frame number in the file name (pass --frame-pattern)")
+                raise ValueError(f"{p}: no frame number in the file name: give the frame pattern (frame_pattern)")
         shared = min(len(g) for g in groups)
         varying = [k for k in range(1, shared + 1) if len({int(g[-k]) for g in groups}) > 1]
         if len(varying) > 1:
             raise ValueError(f"{files[0].parent}: the file names have {len(varying)} numbers that change from file "
                              f"to file ({files[0].name!r}, {files[-1].name!r}): say which one is the frame with "
-                             f"--frame-pattern (e.g. '_(\\d+)\\.json$')")
+                             f"the frame pattern (frame_pattern), e.g. '_(\\d+)\\.json$'")
         k = varying[0] if varying else 1
         numbers = [int(g[-k]) for g in groups]
     out: dict[int, Path] = {}
     for n, p in zip(numbers, files):
         if n in out:
             raise ValueError(f"{p.parent}: {out[n].name!r} and {p.name!r} both have frame number {n} "
-                             "(pass --frame-pattern to say where the frame number is)")
+                             "(say where the frame number is with the frame pattern (frame_pattern))")
         out[n] = p
     return out
 
@@ -222,13 +222,13 @@ def read_voxelpose_predictions(path: str | Path) -> dict[tuple[int, int], np.nda
 
     Pickles run code when loaded: read only files from a trusted source."""
     if not Path(path).is_file():
-        raise FileNotFoundError(f"--predictions: {path} {'is not a file' if Path(path).exists() else 'does not exist'}")
+        raise FileNotFoundError(f"path: {path} {'is not a file' if Path(path).exists() else 'does not exist'}")
     try:
         with open(path, "rb") as f:
             doc = pickle.load(f)  # noqa: S301 - trusted files only, see the docstring
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError, IndexError,
             KeyError) as exc:
-        raise ValueError(f"--predictions: {path}: expected a VoxelPose/mmpose 2D prediction pickle, it is not "
+        raise ValueError(f"path: {path}: expected a VoxelPose/mmpose 2D prediction pickle, it is not "
                          f"readable as a pickle ({type(exc).__name__}: {exc})") from None
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: expected a dict keyed '{{cam}}_{{frame}}', got {type(doc).__name__}")
@@ -318,7 +318,7 @@ def skeleton_fit(people: np.ndarray, skeleton: str | Skeleton, min_score: float 
 
 
 def check_keypoint_skeleton(people: Sequence[np.ndarray], skeleton: str, alternatives: Sequence[str],
-                            where: str = "--skeleton") -> None:
+                            where: str = "skeleton") -> None:
     """Raises when detections ``people`` (a list of ``(P, J, 3)``, e.g. several frames and views)
     clearly are in one of ``alternatives`` rather than ``skeleton`` (same joint count): fewer
     than 30 % of the people fit ``skeleton`` by :func:`skeleton_fit` and more than 70 % fit the

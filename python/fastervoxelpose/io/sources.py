@@ -90,14 +90,14 @@ def match_folders(root: str | Path, rig: CameraRig) -> list[Path]:
     """
     root = Path(root)
     if not root.is_dir():
-        raise FileNotFoundError(f"--keypoints: {root} is not a folder")
+        raise FileNotFoundError(f"root: {root} is not a folder")
     subs = sorted((p for p in root.iterdir() if p.is_dir()), key=lambda p: natural_key(p.name))
     if not subs:
-        raise ValueError(f"--keypoints: {root} holds no per-camera sub-folders")
+        raise ValueError(f"root: {root} holds no per-camera sub-folders")
     by_name: dict[str, Path] = {}
     for p in subs:
         if _norm(p.name) in by_name:
-            raise ValueError(f"--keypoints: {root}: sub-folders {by_name[_norm(p.name)].name!r} and {p.name!r} name "
+            raise ValueError(f"root: {root}: sub-folders {by_name[_norm(p.name)].name!r} and {p.name!r} name "
                              "the same camera")
         by_name[_norm(p.name)] = p
     names = rig.names
@@ -107,15 +107,15 @@ def match_folders(root: str | Path, rig: CameraRig) -> list[Path]:
     if matched:
         unmatched = [n for n in names if n not in matched]
         spare = [p.name for p in subs if p not in {by_name[_norm(n)] for n in matched}]
-        raise ValueError(f"--keypoints: {root}: cameras {unmatched} have no sub-folder named after them "
+        raise ValueError(f"root: {root}: cameras {unmatched} have no sub-folder named after them "
                          f"(sub-folders left: {spare}); {len(matched)} of {len(names)} cameras match by name, so "
                          "rig order cannot be assumed: rename the folders after the cameras")
     if len(subs) == len(rig):
-        log.warning("--keypoints: the folders %s are named after no camera %s: pairing them in natural order (%s); "
-                    "name the folders after the cameras to be sure", [p.name for p in subs], names,
+        log.warning("%s: the folders %s are named after no camera %s: pairing them in natural order (%s); "
+                    "name the folders after the cameras to be sure", root, [p.name for p in subs], names,
                     ", ".join(f"{p.name}->{n or i}" for i, (p, n) in enumerate(zip(subs, names))))
         return subs
-    raise ValueError(f"--keypoints: {root} has {len(subs)} sub-folders {[p.name for p in subs]} for {len(rig)} "
+    raise ValueError(f"root: {root} has {len(subs)} sub-folders {[p.name for p in subs]} for {len(rig)} "
                      f"cameras {names}: name them after the cameras or give one per camera")
 
 
@@ -149,7 +149,7 @@ def openpose_frames(root: str | Path, rig: CameraRig, model: ModelWithConfig, sk
     geo = geometry or model.config.heatmap_geometry
     sample = [people for f in frames[:SKELETON_CHECK_FRAMES] for people in folders.read(f)]
     check_keypoint_skeleton(sample, sk.name, KEYPOINT_SKELETONS)
-    check_keypoints_in_images(sample, rig, where="--keypoints")
+    check_keypoints_in_images(sample, rig, where="root")
 
     def gen() -> Iterator[FrameInput]:
         for f in frames:
@@ -280,20 +280,20 @@ def npz_frames(path: str | Path, rig: CameraRig, model: ModelWithConfig, first: 
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"--heatmaps: {path} {'is not a file' if path.exists() else 'does not exist'}")
+        raise FileNotFoundError(f"path: {path} {'is not a file' if path.exists() else 'does not exist'}")
     expected = "an .npz with heatmaps (F, V, J, H, W), image_size (2,) and image_to_heatmap (2, 3)"
     try:
         z = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise ValueError(f"--heatmaps: {path}: expected {expected}; it is not readable as one "
+        raise ValueError(f"path: {path}: expected {expected}; it is not readable as one "
                          f"({type(exc).__name__}: {exc})") from None
     if not isinstance(z, np.lib.npyio.NpzFile):
-        raise ValueError(f"--heatmaps: {path}: expected {expected}, got a single array {getattr(z, 'shape', '')} "
+        raise ValueError(f"path: {path}: expected {expected}, got a single array {getattr(z, 'shape', '')} "
                          "(an .npy file): save the arrays with np.savez")
     with z:
         for key in ("heatmaps", "image_size", "image_to_heatmap"):
             if key not in z:
-                raise ValueError(f"--heatmaps: {path}: lacks array {key!r} (needs heatmaps (F, V, J, H, W), "
+                raise ValueError(f"path: {path}: lacks array {key!r} (needs heatmaps (F, V, J, H, W), "
                                  "image_size (2,), image_to_heatmap (2, 3))")
         try:
             heatmaps = z["heatmaps"]
@@ -301,21 +301,21 @@ def npz_frames(path: str | Path, rig: CameraRig, model: ModelWithConfig, first: 
             affine = np.asarray(z["image_to_heatmap"], dtype=np.float64)
             numbers = z["frames"].astype(int).tolist() if "frames" in z else list(range(len(heatmaps)))
         except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as exc:
-            raise ValueError(f"--heatmaps: {path}: truncated or corrupt npz ({type(exc).__name__}: {exc})") from None
+            raise ValueError(f"path: {path}: truncated or corrupt npz ({type(exc).__name__}: {exc})") from None
     J, V = model.config.num_joints, len(rig)
     if heatmaps.ndim != 5 or heatmaps.shape[1] != V or heatmaps.shape[2] != J:
-        raise ValueError(f"--heatmaps: {path}: heatmaps: expected (F, V={V}, J={J}, H, W), got {heatmaps.shape}")
+        raise ValueError(f"path: {path}: heatmaps: expected (F, V={V}, J={J}, H, W), got {heatmaps.shape}")
     if not np.issubdtype(heatmaps.dtype, np.floating):
-        raise ValueError(f"--heatmaps: {path}: heatmaps: expected floats in [0, 1], got {heatmaps.dtype}")
+        raise ValueError(f"path: {path}: heatmaps: expected floats in [0, 1], got {heatmaps.dtype}")
     if size_array.shape != (2,) or affine.shape != (2, 3):
-        raise ValueError(f"--heatmaps: {path}: expected image_size (2,) and image_to_heatmap (2, 3), got "
+        raise ValueError(f"path: {path}: expected image_size (2,) and image_to_heatmap (2, 3), got "
                          f"{size_array.shape} and {affine.shape}")
     if len(numbers) != len(heatmaps):
-        raise ValueError(f"--heatmaps: {path}: frames: expected {len(heatmaps)} numbers, got {len(numbers)}")
+        raise ValueError(f"path: {path}: frames: expected {len(heatmaps)} numbers, got {len(numbers)}")
     if len(set(numbers)) != len(numbers):
-        raise ValueError(f"--heatmaps: {path}: frames: frame numbers repeat ({len(numbers) - len(set(numbers))} "
+        raise ValueError(f"path: {path}: frames: frame numbers repeat ({len(numbers) - len(set(numbers))} "
                          "duplicates)")
-    check_heatmap_values(heatmaps, f"--heatmaps: {path}")
+    check_heatmap_values(heatmaps, f"path: {path}")
     image_size = (int(size_array[0]), int(size_array[1]))
     H, W = heatmaps.shape[3:]
     geometry = HeatmapGeometry(image_size, (W, H), affine)
@@ -370,12 +370,12 @@ def image_frames(root: str | Path, rig: CameraRig, model: ModelWithConfig, backb
     for folder in folders:
         names = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
         if not names:
-            raise ValueError(f"--images: {folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+            raise ValueError(f"root: {folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
         files.append(frame_numbers(names, frame_pattern))
     common = sorted(set(files[0]).intersection(*files[1:]))
     frames = _select(common, first, last, limit)
     if getattr(backbone, "num_joints", None) != model.config.num_joints:
-        raise ValueError(f"--backbone: it has {getattr(backbone, 'num_joints', None)} joints, the model "
+        raise ValueError(f"backbone: it has {getattr(backbone, 'num_joints', None)} joints, the model "
                          f"{model.config.num_joints}")
     w, h = model.config.heatmap_geometry.heatmap_size
     geometry = model.config.heatmap_geometry.for_rig(rig)
@@ -386,7 +386,7 @@ def image_frames(root: str | Path, rig: CameraRig, model: ModelWithConfig, backb
             for by_frame in files:
                 im = cv2.imread(str(by_frame[f]), cv2.IMREAD_COLOR)
                 if im is None:
-                    raise ValueError(f"--images: {by_frame[f]} is not a readable image")
+                    raise ValueError(f"root: {by_frame[f]} is not a readable image")
                 images.append(cv2.cvtColor(im, cv2.COLOR_BGR2RGB))
             heatmaps, _ = backbone.images_to_heatmaps(images, input_size=(4 * w, 4 * h))
             item = FrameInput(f, np.ascontiguousarray(heatmaps.transpose(0, 2, 3, 1), dtype=np.float32))

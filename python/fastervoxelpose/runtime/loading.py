@@ -28,12 +28,12 @@ def checkpoint_path(spec: str) -> tuple[Path, str]:
 
     if spec in MODELS:
         if spec not in available_models():
-            raise FileNotFoundError(f"--model: the shipped model {spec!r} is not installed "
+            raise FileNotFoundError(f"spec: the shipped model {spec!r} is not installed "
                                     f"(installed: {available_models() or 'none'}); pass a checkpoint path")
         return WEIGHTS_DIR / f"{spec}.safetensors", f"shipped model {spec!r}"
     path = Path(spec)
     if not path.exists():
-        raise FileNotFoundError(f"--model: {spec!r} is neither a shipped model name ({sorted(MODELS)}) nor a file")
+        raise FileNotFoundError(f"spec: {spec!r} is neither a shipped model name ({sorted(MODELS)}) nor a file")
     return path, f"checkpoint {path}"
 
 
@@ -60,7 +60,7 @@ def onnx_providers(device: str) -> list[Any]:
     import importlib.util
 
     if importlib.util.find_spec("onnxruntime") is None:
-        raise ValueError("--backend onnx: needs onnxruntime, which is not installed (pip install onnxruntime, "
+        raise ValueError("load_onnx_model: needs onnxruntime, which is not installed (pip install onnxruntime, "
                          "or pip install 'fastervoxelpose[onnx]'; onnxruntime-gpu for --device cuda)")
     import onnxruntime as ort  # type: ignore[import-untyped]
 
@@ -68,10 +68,10 @@ def onnx_providers(device: str) -> list[Any]:
         return ["CPUExecutionProvider"]
     m = re.fullmatch(r"cuda(?::(\d+))?", device)
     if m is None:
-        raise ValueError(f"--device: with --backend onnx expected cpu, cuda or cuda:N, got {device!r}")
+        raise ValueError(f"device: with the ONNX backend expected cpu, cuda or cuda:N, got {device!r}")
     available = ort.get_available_providers()
     if "CUDAExecutionProvider" not in available:
-        raise ValueError(f"--device: {device} with --backend onnx needs onnxruntime's CUDAExecutionProvider "
+        raise ValueError(f"device: {device} with the ONNX backend needs onnxruntime's CUDAExecutionProvider "
                          f"(pip install onnxruntime-gpu in place of onnxruntime); this onnxruntime "
                          f"{ort.__version__} has {available}")
     return [("CUDAExecutionProvider", {"device_id": int(m.group(1) or 0)}), "CPUExecutionProvider"]
@@ -97,16 +97,16 @@ def load_onnx_model(folder: str | Path, model: str | None = None, device: str = 
 
     root = Path(folder)
     if not root.is_dir():
-        raise ValueError(f"--onnx: expected a folder written by 'fastervoxelpose export onnx', got {str(root)!r}, "
+        raise ValueError(f"folder: expected a folder written by 'fastervoxelpose export onnx', got {str(root)!r}, "
                          f"which {'is not a folder' if root.exists() else 'does not exist'}")
     missing = [name for name in ONNX_FILES if not (root / name).is_file()]
     if missing:
-        raise ValueError(f"--onnx: {root} is not a 'fastervoxelpose export onnx' folder: expected {list(ONNX_FILES)}, "
+        raise ValueError(f"folder: {root} is not a 'fastervoxelpose export onnx' folder: expected {list(ONNX_FILES)}, "
                          f"it lacks {missing} (write one with: fastervoxelpose export onnx --model NAME --out DIR)")
     try:
         exported = ModelConfig.from_dict(json.loads((root / "config.json").read_text()))
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"--onnx: {root / 'config.json'} does not describe a model ({type(exc).__name__}: {exc})"
+        raise ValueError(f"folder: {root / 'config.json'} does not describe a model ({type(exc).__name__}: {exc})"
                          ) from exc
     if model is not None:
         path, origin = checkpoint_path(model)
@@ -114,9 +114,9 @@ def load_onnx_model(folder: str | Path, model: str | None = None, device: str = 
         if expected != exported:
             a, b = expected.to_dict(), exported.to_dict()
             keys = sorted((k for k in a if a[k] != b.get(k)), key=lambda k: k not in ("num_joints", "skeleton"))
-            diff = ", ".join(f"{k} {_short(a[k])} (--model) vs {_short(b.get(k))} (--onnx)" for k in keys[:4])
+            diff = ", ".join(f"{k} {_short(a[k])} (model) vs {_short(b.get(k))} (folder)" for k in keys[:4])
             more = f" and {len(keys) - 4} more fields" if len(keys) > 4 else ""
-            raise ValueError(f"--onnx: {root} was exported from another model than --model {model!r} ({origin}): "
+            raise ValueError(f"folder: {root} was exported from another model than {model!r} (model) ({origin}): "
                              f"{diff}{more}")
     onnx_model = OnnxModel(root, threads=threads, providers=providers)
     return onnx_model, f"ONNX export {root} (onnxruntime {ort.__version__}, {device})"
