@@ -362,6 +362,8 @@ KNOWN_EXCEPTIONS = {
                                       "reader that drops them from old metadata",
     "numpy twins of model ops": "runtime/onnx.py keeps numpy versions of top_k_peaks, height_from_heatmap, "
                                 "soft_argmax_2d and fuse_planes (models/ imports torch)",
+    "pictures rebuild the planes": "video/pictures.frame_pictures builds a VolumeBuilder to draw the person "
+                                   "planes that the model computed but does not return",
 }
 
 
@@ -394,3 +396,10 @@ def test_the_training_fields_still_in_model_config_are_the_known_ones() -> None:
     assert "training fields in ModelConfig" in KNOWN_EXCEPTIONS
     training = {"sigma_mm", "match_radius_mm", "box_tolerance", "train_proposals", "loss_weights"}
     assert training <= set(ModelConfig.__dataclass_fields__), sorted(training - set(ModelConfig.__dataclass_fields__))
+
+
+def test_only_the_model_and_the_pictures_build_volume_builders() -> None:
+    assert "pictures rebuild the planes" in KNOWN_EXCEPTIONS
+    assert [c for c in _callers_of("VolumeBuilder") if not c.startswith("fastervoxelpose.bench.")] == [
+        "fastervoxelpose.models.faster_voxelpose:FasterVoxelPose._builder",
+        "fastervoxelpose.video.pictures:frame_pictures"]
