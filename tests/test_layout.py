@@ -353,9 +353,8 @@ def test_every_module_imports(name: str) -> None:
 #: pins each one, so it fails (and says to shorten this list) once the work is done, and fails
 #: when the debt grows.
 KNOWN_EXCEPTIONS = {
-    "two frame loops": "run_inference (torch and ONNX models) and Pipeline (torch only: it overlaps "
-                       "FasterVoxelPose.prepare with the networks) share frame_people and "
-                       "frame_evidence_of, but not the loop; one loop needs a prepare stage for OnnxModel",
+    "two stats types": "Pipeline.stats is a PipelineStats (latency percentiles, stage times); run_inference "
+                       "returns the InferenceStats that infer prints (input and model time per frame)",
     "training fields in ModelConfig": "sigma_mm, match_radius_mm, box_tolerance, train_proposals and "
                                       "loss_weights are read by FasterVoxelPose.forward's losses; moving "
                                       "them needs a loss configuration passed to forward and a checkpoint "
@@ -384,10 +383,17 @@ def _callers_of(name: str) -> list[str]:
     return sorted(out)
 
 
-def test_the_frame_loops_are_the_known_two() -> None:
-    assert "two frame loops" in KNOWN_EXCEPTIONS
-    assert _callers_of("frame_people") == ["fastervoxelpose.runtime.inference:run_inference",
-                                           "fastervoxelpose.runtime.pipeline:Pipeline._finish"]
+def test_one_frame_loop() -> None:
+    """Pipeline is the one loop: run_inference is a use of it, and only it turns outputs into people."""
+    assert _callers_of("frame_people") == ["fastervoxelpose.runtime.pipeline:Pipeline._finish"]
+    assert "fastervoxelpose.runtime.pipeline:run_inference" in _callers_of("Pipeline")
+
+
+def test_the_stats_types_are_the_known_two() -> None:
+    from fastervoxelpose.runtime import pipeline
+
+    assert "two stats types" in KNOWN_EXCEPTIONS
+    assert {name for name in pipeline.__all__ if name.endswith("Stats")} == {"PipelineStats", "InferenceStats"}
 
 
 def test_the_training_fields_still_in_model_config_are_the_known_ones() -> None:

@@ -171,9 +171,27 @@ class PoseArrays:
 
 @dataclass
 class FrameResult:
+    """One frame's result, the one result type of inference (``run_inference`` and
+    :class:`~fastervoxelpose.runtime.pipeline.Pipeline`, where it is also named ``PipelineResult``).
+
+    ``frame`` is the frame number (the :class:`~fastervoxelpose.io.sources.FrameInput`'s, else the
+    index); ``people`` the valid detections, best first, with track ids (``None`` while tentative
+    or without tracking); ``output`` the model's :class:`~fastervoxelpose.models.PoseOutput` or
+    :class:`~fastervoxelpose.runtime.onnx.OnnxOutput` (a batch of one; a consumer may set it to
+    ``None`` once used); ``index`` counts the frames of the run from 0. Times in seconds:
+    ``arrival_s`` (``time.perf_counter``) when the source handed the frame over, ``latency_s``
+    from then to this result, ``prepare_s`` the first geometry stage, ``network_s`` the rest of
+    the model, the refinement and the tracker."""
+
     frame: int
     people: list[Person]
-    output: Any = None  # the PoseOutput / OnnxOutput (batch of one) for pictures; None once consumed
+    output: Any = None
+    index: int = 0
+    arrival_s: float = 0.0
+    latency_s: float = 0.0
+    prepare_s: float = 0.0
+    network_s: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
+        """The inference JSONL line of this frame (as ``fastervoxelpose infer`` writes it)."""
         return {"frame": int(self.frame), "people": [p.to_json() for p in self.people]}

@@ -36,40 +36,101 @@ import numpy as np
 import torch
 
 from ..core.cameras import CameraRig
-from ..io.results import Person
+from ..io.results import FrameResult, Person
 from ..io.sources import FrameInput
 from ..models import FasterVoxelPose
-from ..models.faster_voxelpose import PoseOutput, PreparedInput
-from ..refine import Evidence, RefineConfig, Refiner, check_mode
+from ..models.faster_voxelpose import PreparedInput
+from ..refine import Evidence, RefineConfig, Refiner, check_mode, frame_evidence
 from ..tracking.smoothing import OnlineSmoother
 from ..tracking.tracker import PoseTracker, TrackerConfig, model_skeleton
-from .inference import STREAM_TRACKING, frame_evidence_of, frame_people
+from .loading import InferenceModel
+from .onnx import OnnxModel
 
-__all__ = ["Pipeline", "PipelineResult", "PipelineStats", "FrameFeed"]
+__all__ = ["Pipeline", "PipelineResult", "PipelineStats", "FrameFeed", "run_inference", "InferenceStats",
+           "STREAM_TRACKING", "output_array", "frame_evidence_of", "frame_people"]
+
+
+#: The tracker settings of inference and :class:`~fastervoxelpose.runtime.pipeline.Pipeline`: the tracker's
+#: defaults (``min_hits=3``: one-off false positives take no ids, a track's first two frames have
+#: ``null`` ids; ``min_hits=1`` gives ids at once but more id switches, docs/TRACKING.md).
+STREAM_TRACKING = TrackerConfig()
 
 
 @dataclass
-class PipelineResult:
-    """One frame's result. ``index`` counts the frames of the run from 0; ``frame`` is the frame
-    number (:class:`~fastervoxelpose.runtime.inference.FrameInput` ``.frame``, else ``index``); ``people``
-    are the valid detections, best first, with track ids (``None`` while tentative or without
-    tracking); ``output`` the model's :class:`PoseOutput` (a batch of one). Times in seconds:
-    ``arrival_s`` (``time.perf_counter``) when the source handed the frame over, ``latency_s``
-    from then to this result, ``prepare_s`` the first geometry stage, ``network_s`` the rest of
-    the model and the tracker."""
+class InferenceStats:
+    frames: int = 0
+    people: int = 0
+    input_s: float = 0.0   # reading files and rendering heatmaps
+    model_s: float = 0.0   # the model's forward
+    total_s: float = 0.0
 
-    index: int
-    frame: int
-    people: list[Person]
-    output: PoseOutput
-    arrival_s: float
-    latency_s: float
-    prepare_s: float
-    network_s: float
+    @property
+    def fps(self) -> float:
+        return self.frames / self.total_s if self.total_s > 0 else float("nan")
 
-    def to_json(self) -> dict[str, Any]:
-        """The inference JSONL line of this frame (as ``fastervoxelpose infer`` writes it)."""
-        return {"frame": int(self.frame), "people": [p.to_json() for p in self.people]}
+    def text(self) -> str:
+        n = max(self.frames, 1)
+        return (f"{self.frames} frames, {self.people} people in {self.total_s:.2f} s: {self.fps:.1f} frames/s "
+                f"(input {1e3 * self.input_s / n:.1f} ms/frame, model {1e3 * self.model_s / n:.1f} ms/frame)")
+
+
+def output_array(x: Any) -> np.ndarray:
+    """A field of a model output as numpy: a torch tensor (any device; half precision as float32)
+    of :class:`~fastervoxelpose.models.PoseOutput`, or an array of :class:`~fastervoxelpose.runtime.onnx.OnnxOutput`."""
+    if isinstance(x, np.ndarray):
+        return x
+    t = x.detach().cpu()
+    return (t.float() if t.is_floating_point() else t).numpy()
+
+
+def frame_evidence_of(model: InferenceModel, item: Any) -> Evidence | None:
+    """The 2D evidence of a frame for the refinement: a :class:`FrameInput`'s detections (keypoint
+    sources), else its heatmaps (or ``item`` itself: heatmaps ``(V, H, W, J)`` or ``(V, J, H, W)``)
+    in the model's heatmap geometry; None for anything else."""
+    detections, source = (item.detections, item.source_skeleton) if isinstance(item, FrameInput) else (None, None)
+    heatmaps = item.heatmaps if isinstance(item, FrameInput) else item
+    J = model.config.num_joints
+    if isinstance(heatmaps, torch.Tensor):
+        heatmaps = heatmaps.detach().cpu().numpy()
+    if isinstance(heatmaps, np.ndarray) and heatmaps.ndim == 4 and J in (heatmaps.shape[1], heatmaps.shape[-1]):
+        heatmaps = heatmaps if heatmaps.shape[-1] == J else np.moveaxis(heatmaps, 1, -1)
+    else:
+        heatmaps = None
+    return frame_evidence(model.config.skeleton, model.config.heatmap_geometry, heatmaps, detections, source)
+
+
+def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | None,
+                 frame: int | None = None, refiner: Refiner | None = None, evidence: Evidence | None = None,
+                 refine: str = "full") -> list[Person]:
+    """The valid people of a batch-of-one output, best first, with the tracker's ids; with a
+    ``refiner`` and the frame's ``evidence``, verified and refined first (``refine``: ``"full"``,
+    ``"verify"`` or ``"none"``, :mod:`fastervoxelpose.refine`)."""
+    valid = output_array(out.valid[0])
+    scores = output_array(out.scores[0])
+    poses = output_array(out.poses[0])
+    roots = output_array(out.roots[0])
+    keep = [k for k in np.argsort(-scores) if valid[k]]
+    confidence: list[np.ndarray | None] = [None] * len(keep)
+    if refiner is not None and evidence is not None and refine != "none" and keep:
+        result = refiner(poses[keep], scores[keep], evidence, refine)
+        by_score = sorted(range(len(result)), key=lambda i: -float(result.scores[i]))  # people sorted by score
+        keep = [keep[int(result.index[i])] for i in by_score]
+        poses = poses.copy()
+        poses[keep] = result.poses[by_score]
+        confidence = [np.stack([result.views[i], result.residual_px[i]], axis=1) if result.refined else None
+                      for i in by_score]
+    ids: list[int | None]
+    if isinstance(tracker, PoseTracker):
+        ids = tracker.update(poses[keep].reshape(len(keep), poses.shape[-2], 3),
+                             roots[keep].reshape(len(keep), 3), scores[keep], frame=frame)
+    else:
+        ids = [None] * len(keep)
+    return [Person(ids[i], float(scores[k]), model.config.skeleton, poses[k], confidence[i])
+            for i, k in enumerate(keep)]
+
+
+#: The result of one frame (:class:`~fastervoxelpose.io.results.FrameResult`, under its older name).
+PipelineResult = FrameResult
 
 
 @dataclass(frozen=True)
@@ -166,7 +227,8 @@ class Pipeline:
     """Streaming 3D pose estimation with a warm model (see the module docstring).
 
     Args:
-        model: a :class:`FasterVoxelPose` (put in eval mode; its device is kept).
+        model: a :class:`FasterVoxelPose` (put in eval mode; its device is kept), or an
+            :class:`~fastervoxelpose.runtime.onnx.OnnxModel` (whose geometry runs with its networks).
         rig: the cameras of every frame.
         track: give people ids with a :class:`~fastervoxelpose.tracking.tracker.PoseTracker`.
         tracker_config: the tracker's :class:`~fastervoxelpose.tracking.tracker.TrackerConfig` (default
@@ -187,13 +249,13 @@ class Pipeline:
                  tracker_config: TrackerConfig | None = None, overlap: bool = True, queue_size: int = 2,
                  warm_up: bool = True, stop_timeout_s: float = 5.0, smoother: OnlineSmoother | None = None,
                  refine: str = "full", refine_config: RefineConfig | None = None):
-        if not isinstance(model, FasterVoxelPose):
-            raise ValueError(f"model: expected a FasterVoxelPose, got {type(model).__name__}")
+        if not isinstance(model, (FasterVoxelPose, OnnxModel)):
+            raise ValueError(f"model: expected a FasterVoxelPose or an OnnxModel, got {type(model).__name__}")
         if not isinstance(rig, CameraRig):
             raise ValueError(f"rig: expected a CameraRig, got {type(rig).__name__}")
         if not isinstance(queue_size, int) or isinstance(queue_size, bool) or queue_size < 1:
             raise ValueError(f"queue_size: expected an integer >= 1, got {queue_size!r}")
-        self.model = model.eval()
+        self.model = model.eval() if isinstance(model, FasterVoxelPose) else model
         self.rig = rig
         self.overlap = bool(overlap)
         self.queue_size = queue_size
@@ -355,7 +417,11 @@ class Pipeline:
         raise ValueError(f"frame: expected a FrameInput or heatmaps (V, J, H, W) / (V, H, W, J) of one frame, "
                          f"got {type(hm).__name__}{'' if shape is None else f' of shape {tuple(shape)}'}")
 
-    def _prepare(self, frame: Any) -> PreparedInput:
+    def _prepare(self, frame: Any) -> PreparedInput | Any:
+        """The first geometry stage of the torch model; the heatmaps themselves for the ONNX
+        model, which runs its geometry with its networks."""
+        if not isinstance(self.model, FasterVoxelPose):
+            return self._heatmaps(frame)
         with torch.no_grad():
             return self.model.prepare(self._heatmaps(frame), self.rig)
 
@@ -370,8 +436,8 @@ class Pipeline:
         if self.smoother is not None:
             people = self.smoother.smooth(item.frame, people)
         done = time.perf_counter()
-        return PipelineResult(item.index, item.frame, people, out, item.arrival_s, done - item.arrival_s,
-                              item.prepare_s, done - t0)
+        return FrameResult(item.frame, people, out, index=item.index, arrival_s=item.arrival_s,
+                           latency_s=done - item.arrival_s, prepare_s=item.prepare_s, network_s=done - t0)
 
     @staticmethod
     def _frame_number(frame: Any, index: int) -> int:
@@ -400,3 +466,60 @@ def _raise(failure: _Failure) -> None:
     where = f"frame index {failure.index}" + ("" if failure.frame is None else f" (frame {failure.frame})")
     failure.error.add_note(f"fastervoxelpose.Pipeline: in the {failure.stage} stage of {where}")
     raise failure.error
+
+
+def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameInput],
+                  on_result: Callable[[PipelineResult, FrameInput], None] | None = None,
+                  track: bool = True, progress: Any = None,
+                  tracker_config: TrackerConfig | None = None, tracker: PoseTracker | None = None,
+                  refine: str = "full", refine_config: RefineConfig | None = None) -> InferenceStats:
+    """Runs ``model`` (torch, or the ONNX networks in an :class:`OnnxModel`) on each frame as it
+    arrives, frame by frame (a :class:`Pipeline` with ``overlap=False``), and calls
+    ``on_result(result, frame_input)`` (which may keep ``result.output``, the :class:`PoseOutput`
+    or :class:`OnnxOutput`, for pictures). The poses are verified and refined with each frame's 2D
+    evidence (``refine``: ``"full"``, ``"verify"``, or ``"none"`` for the network's poses alone;
+    ``refine_config``, :mod:`fastervoxelpose.refine`). ``track`` gives ids with a
+    :class:`~fastervoxelpose.tracking.tracker.PoseTracker` (``tracker_config``, default
+    :data:`STREAM_TRACKING`), or ``tracker`` when given (e.g. one that has seen earlier frames);
+    frame numbers must then increase. Returns the timing statistics."""
+    pipeline = Pipeline(model, rig, track=track and tracker is None, tracker_config=tracker_config, overlap=False,
+                        warm_up=False, refine=refine, refine_config=refine_config)
+    if track and tracker is not None:
+        pipeline.tracker = tracker
+    stats = InferenceStats()
+    start = time.perf_counter()
+    source = _Timed(frames)
+    try:
+        for result in pipeline.run(source):
+            stats.frames += 1
+            stats.people += len(result.people)
+            stats.model_s += result.prepare_s + result.network_s
+            if on_result is not None:
+                on_result(result, source.last)
+            if progress is not None:
+                progress.update(1)
+    finally:
+        pipeline.close()
+    stats.input_s = source.seconds
+    stats.total_s = time.perf_counter() - start
+    return stats
+
+
+class _Timed:
+    """An iterable of frames that keeps the time spent waiting for them and the last one."""
+
+    def __init__(self, frames: Iterable[Any]):
+        self._frames = iter(frames)
+        self.seconds = 0.0
+        self.last: Any = None
+
+    def __iter__(self) -> Iterator[Any]:
+        return self
+
+    def __next__(self) -> Any:
+        t0 = time.perf_counter()
+        try:
+            self.last = next(self._frames)
+        finally:
+            self.seconds += time.perf_counter() - t0
+        return self.last
