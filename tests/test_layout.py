@@ -300,6 +300,16 @@ def test_the_old_import_paths_are_the_modules_at_the_new_ones() -> None:
         assert new_module.__spec__ is not None and new_module.__spec__.name == new, new_module.__spec__
 
 
+def test_an_old_program_path_names_its_command() -> None:
+    import subprocess
+    import sys
+
+    env = {"PYTHONPATH": str(PACKAGE.parent), "PATH": "/usr/bin:/bin"}
+    done = subprocess.run([sys.executable, "-m", "fastervoxelpose.zoo", "run", "shelf"], capture_output=True, text=True,
+                          env=env, timeout=120)
+    assert done.returncode == 1 and "run 'fastervoxelpose ship RUN_DIR NAME'" in done.stderr, done.stderr
+
+
 def test_the_documented_import_paths_still_import() -> None:
     """Every ``from fastervoxelpose.X import a, b`` in docs/, README.md and examples/ works."""
     texts = [p.read_text() for p in [*DOCS.glob("*.md"), ROOT / "README.md", *(ROOT / "examples").glob("*.py")]]

@@ -40,6 +40,14 @@ MOVED: dict[str, str] = {
     "fastervoxelpose.zoo": "fastervoxelpose.runtime.zoo",
 }
 
+#: old paths that ran as ``python -m`` programs -> the command that does it now
+PROGRAMS: dict[str, str] = {
+    "fastervoxelpose.zoo": "fastervoxelpose ship RUN_DIR NAME",
+    "fastervoxelpose.pipeline": "fastervoxelpose bench pipeline",
+    "fastervoxelpose.onnx_backend": "fastervoxelpose bench onnx",
+    "fastervoxelpose.tracking_eval": "fastervoxelpose track-eval",
+}
+
 
 class _Alias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
     """Finds an old path in :data:`MOVED` and loads it as the module at the new path."""
@@ -53,6 +61,11 @@ class _Alias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
         module = importlib.import_module(MOVED[spec.name])
         self._own_spec = module.__spec__
         return module
+
+    def get_code(self, fullname: str) -> None:
+        """``python -m OLD_PATH``: says which command runs the program now."""
+        command = PROGRAMS.get(fullname, "fastervoxelpose --help")
+        raise ImportError(f"{fullname} is {MOVED[fullname]} now; run '{command}'")
 
     def exec_module(self, module: ModuleType) -> None:
         # the import system has stamped the alias spec on the module: give it its own back
