@@ -21,11 +21,11 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..cameras import CameraRig
-from ..geometry import HeatmapGeometry
-from ..heatmap_render import render_heatmaps
+from ..core.cameras import CameraRig
+from ..core.geometry import HeatmapGeometry
+from ..core.heatmap_render import render_heatmaps
 from ..refine import HeatmapEvidence, KeypointEvidence, Refiner
-from ..training.data import resolve_rig
+from ..rigs.formats import load_rig
 from .common import check_run_arguments, machine_summary, median_ms
 from .refine_reference import numpy_kernels
 
@@ -114,7 +114,7 @@ def refine_benchmark(people: tuple[int, ...] = (1, 2, 4, 8), repeats: int = 20, 
     """Per people count: ms per frame of the refinement with keypoints and with heatmaps, and of
     the per-point baseline on the same joints; with ``reference``, also of the refinement on the
     numpy kernels (``keypoints_numpy_ms``, ``heatmaps_numpy_ms``), interleaved with the Rust one."""
-    rig = resolve_rig("builtin:shelf")
+    rig = load_rig("builtin:shelf")
     geometry = HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))
     refiner = Refiner(rig, "coco17")
     rng = np.random.default_rng(seed)

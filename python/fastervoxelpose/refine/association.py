@@ -21,10 +21,10 @@ from typing import Sequence
 
 import numpy as np
 
-from .. import _core
-from ..geometry import HeatmapGeometry
-from ..keypoints import to_model_joints
-from ..skeletons import SKELETONS, get_skeleton
+from ..core import kernels
+from ..core.geometry import HeatmapGeometry
+from ..io.keypoints import to_model_joints
+from ..core.skeletons import SKELETONS, get_skeleton
 from .triangulation import RigArrays, project_pixels
 
 __all__ = ["KeypointEvidence", "HeatmapEvidence", "Observations", "pose_pixels", "keypoint_costs",
@@ -122,7 +122,7 @@ _LOWER_BODY = ("hip", "knee", "ankle", "heel", "toe")
 
 def flip_pairs(skeleton: str) -> np.ndarray:
     """``(L, 3)`` the left/right joint pairs of ``skeleton`` and their group (0 upper body, 1
-    lower body); none for a skeleton that is not one of :data:`fastervoxelpose.skeletons.SKELETONS`."""
+    lower body); none for a skeleton that is not one of :data:`fastervoxelpose.core.skeletons.SKELETONS`."""
     if skeleton not in SKELETONS:
         return np.zeros((0, 3), dtype=np.int64)
     sk = get_skeleton(skeleton)
@@ -169,7 +169,7 @@ def keypoint_costs(proj: np.ndarray, front: np.ndarray, evidence: KeypointEviden
     Returns:
         ``(K, V, P)`` costs (the Rust core, ``rust/src/association.rs``).
     """
-    return _core.keypoint_costs(np.ascontiguousarray(proj, dtype=np.float64), np.ascontiguousarray(front, dtype=bool),
+    return kernels.keypoint_costs(np.ascontiguousarray(proj, dtype=np.float64), np.ascontiguousarray(front, dtype=bool),
                                 np.ascontiguousarray(evidence.pixels, dtype=np.float64),
                                 np.ascontiguousarray(evidence.scores, dtype=np.float64),
                                 np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 3), int(min_joints))
@@ -231,7 +231,7 @@ def heatmap_observations(proj: np.ndarray, front: np.ndarray, depth: np.ndarray,
         reach = cams.focal[:, 0][None, :, None] * scale[None, :, None] * window_mm / np.where(front, depth, np.inf)
     radius = np.clip(np.round(np.nan_to_num(reach)), 2, max_window).astype(np.int64)   # (K, V, J)
     # the window search and the sub-pixel vertex run in the Rust core (rust/src/heatmap_peaks.rs)
-    positions, peak, keys = _core.heatmap_peaks(np.ascontiguousarray(hm, dtype=np.float32),
+    positions, peak, keys = kernels.heatmap_peaks(np.ascontiguousarray(hm, dtype=np.float32),
                                                 np.ascontiguousarray(hp), np.ascontiguousarray(radius),
                                                 np.ascontiguousarray(inside),
                                                 float(min_peak))

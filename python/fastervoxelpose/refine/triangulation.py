@@ -14,8 +14,8 @@ from functools import cached_property
 
 import numpy as np
 
-from .. import _core
-from ..cameras import CameraRig
+from ..core import kernels
+from ..core.cameras import CameraRig
 
 __all__ = ["RigArrays", "Triangulation", "undistort_pixels", "project_pixels", "triangulate"]
 
@@ -46,10 +46,10 @@ class RigArrays:
         return {name: value for name, value in self.__dict__.items() if name != "core"}
 
     @cached_property
-    def core(self) -> _core.Cameras:
+    def core(self) -> kernels.Cameras:
         """The cameras as the Rust core takes them (packed as :meth:`Camera.packed`, checked once)."""
         V = self.num_views
-        return _core.Cameras(np.ascontiguousarray(np.concatenate(
+        return kernels.Cameras(np.ascontiguousarray(np.concatenate(
             [self.R.reshape(V, 9), self.centre, self.focal, self.principal, self.dist], axis=1), dtype=np.float64))
 
 
@@ -57,13 +57,13 @@ def undistort_pixels(cams: RigArrays, pixels: np.ndarray) -> np.ndarray:
     """Pixels ``(N, V, 2)`` (view ``v`` in camera ``v``) -> undistorted normalised image
     coordinates ``(N, V, 2)`` (``x_cam / z``), by OpenCV's fixed-point iteration (until it moves
     less than 1e-12, at most 20 times). NaN stays NaN."""
-    return _core.undistort_pixels(cams.core, np.ascontiguousarray(pixels, dtype=np.float64))
+    return kernels.undistort_pixels(cams.core, np.ascontiguousarray(pixels, dtype=np.float64))
 
 
 def project_pixels(cams: RigArrays, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World points ``(N, 3)`` -> pixels ``(N, V, 2)`` through every camera (with distortion) and
     depth ``(N, V)`` (the camera z; a pixel is meaningful only where it is > 0)."""
-    return _core.project_pixels(cams.core, np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3))
+    return kernels.project_pixels(cams.core, np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3))
 
 
 @dataclass
@@ -116,4 +116,4 @@ def triangulate(cams: RigArrays, pixels: np.ndarray, weights: np.ndarray, agree_
     if not isinstance(steps, (int, np.integer)) or steps < 0:
         raise ValueError(f"steps: expected an integer >= 0, got {steps!r}")
     gate = np.ascontiguousarray(np.broadcast_to(np.asarray(agree_px, dtype=np.float64), (N, V)))
-    return Triangulation(*_core.triangulate_points(cams.core, pixels, weights, gate, int(steps)))
+    return Triangulation(*kernels.triangulate_points(cams.core, pixels, weights, gate, int(steps)))
