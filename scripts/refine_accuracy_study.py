@@ -29,12 +29,13 @@ import sys
 import numpy as np
 import torch
 
-from fastervoxelpose.evaluation import _load, heldout_scenes
-from fastervoxelpose.heatmap_render import image_visibility, render_heatmaps
+from fastervoxelpose.core.heatmap_render import image_visibility, render_heatmaps
+from fastervoxelpose.core.skeletons import get_skeleton
 from fastervoxelpose.refine import HeatmapEvidence, RefineConfig, Refiner
 from fastervoxelpose.refine.association import heatmap_observations, pose_pixels
-from fastervoxelpose.skeletons import get_skeleton
+from fastervoxelpose.runtime.loading import load_model
 from fastervoxelpose.training.config import load_config
+from fastervoxelpose.training.data import heldout_scenes
 
 
 def matched_errors(poses: np.ndarray, truth: np.ndarray, views: np.ndarray | None
@@ -58,7 +59,7 @@ def main() -> int:
     parser.add_argument("--clean", action="store_true", help="heatmaps without detector noise")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    model, _ = _load(args.model)
+    model, _ = load_model(args.model)
     tcfg = load_config(args.config)
     rig, ds = heldout_scenes(model, tcfg, args.scenes, args.seed, clean=args.clean, adapt=True)
     geometry, skeleton = model.config.heatmap_geometry, model.config.skeleton
