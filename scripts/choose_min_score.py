@@ -45,7 +45,7 @@ def rig_curve(name: str, rig_name: str, scenes: int) -> dict[float, dict[str, fl
     tcfg = load_config(RIG_CONFIGS[rig_name]) if adapt else own
     rig, ds = heldout_scenes(model, tcfg, scenes, VALIDATION_SEED, adapt=adapt)
     model.config = dataclasses.replace(model.config, min_score=-1e9)  # every slot: thresholds below
-    refiner = Refiner(rig, model.config.skeleton)
+    refiner = Refiner(rig, model.config.skeleton, root_joints=model.config.root_joints)
     counts = {t: [0, 0, 0] for t in GRID}  # matches, predictions, ground truth
     for i in range(len(ds)):
         s = ds[i]
@@ -53,11 +53,12 @@ def rig_curve(name: str, rig_name: str, scenes: int) -> dict[float, dict[str, fl
             out = model(torch.from_numpy(s["heatmaps"][None]), rig)
         valid = out.valid[0].numpy()
         poses, scores = out.poses[0].numpy()[valid].astype(np.float64), out.scores[0].numpy()[valid]
+        roots = out.roots[0].numpy()[valid].astype(np.float64)
         gt = np.asarray(s["poses"], np.float64)[:int(s["num_people"])]
         evidence = HeatmapEvidence(s["heatmaps"], model.config.heatmap_geometry, 0.5)
         for t in GRID:
             keep = scores > t
-            r = refiner(poses[keep], scores[keep], evidence, "full")
+            r = refiner(poses[keep], scores[keep], evidence, "full", roots=roots[keep])
             c = counts[t]
             c[0] += pose_matches(r.poses, r.scores, gt)
             c[1] += len(r)

@@ -219,3 +219,19 @@ def test_bench_embed_reports_dtypes_batch_and_pickle(tmp_path, capsys):
         assert case in out
     report = json.loads((tmp_path / "e.json").read_text())
     assert len(report["rows"]) == 13 and report["table_mib"] > 1 and 0 < report["pickle_kib"] < 64
+
+
+def test_bench_infer_gates_the_proposals_and_keeps_the_people(capsys):
+    """The packaged Pose2Sim sample: the gate runs the joint network on fewer proposals than the
+    ungated run, and the same people come out (no timing asserted)."""
+    from fastervoxelpose.bench.infer import infer_benchmark
+    from fastervoxelpose.zoo import available_models
+
+    if "universal" not in available_models():
+        pytest.skip("the shipped 'universal' model is not installed")
+    alone, before, gated = infer_benchmark(rounds=1, max_frames=3)
+    assert alone["proposals"] == before["proposals"] > gated["proposals"] >= gated["people"] >= 1
+    assert before["people"] == gated["people"] and alone["people"] == alone["proposals"]
+    assert main(["bench", "infer", "--rounds", "1", "--max-frames", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "proposal gate (default)" in out and "vs before" in out

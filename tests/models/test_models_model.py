@@ -54,6 +54,38 @@ def test_inference_shapes_with_0_1_and_k_people(rig, min_score, expected_valid):
         assert bool(((pose - out.roots[0][out.valid[0]][:, None]).abs() <= cfg.cube_size_mm / 2 + 1e-3).all())
 
 
+def test_the_joint_network_runs_on_the_gated_proposals_only(rig):
+    """``proposal_gates`` (the refinement's proposal gate): the gated-out proposals leave
+    ``valid`` and get no joints; the kept ones' joints are the ungated run's."""
+    cfg = small_config(min_score=float("-inf"))
+    model = spread_init(FasterVoxelPose(cfg)).eval()
+    heatmaps, poses, counts = batch(rig, cfg, [2, 1])
+    with torch.no_grad():
+        plain = model(heatmaps, rig)
+    valid = plain.valid.numpy()
+    assert valid.sum() >= 2, "the fixture needs two valid proposals"
+    drop = int(np.flatnonzero(valid[0])[0])
+    seen: list[np.ndarray] = []
+
+    def gate(roots: np.ndarray) -> np.ndarray:
+        seen.append(roots)
+        keep = np.ones(len(roots), bool)
+        keep[0] = False
+        return keep
+    with torch.no_grad():
+        gated = model(heatmaps, rig, proposal_gates=[gate] + [None] * (len(valid) - 1))
+    np.testing.assert_allclose(seen[0], plain.roots.numpy()[0][valid[0]], atol=1e-4)
+    expected = valid.copy()
+    expected[0, drop] = False
+    np.testing.assert_array_equal(gated.valid.numpy(), expected)
+    assert (gated.poses.numpy()[0, drop] == 0).all()
+    np.testing.assert_allclose(gated.poses.numpy()[expected], plain.poses.numpy()[expected], atol=1e-3)
+    with pytest.raises(ValueError, match="proposal_gates: expected one per frame"):
+        model(heatmaps, rig, proposal_gates=[])
+    with pytest.raises(ValueError, match=r"proposal_gates\[0\]: expected"):
+        model(heatmaps, rig, proposal_gates=[lambda r: np.ones(1, int)] * len(valid))
+
+
 @pytest.mark.parametrize("people", [[0], [1], [3, 0]])
 def test_training_shapes_and_losses_with_0_1_and_k_people(rig, people):
     cfg = small_config(train_proposals="ground_truth")

@@ -19,6 +19,7 @@ from fastervoxelpose.core.heatmap_render import render_heatmaps
 from fastervoxelpose.refine import (HeatmapEvidence, KeypointEvidence, RefineConfig, Refiner, check_mode,
                                     refine_poses)
 from fastervoxelpose.refine.association import flip_pairs
+from fastervoxelpose.refine.gate import gate_proposals, root_support
 from fastervoxelpose.refine.triangulation import RigArrays, triangulate, undistort_pixels
 from fastervoxelpose.rigs.formats import load_rig
 from fastervoxelpose.core.skeletons import get_skeleton
@@ -238,6 +239,66 @@ def test_modes_and_errors(shelf_scene, rng: np.random.Generator) -> None:
         RefineConfig(min_views=1)
     assert flip_pairs("toy").shape == (0, 3)
     assert flip_pairs("coco17")[:, 2].tolist() == [0, 0, 0, 0, 0, 1, 1, 1]
+
+
+# --- the proposal gate ------------------------------------------------------------------------------
+def hip_root(pose: np.ndarray) -> np.ndarray:
+    return pose[[11, 12]].mean(axis=0)
+
+
+def test_the_gate_keeps_people_and_drops_roots_no_two_views_see(shelf_scene, rng: np.random.Generator) -> None:
+    """People's roots (network-sized errors) pass; a root 1 m from everyone fails; the classic
+    ghost (one person's ray in one view, another's in the other: both views see a root there)
+    passes the gate and is left to the verification; a view without the hips still supports
+    through the person's box; and the gated proposals are ghosts of the refinement."""
+    rig, people = shelf_scene
+    cams = RigArrays.from_rig(rig)
+    ev = evidence(detections(rig, people))
+    roots = np.stack([hip_root(p) + rng.normal(0, 40, 3) for p in people] + [[1800.0, -1500.0, 950.0]])
+    support = root_support(cams, roots, ev, (11, 12), 300.0)
+    assert support[:3].sum(axis=1).min() >= 2 and support[3].sum() == 0
+    np.testing.assert_array_equal(gate_proposals(cams, roots, ev, (11, 12), 300.0, 2), [True, True, True, False])
+    assert not gate_proposals(cams, roots, ev, (11, 12), 5.0, 2)[:3].all(), "a 5 mm gate is tighter than the errors"
+
+    no_hips = KeypointEvidence(ev.pixels.copy(), ev.scores.copy())
+    no_hips.pixels[:, :, [11, 12]] = np.nan
+    assert gate_proposals(cams, roots, no_hips, (11, 12), 300.0, 2).tolist() == [True, True, True, False]
+
+    candidates = np.stack([perturbed(p, rng) for p in people] + [perturbed(people[0], rng) + [1800, -1300, 0]])
+    gated = Refiner(rig, "coco17", root_joints=(11, 12))(candidates, np.ones(4), ev, roots=roots)
+    plain = Refiner(rig, "coco17")(candidates[:3], np.ones(3), ev)
+    assert 3 in gated.ghosts and sorted(gated.index.tolist()) == sorted(plain.index.tolist())
+    np.testing.assert_allclose(gated.poses, plain.poses, atol=1e-9)
+    with pytest.raises(ValueError, match=r"roots: expected \(4, 3\)"):
+        Refiner(rig, "coco17", root_joints=(11, 12))(candidates, np.ones(4), ev, roots=roots[:2])
+    with pytest.raises(ValueError, match="root_joints"):
+        root_support(cams, roots, ev, (40,), 300.0)
+    with pytest.raises(ValueError, match="gate_mm"):
+        RefineConfig(gate_mm=-1.0)
+    assert Refiner(rig, "coco17", RefineConfig(gate_mm=0.0), (11, 12)).proposal_gate(ev) is None
+    assert Refiner(rig, "coco17").proposal_gate(ev) is None, "no root joints, no gate"
+
+    # heatmaps: the same decisions from rendered Gaussians
+    geometry = HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))
+    pixels = [np.stack([cam.project(p)[0] for p in people]) for cam in rig]
+    hm = HeatmapEvidence(render_heatmaps(pixels, [geometry] * len(rig), sigma=2.0, subpixel=True), geometry)
+    np.testing.assert_array_equal(gate_proposals(cams, roots, hm, (11, 12), 300.0, 2), [True, True, True, False])
+
+
+def test_the_classic_ghost_passes_the_gate_for_the_verification_to_remove() -> None:
+    K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
+    target = np.array([0.0, 0.0, 900.0])
+    cams = [Camera.from_rotation_centre(look_at(np.array(c, float), target), np.array(c, float), K,
+                                        image_size=(1280, 720), name=f"c{i}")
+            for i, c in enumerate([(-4000.0, -3000.0, 2600.0), (3500.0, -3500.0, 1500.0)])]
+    rig = CameraRig(tuple(cams))
+    a, b = standing_person(-700, 300, 1.0, 0.2), standing_person(800, -200, 1.1, 2.5, arm=350)
+    views = detections(rig, [a, b])
+    arrays = RigArrays.from_rig(rig)
+    px = np.stack([views[0][0][[11, 12], :2].mean(0), views[1][1][[11, 12], :2].mean(0)])[None]
+    ghost_root = triangulate(arrays, px, np.ones((1, 2)), 1e9).points
+    roots = np.concatenate([ghost_root, [hip_root(a), hip_root(b)]])
+    assert gate_proposals(arrays, roots, evidence(views), (11, 12), 300.0, 2).all()
 
 
 # --- heatmaps --------------------------------------------------------------------------------------

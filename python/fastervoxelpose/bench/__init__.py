@@ -8,6 +8,7 @@
 * ``scaling``: people 1..10, cameras x space sizes, JLN cube sizes with MACs and parameters;
 * ``threads``: torch/OpenMP thread settings with and without a competing busy process;
 * ``embed``: dtype conversion, batch and pickling costs of the volume core;
+* ``infer``: the ``infer`` path on real keypoint folders, the proposal gate on against off;
 * ``refine``: the verification and refinement stage per person, against a per-point loop;
 * ``widths``: narrower networks and 32^3 / 64^3 cubes: parameters, MACs, inference and training ms;
 * ``train``: training samples/s per core, today's step against the cheaper ones, interleaved;
@@ -36,6 +37,7 @@ SUITES: dict[str, tuple[str, str]] = {
     "scaling": (".scaling", "people 1..10, cameras x spaces, JLN cube sizes (MACs, parameters, memory)"),
     "threads": (".threads", "torch/OpenMP thread settings with and without a competing busy process"),
     "embed": (".embed", "embedding costs: float16/bfloat16/float64 frames, batches, pickling a builder"),
+    "infer": (".infer", "the infer path on real keypoint folders: proposal gate on vs off vs the network alone"),
     "refine": (".refine", "verification and refinement cost per person, keypoints and heatmaps, vs a per-point loop"),
     "widths": (".widths", "narrower bird's-eye and plane networks, 32^3 vs 64^3: parameters, MACs, inference and training ms"),
     "train": (".train_step", "training samples/s per core: today's step against the cheaper ones (A/B, interleaved)"),

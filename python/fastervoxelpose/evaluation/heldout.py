@@ -95,7 +95,7 @@ def evaluate_stages(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[li
     was_training = model.training
     model.eval()
     cfg = model.config
-    refiner = Refiner(rig, cfg.skeleton) if any(s != "none" for s in stages) else None
+    refiner = Refiner(rig, cfg.skeleton, root_joints=cfg.root_joints) if any(s != "none" for s in stages) else None
     aps = {s: PanopticAP() for s in stages}
     pcps = {s: PCP3D(num_actors=1, head=pcp_head, average_actors=(0,)) for s in stages} \
         if (cfg.skeleton == "coco17" and pcp_head) else None
@@ -128,7 +128,9 @@ def evaluate_stages(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[li
                     if stage == "none" or refiner is None:
                         p, sc, keep = poses, score, np.arange(len(poses))
                     else:
-                        r = refiner(poses, score, evidence, stage)
+                        # the gate on the network's roots: as if it ran before the joint network
+                        # (each proposal's joints are its own, so the poses that pass are the same)
+                        r = refiner(poses, score, evidence, stage, roots=roots)
                         p, sc, keep = r.poses, r.scores, r.index
                     refine_seconds[stage] += time.perf_counter() - t1
                     matched[stage] += pose_matches(p, sc, gt)

@@ -37,6 +37,7 @@ from torch import nn
 from ..core.cameras import CameraRig
 from ..core.config import ModelConfig
 from ..core.geometry import HeatmapGeometry
+from ..core.proposal_gates import ProposalGate, apply_proposal_gates
 from ..core.skeletons import pose_root
 from ..core.space import Space
 from ..volume import NoGradientWarning, PreparedHeatmaps, VolumeBuilder
@@ -190,7 +191,7 @@ class FasterVoxelPose(nn.Module):
         return self
 
     def forward(self, heatmaps: Any, rig: CameraRig, targets: PoseTargets | None = None, *,
-                layout: Layout = "auto") -> PoseOutput:
+                layout: Layout = "auto", proposal_gates: Sequence[ProposalGate | None] | None = None) -> PoseOutput:
         """Estimates the 3D poses of a batch of frames seen by ``rig``.
 
         Args:
@@ -202,9 +203,16 @@ class FasterVoxelPose(nn.Module):
                 matched to ground truth, the joint network runs on the matched proposals (with
                 the ground-truth box substitution) and ``losses`` are filled.
             layout: ``"auto"``, ``"channel_first"`` or ``"channel_last"``.
+            proposal_gates: inference only: per frame of the batch, None or a callable that
+                takes the roots ``(K, 3)`` (world mm, float64 numpy) of the frame's valid
+                proposals and returns ``(K,)`` bool, the ones the joint network runs on; the
+                others leave ``valid`` (e.g. :meth:`fastervoxelpose.refine.Refiner.proposal_gate`).
 
         Returns:
             a :class:`PoseOutput`.
+
+        Raises:
+            ValueError: bad heatmaps, rig or gates (see :meth:`prepare`).
         """
         cfg = self.config
         device = self._device()
@@ -238,6 +246,11 @@ class FasterVoxelPose(nn.Module):
                              torch.full_like(peaks.values, float("-inf")))
         boxes = gather_cells(det.size.detach().float(), peaks.cells).clamp(min=0.0)  # / cube size
         valid = peaks.is_peak & (scores > cfg.min_score)
+        if proposal_gates is not None:
+            if targets is not None:
+                raise ValueError("proposal_gates: inference only (the training path runs on the matched proposals)")
+            valid = torch.as_tensor(apply_proposal_gates(proposal_gates, roots.detach().cpu().double().numpy(),
+                                                         valid.cpu().numpy()), device=valid.device)
 
         matched = None
         losses: dict[str, torch.Tensor] = {}

@@ -4,6 +4,9 @@ The networks know *who is where*; the 2D evidence of each view knows *where each
 more precisely than a voxel. :func:`refine_poses` takes a frame's candidate poses (the model's
 valid detections) and that frame's 2D evidence, and
 
+0. **gates** the detector's proposals (:mod:`.gate`, before the joint network where the caller
+   gives the model :meth:`Refiner.proposal_gate`): a proposal whose root no two views see is a
+   ghost, and the joint network never runs on it;
 1. **associates** every pose with every view: the 2D person that matches its reprojection best
    (keypoints, :class:`KeypointEvidence`) or, per joint, the sub-pixel heatmap peak near the
    projected joint (heatmaps, :class:`HeatmapEvidence`); see :mod:`.association`;
@@ -31,10 +34,11 @@ from ..core.geometry import HeatmapGeometry
 from .association import (HeatmapEvidence, KeypointEvidence, Observations, flip_pairs, heatmap_observations,
                           keypoint_costs, keypoint_observations, pose_pixels, pose_sizes)
 from .single_view import onto_rays
+from .gate import ProposalGate, gate_proposals
 from .triangulation import RigArrays, Triangulation, triangulate
 from .verification import Selection, select_poses
 
-__all__ = ["REFINE_MODES", "RefineConfig", "RefinedPoses", "KeypointEvidence", "HeatmapEvidence", "Refiner",
+__all__ = ["REFINE_MODES", "ProposalGate", "RefineConfig", "RefinedPoses", "KeypointEvidence", "HeatmapEvidence", "Refiner",
            "refine_poses", "frame_evidence", "check_mode"]
 
 #: The refinement modes, from the most to the least work.
@@ -71,6 +75,8 @@ class RefineConfig:
         single_view_rays: a joint that no two views agree on but one view observes is moved
             onto that view's ray (the closest point to the network's joint, moved by the pose's
             mean error on its triangulated joints) instead of keeping the network's joint.
+        gate_mm: the proposal gate (:mod:`.gate`): how far, mm at its depth, a proposal's root
+            may be from a 2D root in a view that supports it; 0 turns the gate off.
     """
 
     min_views: int = 2
@@ -86,6 +92,7 @@ class RefineConfig:
     keypoint_min_score: float = 0.1
     gauss_newton_steps: int = 3
     single_view_rays: bool = True
+    gate_mm: float = 300.0
 
     def __post_init__(self) -> None:
         for name in ("min_views", "min_joints", "max_window", "gauss_newton_steps"):
@@ -97,6 +104,8 @@ class RefineConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a finite value > 0, got {value!r}")
+        if not np.isfinite(self.gate_mm) or self.gate_mm < 0:
+            raise ValueError(f"gate_mm: expected a finite value >= 0 (0: no gate), got {self.gate_mm!r}")
 
 
 @dataclass
@@ -111,7 +120,8 @@ class RefinedPoses:
             view's ray, 0: the network's joint).
         residual_px: ``(N, J)`` RMS reprojection error over those views, pixels (NaN for 0 views).
         support: ``(N,)`` the views that support each pose.
-        ghosts, duplicates: input indices dropped as ghosts / duplicates.
+        ghosts, duplicates: input indices dropped as ghosts / duplicates (the ghosts include
+            the proposals the gate dropped).
         refined: whether the joints were re-triangulated (mode ``"full"``).
     """
 
@@ -166,9 +176,13 @@ def _shifted(network: np.ndarray, refined: np.ndarray, triangulated: np.ndarray,
 
 
 class Refiner:
-    """:func:`refine_poses` for one rig, with its camera arrays prepared once (use it per frame)."""
+    """:func:`refine_poses` for one rig, with its camera arrays prepared once (use it per frame).
 
-    def __init__(self, rig: CameraRig, skeleton: str, config: RefineConfig | None = None):
+    ``root_joints`` (the model config's: the joints whose mean is the detector's root) turn the
+    proposal gate on (:mod:`.gate`, ``RefineConfig.gate_mm``)."""
+
+    def __init__(self, rig: CameraRig, skeleton: str, config: RefineConfig | None = None,
+                 root_joints: Sequence[int] | None = None):
         if not isinstance(rig, CameraRig):
             raise ValueError(f"rig: expected a CameraRig, got {type(rig).__name__}")
         self.rig = rig
@@ -176,15 +190,49 @@ class Refiner:
         self.skeleton = skeleton
         self.pairs = flip_pairs(skeleton)
         self.config = config or RefineConfig()
+        self.root_joints = None if root_joints is None else tuple(int(j) for j in root_joints)
+
+    def proposal_gate(self, evidence: Evidence | None, mode: str = "full") -> ProposalGate | None:
+        """The frame's proposal gate for the model (``model(..., proposal_gates=[gate])``): the
+        joint network then skips the proposals this refiner would drop as ghosts anyway. None
+        where there is no gate (no evidence, no ``root_joints``, ``gate_mm`` 0, mode ``"none"``)."""
+        check_mode(mode)
+        cfg = self.config
+        if evidence is None or self.root_joints is None or cfg.gate_mm == 0 or mode == "none":
+            return None
+        root_joints = self.root_joints
+
+        def gate(roots: np.ndarray) -> np.ndarray:
+            return gate_proposals(self.cams, roots, evidence, root_joints, cfg.gate_mm, cfg.min_views, cfg.min_peak)
+        return gate
 
     def __call__(self, poses: np.ndarray, scores: np.ndarray, evidence: Evidence | None,
-                 mode: str = "full") -> RefinedPoses:
-        """See :func:`refine_poses`."""
+                 mode: str = "full", roots: np.ndarray | None = None) -> RefinedPoses:
+        """See :func:`refine_poses`; ``roots`` ``(K, 3)``, the proposals' roots, turn the
+        proposal gate on (with ``root_joints``): a pose whose root fails it is a ghost."""
         check_mode(mode)
         poses = np.asarray(poses, dtype=np.float64)
         scores = np.asarray(scores, dtype=np.float64).reshape(-1)
         if poses.ndim != 3 or poses.shape[-1] != 3 or len(poses) != len(scores):
             raise ValueError(f"poses, scores: expected (K, J, 3) and (K,), got {poses.shape} and {scores.shape}")
+        if evidence is not None and mode != "none" and evidence.num_views != len(self.rig):
+            raise ValueError(f"evidence: expected {len(self.rig)} views (the rig's), got {evidence.num_views}")
+        gate = self.proposal_gate(evidence, mode) if roots is not None and len(poses) else None
+        if gate is not None:
+            roots = np.asarray(roots, dtype=np.float64)
+            if roots.shape != (len(poses), 3):
+                raise ValueError(f"roots: expected ({len(poses)}, 3), one per pose, got {roots.shape}")
+            passed = np.flatnonzero(gate(roots))
+            if len(passed) < len(poses):
+                out = self._refine(poses[passed], scores[passed], evidence, mode)
+                out.index = passed[out.index]
+                gated = sorted(set(range(len(poses))) - set(passed.tolist()))
+                out.ghosts = sorted([int(passed[g]) for g in out.ghosts] + gated)
+                out.duplicates = [int(passed[d]) for d in out.duplicates]
+                return out
+        return self._refine(poses, scores, evidence, mode)
+
+    def _refine(self, poses: np.ndarray, scores: np.ndarray, evidence: Evidence | None, mode: str) -> RefinedPoses:
         V, cfg = len(self.rig), self.config
         K, J = poses.shape[:2]
         index = np.arange(K)

@@ -36,6 +36,7 @@ from ..core.cameras import CameraRig
 from ..core.config import ModelConfig
 from ..core.coverage import coverage_maps, image_masks
 from ..core.geometry import HeatmapGeometry
+from ..core.proposal_gates import ProposalGate, apply_proposal_gates
 from ..core.space import Space
 
 __all__ = ["NETWORKS", "OnnxOutput", "OnnxModel", "top_k_peaks", "height_from_heatmap", "soft_argmax_2d",
@@ -235,8 +236,10 @@ class OnnxModel:
             return np.ascontiguousarray(hm.transpose(0, 1, 3, 4, 2), dtype=np.float32)
         raise ValueError(f"heatmaps: expected {expected}, got shape {hm.shape}")
 
-    def __call__(self, heatmaps: Any, rig: CameraRig) -> OnnxOutput:
-        """Estimates the 3D poses of a batch of frames (numpy heatmaps, either layout)."""
+    def __call__(self, heatmaps: Any, rig: CameraRig, *,
+                 proposal_gates: Sequence[ProposalGate | None] | None = None) -> OnnxOutput:
+        """Estimates the 3D poses of a batch of frames (numpy heatmaps, either layout);
+        ``proposal_gates`` as :meth:`fastervoxelpose.models.FasterVoxelPose.forward`'s."""
         cfg = self.config
         hm = self._channel_last(heatmaps, rig)
         core_rig, table, coverage = self._geometry(rig)
@@ -264,6 +267,8 @@ class OnnxModel:
         scores = np.where(is_peak, peak_value * z_peak.reshape(batch, k), np.float32(-np.inf)).astype(np.float32)
         boxes = np.clip(_gather_cells(size, cells), 0.0, None)
         valid = is_peak & (scores > cfg.min_score)
+        if proposal_gates is not None:
+            valid = apply_proposal_gates(proposal_gates, roots, valid)
         boxes_mm = (boxes * np.float32(cfg.cube_size_mm)).astype(np.float32)
 
         poses = np.zeros((batch, k, j, 3), np.float32)

@@ -112,7 +112,7 @@ def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | None,
     keep = [k for k in np.argsort(-scores) if valid[k]]
     confidence: list[np.ndarray | None] = [None] * len(keep)
     if refiner is not None and evidence is not None and refine != "none" and keep:
-        result = refiner(poses[keep], scores[keep], evidence, refine)
+        result = refiner(poses[keep], scores[keep], evidence, refine, roots=roots[keep])
         by_score = sorted(range(len(result)), key=lambda i: -float(result.scores[i]))  # people sorted by score
         keep = [keep[int(result.index[i])] for i in by_score]
         poses = poses.copy()
@@ -264,7 +264,8 @@ class Pipeline:
                                    tracker_config or STREAM_TRACKING) if track else None
         self.smoother = smoother
         self.refine = check_mode(refine)
-        self.refiner = Refiner(rig, model.config.skeleton, refine_config) if refine != "none" else None
+        self.refiner = (Refiner(rig, model.config.skeleton, refine_config, model.config.root_joints)
+                        if refine != "none" else None)
         self.stats = PipelineStats(0, 0.0)
         self._run: _Run | None = None
         self._closed = False
@@ -431,7 +432,8 @@ class Pipeline:
     def _finish(self, item: _Prepared) -> PipelineResult:
         t0 = time.perf_counter()
         with torch.no_grad():
-            out = self.model(item.prepared, self.rig)
+            gate = self.refiner.proposal_gate(item.evidence, self.refine) if self.refiner is not None else None
+            out = self.model(item.prepared, self.rig, proposal_gates=[gate])
         people = frame_people(self.model, out, self.tracker, item.frame, self.refiner, item.evidence, self.refine)
         if self.smoother is not None:
             people = self.smoother.smooth(item.frame, people)

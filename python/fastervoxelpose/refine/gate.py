@@ -1,0 +1,112 @@
+"""The proposal gate: which of the detector's proposals two views can see, decided before the
+joint network runs.
+
+A person stands where their 2D root (the mid-hip) is in every view that sees them. A proposal
+whose root lies, within ``gate_mm`` at its depth, on no 2D person's root in at least
+``min_views`` views is a ghost of the bird's-eye map: the verification (:mod:`.verification`)
+needs ``min_views`` views agreeing with a pose, and no view can agree with a person who is not
+there. Gating the proposals first spares the joint network (the costliest stage, per person)
+the ghosts of an undertrained detector: on the Pose2Sim trial it ran on 146 proposals in 30
+frames, of which the verification kept 60, and all 60 and 6 ghosts passed the gate.
+
+Keypoint evidence: a view supports a proposal when some 2D person's root (the mean of the root
+joints it has) is within ``gate_mm`` of the projected root, measured at the root's depth (pixels
+x depth / focal length); a 2D person without root joints supports it when the projected root is
+inside its keypoints' box grown by ``gate_mm``. Heatmap evidence: when a root joint's heatmap has
+a peak of at least ``min_peak`` within ``gate_mm`` of the projected root.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Sequence
+
+import numpy as np
+
+from ..core.proposal_gates import ProposalGate
+from .association import HeatmapEvidence, KeypointEvidence, heatmap_observations
+from .triangulation import RigArrays, project_pixels
+
+__all__ = ["ProposalGate", "root_support", "gate_proposals"]
+
+
+def _keypoint_support(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence,
+                      root_joints: Sequence[int], gate_mm: float) -> np.ndarray:
+    pixels, depth = project_pixels(cams, roots)                                  # (K, V, 2), (K, V)
+    front = depth > 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", category=RuntimeWarning)  # all-NaN rows: no root, no box
+        people_roots = np.nanmean(evidence.pixels[:, :, list(root_joints)], axis=2)   # (V, P, 2)
+        lo = np.nanmin(evidence.pixels, axis=2)                                       # (V, P, 2)
+        hi = np.nanmax(evidence.pixels, axis=2)
+    focal = cams.focal.mean(axis=1)                                                   # (V,)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gate_px = gate_mm * focal[None, :] / np.where(front, depth, np.inf)           # (K, V)
+    offset = pixels[:, :, None, :] - people_roots[None]                              # (K, V, P, 2)
+    near = np.linalg.norm(offset, axis=-1) <= gate_px[..., None]
+    no_root = ~np.isfinite(people_roots).all(axis=-1)                                 # (V, P)
+    grow = gate_px[..., None, None]
+    inside = ((pixels[:, :, None, :] >= lo[None] - grow) & (pixels[:, :, None, :] <= hi[None] + grow)).all(axis=-1)
+    return front & (near | (no_root[None] & inside)).any(axis=-1)
+
+
+#: The heatmap gate's window is at most this many heatmap pixels (a root beside a camera would
+#: otherwise ask for a window the size of the image).
+MAX_GATE_WINDOW = 32
+
+
+def _heatmap_support(cams: RigArrays, roots: np.ndarray, evidence: HeatmapEvidence,
+                     root_joints: Sequence[int], gate_mm: float, min_peak: float) -> np.ndarray:
+    joints = list(root_joints)
+    own = HeatmapEvidence(np.ascontiguousarray(np.asarray(evidence.heatmaps)[..., joints]), evidence.geometry,
+                          evidence.peak_offset)
+    K, R, V = len(roots), len(joints), cams.num_views
+    pixels, depth = project_pixels(cams, roots)                                  # (K, V, 2), (K, V)
+    proj = np.repeat(pixels[:, :, None, :], R, axis=2)                            # (K, V, R, 2)
+    depth = np.repeat(depth[:, :, None], R, axis=2)
+    front = depth > 0
+    scale = np.array([abs(float(g.image_to_heatmap[0, 0])) for g in own.geometries()])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        reach = cams.focal[:, 0][None, :, None] * scale[None, :, None] * gate_mm / np.where(front, depth, np.inf)
+    window = int(np.clip(np.ceil(np.nanmax(reach, initial=2.0)), 2, MAX_GATE_WINDOW))
+    obs = heatmap_observations(proj, front, depth, cams, own, min_peak, gate_mm, window)
+    return (obs.weights > 0).any(axis=-1)
+
+
+def root_support(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence | HeatmapEvidence,
+                 root_joints: Sequence[int], gate_mm: float, min_peak: float = 0.15) -> np.ndarray:
+    """Which views see each proposal's root (see the module docstring).
+
+    Args:
+        cams: the rig.
+        roots: ``(K, 3)`` proposal roots, world mm.
+        evidence: the frame's 2D evidence, in the model's joints.
+        root_joints: the joints whose mean is the root (the model config's ``root_joints``).
+        gate_mm: how far from a 2D root a proposal may be, mm at its depth.
+        min_peak: heatmap evidence: the smallest peak that counts.
+
+    Returns:
+        ``(K, V)`` bool.
+
+    Raises:
+        ValueError: ``roots`` is not ``(K, 3)``, or a root joint is not in the evidence.
+    """
+    roots = np.asarray(roots, dtype=np.float64)
+    if roots.ndim != 2 or roots.shape[1] != 3:
+        raise ValueError(f"roots: expected (K, 3) world mm, got shape {roots.shape}")
+    joints = evidence.pixels.shape[2] if isinstance(evidence, KeypointEvidence) else evidence.heatmaps.shape[-1]
+    if not root_joints or any(not 0 <= j < joints for j in root_joints):
+        raise ValueError(f"root_joints: expected indices in [0, {joints}), got {tuple(root_joints)}")
+    if len(roots) == 0:
+        return np.zeros((0, cams.num_views), bool)
+    if isinstance(evidence, KeypointEvidence):
+        return _keypoint_support(cams, roots, evidence, root_joints, gate_mm)
+    return _heatmap_support(cams, roots, evidence, root_joints, gate_mm, min_peak)
+
+
+def gate_proposals(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence | HeatmapEvidence,
+                   root_joints: Sequence[int], gate_mm: float, min_views: int, min_peak: float = 0.15) -> np.ndarray:
+    """``(K,)`` bool: the proposals whose root at least ``min_views`` views see
+    (:func:`root_support`)."""
+    return root_support(cams, roots, evidence, root_joints, gate_mm, min_peak).sum(axis=1) >= min_views
+
