@@ -43,7 +43,7 @@ def infer_benchmark(keypoints: str | Path = _DEMO / "pose", rig_path: str | Path
                     space_size: tuple[float, float, float] = (6000.0, 6000.0, 2000.0),
                     rounds: int = 3, max_frames: int | None = None) -> list[dict[str, Any]]:
     """Per variant of :data:`VARIANTS`: the median over ``rounds`` of the ms per frame (model,
-    and the rest: refinement and tracking), frames/s, and the proposals the joint network ran on
+    and the rest: refinement and tracking; files not counted), frames/s, and the proposals the joint network ran on
     and the people out, per frame."""
     rig = load_rig(rig_path)
     model, _ = load_model(model_name)
@@ -51,6 +51,7 @@ def infer_benchmark(keypoints: str | Path = _DEMO / "pose", rig_path: str | Path
     model.adapt(Space(tuple(space_size), tuple(space_center), model.config.space.voxels), geometry, regrid=True)
     _, frames_it = openpose_frames(keypoints, rig, model, skeleton, geometry=geometry, limit=max_frames)
     frames = list(frames_it)
+    run_inference(model, rig, frames[:1], refine="none")  # warm: the sampling tables are built once per model
     timings: dict[str, list[dict[str, float]]] = {name: [] for name, _, _ in VARIANTS}
     for _ in range(rounds):
         for name, refine, gate_mm in VARIANTS:
@@ -60,7 +61,7 @@ def infer_benchmark(keypoints: str | Path = _DEMO / "pose", rig_path: str | Path
             n = max(stats.frames, 1)
             timings[name].append({
                 "model_ms": 1e3 * stats.model_s / n,
-                "rest_ms": 1e3 * (stats.total_s - stats.model_s - stats.input_s) / n,
+                "rest_ms": 1e3 * stats.refine_s / n,
                 "total_ms": 1e3 * (stats.total_s - stats.input_s) / n,
                 "proposals": float(np.mean([int(r.output.valid[0].sum()) for r in results])),
                 "people": stats.people / n})

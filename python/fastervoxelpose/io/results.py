@@ -181,7 +181,7 @@ class FrameResult:
     ``None`` once used); ``index`` counts the frames of the run from 0. Times in seconds:
     ``arrival_s`` (``time.perf_counter``) when the source handed the frame over, ``latency_s``
     from then to this result, ``prepare_s`` the first geometry stage, ``network_s`` the rest of
-    the model, the refinement and the tracker."""
+    the model, ``refine_s`` the refinement, the tracker and the smoother."""
 
     frame: int
     people: list[Person]
@@ -191,6 +191,7 @@ class FrameResult:
     latency_s: float = 0.0
     prepare_s: float = 0.0
     network_s: float = 0.0
+    refine_s: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         """The inference JSONL line of this frame (as ``fastervoxelpose infer`` writes it)."""

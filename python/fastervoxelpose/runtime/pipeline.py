@@ -62,6 +62,7 @@ class InferenceStats:
     people: int = 0
     input_s: float = 0.0   # reading files and rendering heatmaps
     model_s: float = 0.0   # the model's forward
+    refine_s: float = 0.0  # the verification and refinement, the tracker, the smoother
     total_s: float = 0.0
 
     @property
@@ -71,7 +72,8 @@ class InferenceStats:
     def text(self) -> str:
         n = max(self.frames, 1)
         return (f"{self.frames} frames, {self.people} people in {self.total_s:.2f} s: {self.fps:.1f} frames/s "
-                f"(input {1e3 * self.input_s / n:.1f} ms/frame, model {1e3 * self.model_s / n:.1f} ms/frame)")
+                f"(input {1e3 * self.input_s / n:.1f} ms/frame, model {1e3 * self.model_s / n:.1f} ms/frame, "
+                f"refine and track {1e3 * self.refine_s / n:.1f} ms/frame)")
 
 
 def output_array(x: Any) -> np.ndarray:
@@ -434,12 +436,14 @@ class Pipeline:
         with torch.no_grad():
             gate = self.refiner.proposal_gate(item.evidence, self.refine) if self.refiner is not None else None
             out = self.model(item.prepared, self.rig, proposal_gates=[gate])
+        t1 = time.perf_counter()
         people = frame_people(self.model, out, self.tracker, item.frame, self.refiner, item.evidence, self.refine)
         if self.smoother is not None:
             people = self.smoother.smooth(item.frame, people)
         done = time.perf_counter()
         return FrameResult(item.frame, people, out, index=item.index, arrival_s=item.arrival_s,
-                           latency_s=done - item.arrival_s, prepare_s=item.prepare_s, network_s=done - t0)
+                           latency_s=done - item.arrival_s, prepare_s=item.prepare_s, network_s=t1 - t0,
+                           refine_s=done - t1)
 
     @staticmethod
     def _frame_number(frame: Any, index: int) -> int:
@@ -496,6 +500,7 @@ def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameI
             stats.frames += 1
             stats.people += len(result.people)
             stats.model_s += result.prepare_s + result.network_s
+            stats.refine_s += result.refine_s
             if on_result is not None:
                 on_result(result, source.last)
             if progress is not None:
