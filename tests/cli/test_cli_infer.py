@@ -82,6 +82,20 @@ def test_infer_pose2sim_openpose_folders(tmp_path, model_path, capsys):
     np.testing.assert_allclose(z["poses"][1, 0], docs[1]["people"][0]["joints"], atol=0.06)
 
 
+def test_threads_are_one_budget_for_the_networks_and_the_rust_core(tmp_path, model_path):
+    import fastervoxelpose
+
+    torch_threads = torch.get_num_threads()
+    try:
+        with fastervoxelpose.num_threads(2):  # restores the core's setting after
+            assert main(["infer", "--rig", str(data_path(*P2S_CALIB)), "--keypoints", str(data_path(*P2S_POSE)),
+                         "--skeleton", "body25b", "--model", str(model_path), "--out", str(tmp_path / "p.jsonl"),
+                         "--max-frames", "1", "--no-progress", "--threads", "1"]) == 0
+            assert (torch.get_num_threads(), fastervoxelpose.get_num_threads()) == (1, 1)
+    finally:
+        torch.set_num_threads(torch_threads)
+
+
 def trc_hips_world(frame: int) -> np.ndarray:
     """Pose2Sim's own triangulation (a method output, not ground truth) of the mid-hip, in our
     world: TRC axes (X, Y up, Z) in metres are (y, z, x) of the calibration frame."""

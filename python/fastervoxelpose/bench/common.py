@@ -20,6 +20,7 @@ import torch
 from ..core.cameras import Camera, CameraRig
 from ..core.geometry import HeatmapGeometry
 from ..core.heatmap_render import render_heatmaps
+from ..core.kernels import get_num_threads as get_core_threads
 
 #: A standing person in panoptic15 order, root on the floor, facing +y (mm).
 STANDING_PANOPTIC15 = np.array([
@@ -109,7 +110,7 @@ def write_json(report: Any, path: str | None) -> None:
 def machine_summary() -> str:
     return (f"{cpu_model()}, {os.cpu_count()} logical cores, "
             f"torch {torch.__version__} with {torch.get_num_threads()} threads, "
-            f"rayon threads {os.environ.get('RAYON_NUM_THREADS', 'all')}")
+            f"Rust core threads {get_core_threads()}")
 
 
 def rust_simd_path() -> str:
@@ -202,7 +203,7 @@ def hardware() -> dict[str, Any]:
             "simd": [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile") if f in flags],
             "rust_simd": rust_simd_path(),
             "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
-            "rayon_threads": os.environ.get("RAYON_NUM_THREADS", "all cores"),
+            "rust_core_threads": get_core_threads(),
             "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "unset"),
             "gomp_spincount": os.environ.get("GOMP_SPINCOUNT", "unset"),
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,

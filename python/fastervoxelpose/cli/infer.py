@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from ..core.cameras import CameraRig
+from ..core.kernels import set_num_threads as set_core_threads
 from ..core.space import Space
 from ..core.validation import argument_names
 from ..io.results import JsonlWriter, PoseArrays
@@ -121,7 +122,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "at once, also for one-off false positives)")
     parser.add_argument("--track-max-misses", type=int, default=STREAM_TRACKING.max_misses,
                         help="missed frames that end a track (default: %(default)s)")
-    parser.add_argument("--threads", type=int, help="torch intra-op threads (and onnxruntime's, with --backend onnx)")
+    parser.add_argument("--threads", type=int, help="cores for the whole run: the networks' threads (torch, or "
+                        "onnxruntime with --backend onnx) and the Rust core's (default: every core)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda); with --backend onnx the "
                         "onnxruntime provider (cuda needs onnxruntime-gpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -365,8 +367,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.backend == "torch":
         check_device(args.device)
     check_outputs(args)
-    if args.threads:
+    if args.threads:  # one budget: the networks (torch/OpenMP) and the Rust core take turns on the same cores
         torch.set_num_threads(args.threads)
+        set_core_threads(args.threads)
     rig = load_rig_arg(args.rig, args.rig_format, args.rig_cameras,
                        tuple(args.image_size) if args.image_size else None)
     if args.image_size:
