@@ -417,3 +417,17 @@ def test_shipped_models_carry_the_min_score_chosen_on_validation_scenes() -> Non
             assert curve[str(choice["min_score"])]["precision@500"] >= choice["target_precision@500"], (name, rig)
     if not checked:
         pytest.skip("no shipped model with a recorded min_score choice is installed")
+
+
+def test_mean_joint_distances_match_a_loop_over_the_poses(rng: np.random.Generator) -> None:
+    from fastervoxelpose.refine.verification import mean_joint_distances
+
+    pose, others = rng.normal(0, 500, (17, 3)), rng.normal(0, 500, (6, 17, 3))
+    pose[[2, 5]] = np.nan
+    others[1, 3] = np.nan
+    others[4] = np.nan                                     # no joint in common: inf
+    expected = []
+    for other in others:
+        d = [np.linalg.norm(p - q) for p, q in zip(pose, other) if np.isfinite(p).all() and np.isfinite(q).all()]
+        expected.append(np.mean(d) if d else np.inf)
+    np.testing.assert_allclose(mean_joint_distances(pose, others), expected, rtol=1e-12)

@@ -18,7 +18,7 @@ import numpy as np
 
 from .association import Observations
 
-__all__ = ["Selection", "select_poses", "mean_joint_distance"]
+__all__ = ["Selection", "select_poses", "mean_joint_distances"]
 
 
 @dataclass
@@ -33,11 +33,22 @@ class Selection:
     observations: Observations
 
 
-def mean_joint_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Mean distance over the joints finite in both ``(J, 3)`` poses (inf when none are)."""
-    d = np.linalg.norm(a - b, axis=-1)
-    d = d[np.isfinite(d)]
-    return float(d.mean()) if d.size else float("inf")
+def mean_joint_distances(pose: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """The mean distance of ``pose`` ``(J, 3)`` to each of ``others`` ``(A, J, 3)`` over the
+    joints finite in both (inf where none are): ``(A,)``."""
+    d = np.linalg.norm(others - pose, axis=-1)                                 # (A, J)
+    finite = np.isfinite(d)
+    count = finite.sum(axis=1)
+    total = np.where(finite, d, 0.0).sum(axis=1)
+    return np.where(count > 0, total / np.maximum(count, 1), np.inf)
+
+
+def _is_taken(keys: np.ndarray, taken: np.ndarray) -> np.ndarray:
+    """Which ``keys`` (>= 0) are in the sorted array ``taken``."""
+    if not len(taken):
+        return np.zeros(keys.shape, bool)
+    at = np.minimum(np.searchsorted(taken, keys), len(taken) - 1)
+    return (taken[at] == keys) & (keys >= 0)
 
 
 def select_poses(order: np.ndarray, observations: Observations, agree: np.ndarray, joints: np.ndarray,
@@ -60,6 +71,7 @@ def select_poses(order: np.ndarray, observations: Observations, agree: np.ndarra
     """
     K, V, J = observations.weights.shape
     taken: set[int] = set()
+    taken_sorted = np.zeros(0, np.int64)  # the same keys, sorted, for the membership tests
     accepted: list[int] = []
     ghosts: list[int] = []
     duplicates: list[int] = []
@@ -67,7 +79,7 @@ def select_poses(order: np.ndarray, observations: Observations, agree: np.ndarra
     for k in (int(i) for i in order):
         pixels, weights, keys = observations.pixels[k], observations.weights[k].copy(), observations.keys[k]
         usable = (weights > 0) & agree[k]
-        lost = np.isin(keys, list(taken)) & (keys >= 0) if taken else np.zeros_like(usable)
+        lost = _is_taken(keys, taken_sorted)
         if rematch is not None and lost.any():
             lost_views = lost.any(axis=1)
             again = rematch(k, lost_views, taken)
@@ -75,18 +87,19 @@ def select_poses(order: np.ndarray, observations: Observations, agree: np.ndarra
             keys = np.where(lost_views[:, None], again.keys[0], keys)
             weights = np.where(lost_views[:, None], again.weights[0], weights)
             usable = np.where(lost_views[:, None], weights > 0, usable)
-            lost = np.isin(keys, list(taken)) & (keys >= 0)
+            lost = _is_taken(keys, taken_sorted)
         usable &= ~lost
         support = usable.sum(axis=1) >= min_joints
         if support.sum() < min_views:
             ghosts.append(k)
             continue
-        if any(mean_joint_distance(joints[k], joints[a]) < nms_mm for a in accepted):
+        if accepted and (mean_joint_distances(joints[k], joints[accepted]) < nms_mm).any():
             duplicates.append(k)
             continue
         keep = usable & support[:, None]
         accepted.append(k)
-        taken.update(int(x) for x in np.unique(keys[keep]))
+        taken_sorted = np.union1d(taken_sorted, keys[keep])
+        taken.update(taken_sorted.tolist())
         rows.append((np.where(keep[..., None], pixels, np.nan), np.where(keep, weights, 0.0),
                      np.where(keep, keys, -1)))
     if rows:
