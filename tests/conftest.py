@@ -82,3 +82,18 @@ def one_torch_thread():
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def onnx_export_cache(tmp_path_factory):
+    """The ONNX exports that ``infer`` (``--backend auto``/``onnx``) caches go to a folder of this
+    session, not the user's ~/.cache."""
+    import os
+
+    previous = os.environ.get("FASTERVOXELPOSE_CACHE")
+    os.environ["FASTERVOXELPOSE_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+    yield
+    if previous is None:
+        os.environ.pop("FASTERVOXELPOSE_CACHE", None)
+    else:
+        os.environ["FASTERVOXELPOSE_CACHE"] = previous

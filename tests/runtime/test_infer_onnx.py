@@ -88,17 +88,55 @@ def test_onnx_backend_writes_what_torch_writes(tmp_path, model_path, export_dir,
     np.testing.assert_allclose(zo["scores"], zt["scores"], rtol=0, atol=ATOL)
 
 
-def test_onnx_without_export_folder_exports_for_the_run(tmp_path, model_path, export_dir, capsys):
-    """Without --onnx, --model is exported to a temporary folder: the same poses as from the
-    export folder, and nothing left behind."""
+def test_onnx_without_export_folder_exports_once_into_the_cache(tmp_path, model_path, export_dir, capsys,
+                                                                monkeypatch):
+    """Without --onnx, --model is exported once into the export cache (keyed by the weights): the
+    same poses as from the export folder; the next run finds it; nothing half-written is left."""
+    import torch
+
+    from fastervoxelpose.io.checkpoints import load_checkpoint, save_checkpoint
+
+    monkeypatch.setenv("FASTERVOXELPOSE_CACHE", str(tmp_path / "cache"))
     ref, out = tmp_path / "ref.jsonl", tmp_path / "auto.jsonl"
     assert main(infer(ref, "--backend", "onnx", "--onnx", str(export_dir), frames=2)) == 0
     capsys.readouterr()
     assert main(infer(out, "--backend", "onnx", "--model", str(model_path), frames=2)) == 0
-    text = capsys.readouterr().out
-    assert "onnx: exported checkpoint" in text and "--onnx DIR" in text
+    assert "onnx: exported " in capsys.readouterr().out
     assert read_jsonl(out) == read_jsonl(ref)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["auto.jsonl", "ref.jsonl"]
+    assert main(infer(out, "--backend", "onnx", "--model", str(model_path), frames=2)) == 0
+    assert "onnx: the cached export " in capsys.readouterr().out
+    exports = sorted((tmp_path / "cache" / "onnx").iterdir())
+    assert len(exports) == 1 and (exports[0] / "config.json").exists(), exports
+    # other weights, another export (never a stale one)
+    other = load_checkpoint(model_path)
+    with torch.no_grad():
+        next(other.parameters()).add_(0.01)
+    save_checkpoint(other, tmp_path / "other.safetensors")
+    assert main(infer(out, "--backend", "onnx", "--model", str(tmp_path / "other.safetensors"), frames=1)) == 0
+    assert "onnx: exported " in capsys.readouterr().out
+    assert len(list((tmp_path / "cache" / "onnx").iterdir())) == 2
+
+
+def test_auto_backend_says_what_it_chose_and_why(tmp_path, model_path, capsys, monkeypatch):
+    from fastervoxelpose.runtime.backend import choose_backend
+
+    monkeypatch.setenv("FASTERVOXELPOSE_CACHE", str(tmp_path / "cache"))
+    assert main(infer(tmp_path / "a.jsonl", "--model", str(model_path), frames=1)) == 0
+    choice = choose_backend("cpu")
+    assert f"backend: {'onnxruntime' if choice.backend == 'onnx' else 'torch'}" in capsys.readouterr().out
+    assert choose_backend("cpu", {"avx2", "amx_bf16"}) == choose_backend("cpu", {"avx512_bf16"})
+    assert choose_backend("cpu", {"avx2", "amx_bf16"}).backend == "torch" and choose_backend("cpu", {"amx_bf16"}).bf16
+    assert choose_backend("cpu", {"avx2"}, onnxruntime_installed=True).backend == "onnx"
+    assert choose_backend("cpu", {"avx2"}, onnxruntime_installed=False).backend == "torch"
+    assert not choose_backend("cuda:0").bf16 and choose_backend("cuda:0").backend == "torch"
+    # an AMX CPU: torch with bf16 CNNs
+    from fastervoxelpose.cli import infer as infer_cli
+    from fastervoxelpose.runtime.backend import BackendChoice
+
+    monkeypatch.setattr(infer_cli, "choose_backend", lambda device: BackendChoice("torch", True, "an AMX CPU"))
+    assert main(infer(tmp_path / "b.jsonl", "--model", str(model_path), frames=1)) == 0
+    text = capsys.readouterr().out
+    assert "backend: torch (bf16 CNNs), chosen for this machine: an AMX CPU" in text and ", bf16 CNNs" in text
 
 
 def test_onnx_backend_pictures(tmp_path, export_dir):
@@ -123,8 +161,10 @@ def test_errors_name_the_argument(tmp_path, model_path, export_dir, capsys, monk
     err = error(capsys, infer(out, "--backend", "onnx", "--onnx", str(tmp_path / "half")))
     assert "is not a 'fastervoxelpose export onnx' folder" in err
     assert "lacks ['config.json', 'height.onnx', 'plane.onnx', 'weight.onnx']" in err
-    err = error(capsys, infer(out, "--onnx", str(export_dir)))
+    err = error(capsys, infer(out, "--backend", "torch", "--onnx", str(export_dir)))
     assert "--onnx: only read with --backend onnx, got --backend torch" in err
+    assert main(infer(tmp_path / "ok.jsonl", "--onnx", str(export_dir), frames=1)) == 0  # auto: --onnx means onnx
+    assert "backend: onnxruntime, chosen for this machine: --onnx given" in capsys.readouterr().out
 
     # an export of another model (Panoptic: 15 joints) than --model (COCO-17)
     other = tmp_path / "other"
@@ -148,7 +188,7 @@ def test_errors_name_the_argument(tmp_path, model_path, export_dir, capsys, monk
     config = tmp_path / "infer.yaml"
     config.write_text("backend: tensorrt\n")
     err = error(capsys, infer(out, "--config", str(config)))
-    assert "infer.yaml: backend: expected one of ['torch', 'onnx'], got 'tensorrt'" in err
+    assert "infer.yaml: backend: expected one of ['auto', 'torch', 'onnx'], got 'tensorrt'" in err
 
     real_find_spec = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",

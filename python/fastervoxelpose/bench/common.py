@@ -5,13 +5,11 @@ from __future__ import annotations
 import functools
 import json
 import os
-import platform
 import resource
 import statistics
 import time
 from dataclasses import dataclass
 from importlib import resources
-from pathlib import Path
 from typing import Any, Callable, TypeVar
 
 import numpy as np
@@ -20,6 +18,7 @@ import torch
 from ..core.cameras import Camera, CameraRig
 from ..core.geometry import HeatmapGeometry
 from ..core.heatmap_render import render_heatmaps
+from ..core.cpu import cpu_flags, cpu_model
 from ..core.kernels import get_num_threads as get_core_threads
 
 #: A standing person in panoptic15 order, root on the floor, facing +y (mm).
@@ -155,27 +154,6 @@ def time_calls(call: Callable[[], object], repeats: int, warmup: int = 3) -> Tim
         call()
         times.append(1e3 * (time.perf_counter() - start))
     return Timing(times)
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), or what ``platform`` knows."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def cpu_flags() -> set[str]:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
 
 
 def has_amx_bf16() -> bool:

@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import logging
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -40,12 +39,14 @@ from ..io.sources import KEYPOINT_SKELETONS, coco_frames, image_frames, npz_fram
 from ..refine import REFINE_MODES
 from ..rigs.formats import RIG_FORMATS, load_rig
 from ..runtime.inference import STREAM_TRACKING, run_inference
+from ..models import FasterVoxelPose
+from ..runtime.backend import BackendChoice, cached_onnx_export, choose_backend
 from ..runtime.loading import InferenceModel, adapt_model, load_model, load_onnx_model, onnx_providers, rig_geometry
 from . import infer_outputs
 
 log = logging.getLogger(__name__)
 
-BACKENDS = ("torch", "onnx")
+BACKENDS = ("auto", "torch", "onnx")
 #: The best shipped model on every rig measured (docs/MODEL_ZOO.md); point it at your space with
 #: --space-center / --space-size.
 DEFAULT_MODEL = "universal"
@@ -88,11 +89,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "COCO-WholeBody body+feet)")
     parser.add_argument("--model", help=f"shipped model name or checkpoint path (default: {DEFAULT_MODEL}; with "
                         "--onnx: the export's model, checked against --model when given)")
-    parser.add_argument("--backend", default="torch", choices=BACKENDS,
-                        help="run the networks in torch (default) or onnxruntime (pip install onnxruntime); same "
-                             "JSONL. onnx without --onnx exports --model to a temporary folder for this run (about "
-                             "1 s, never stale, nothing left behind); to reuse an export, write it once with "
-                             "'fastervoxelpose export onnx --model NAME --out DIR' and pass --onnx DIR")
+    parser.add_argument("--backend", default="auto", choices=BACKENDS,
+                        help="where the networks run; same JSONL. auto (default): chosen from this machine - torch "
+                             "with bf16 CNNs on a CPU with AMX / AVX-512 BF16, onnxruntime on other CPUs where it is "
+                             "installed, torch on a GPU (the header says which and why). onnx without --onnx "
+                             "exports --model once into the export cache ($FASTERVOXELPOSE_CACHE, else "
+                             "~/.cache/fastervoxelpose; keyed by the weights, never stale)"),
     parser.add_argument("--onnx", metavar="DIR", help="with --backend onnx: a folder written by 'fastervoxelpose "
                         "export onnx' (no torch model is loaded)")
     parser.add_argument("--out", help="poses JSONL, one line per frame (required)")
@@ -189,9 +191,19 @@ def build_space(model: Any, centre: list[float] | None, size: list[float] | None
 
 def load_backend(args: argparse.Namespace) -> tuple[InferenceModel, str]:
     """The model of ``--backend``: the torch model of ``--model``, or its networks in onnxruntime
-    (from ``--onnx DIR``, or exported from ``--model`` to a temporary folder for this run)."""
+    (from ``--onnx DIR``, or exported from ``--model`` into the export cache); ``auto`` chooses
+    (:func:`fastervoxelpose.runtime.backend.choose_backend`) and says why."""
     if args.backend not in BACKENDS:
         raise ValueError(f"--backend: expected one of {BACKENDS}, got {args.backend!r}")
+    if args.backend == "auto":
+        choice = choose_backend(args.device) if not args.onnx else BackendChoice("onnx", False, "--onnx given")
+        print(f"backend: {'onnxruntime' if choice.backend == 'onnx' else 'torch'}"
+              f"{' (bf16 CNNs)' if choice.bf16 else ''}, chosen for this machine: {choice.reason}")
+        args = argparse.Namespace(**{**vars(args), "backend": choice.backend})
+        if choice.bf16:
+            model, origin = load_backend(args)
+            assert isinstance(model, FasterVoxelPose)
+            return model.optimize_for_inference(bf16=True), f"{origin}, bf16 CNNs"
     if args.backend == "torch":
         if args.onnx:
             raise ValueError(f"--onnx: only read with --backend onnx, got --backend torch (add --backend onnx to run "
@@ -200,17 +212,13 @@ def load_backend(args: argparse.Namespace) -> tuple[InferenceModel, str]:
     threads = args.threads or 0
     if args.onnx:
         return load_onnx_model(args.onnx, args.model, args.device, threads)
-    from .export import export_onnx
-
     onnx_providers(args.device)  # onnxruntime and the device checked before the export
     spec = args.model or DEFAULT_MODEL
     torch_model, origin = load_model(spec)
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="fastervoxelpose-onnx-") as tmp:
-        export_onnx(torch_model, tmp)
-        model, _ = load_onnx_model(tmp, None, args.device, threads)  # the sessions hold the networks
-    print(f"onnx: exported {origin} to a temporary folder in {time.perf_counter() - t0:.1f} s (to reuse an "
-          f"export: fastervoxelpose export onnx --model {spec} --out DIR, then --onnx DIR)")
+    folder, cached = cached_onnx_export(torch_model)
+    model, _ = load_onnx_model(folder, None, args.device, threads)
+    print(f"onnx: {'the cached export' if cached else 'exported'} {folder} ({time.perf_counter() - t0:.1f} s)")
     return model, f"{origin} in onnxruntime ({args.device})"
 
 
@@ -364,7 +372,7 @@ def _run(args: argparse.Namespace) -> int:
     apply_config(args, _DEFAULTS)
     check_infer_options(args)
     infer_outputs.StreamOutputs.check(args)  # --export/--smooth/--overlay/--rrd options, before loading anything
-    if args.backend == "torch":
+    if args.backend in ("auto", "torch"):
         check_device(args.device)
     check_outputs(args)
     if args.threads:  # one budget: the networks (torch/OpenMP) and the Rust core take turns on the same cores

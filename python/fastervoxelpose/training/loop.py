@@ -41,6 +41,7 @@ import numpy as np
 import torch
 
 from ..core.config import ModelConfig
+from ..core.cpu import has_native_bf16
 from ..evaluation.heldout import batches, evaluate_samples
 from ..io.checkpoints import save_checkpoint
 from ..models import FasterVoxelPose, PoseTargets
@@ -48,7 +49,7 @@ from .checkpointing import latest_checkpoint, list_checkpoints, load_training_ch
 from .config import TrainingConfig, build_model_config
 from .data import build_datasets, collate
 
-__all__ = ["Trainer", "TrainResult", "Distributed", "distributed_from_env", "rank_indices", "cpu_has_bf16", "joint_subset",
+__all__ = ["Trainer", "TrainResult", "Distributed", "distributed_from_env", "rank_indices", "joint_subset",
            "enable_bf16_training", "learning_rate", "HDN_LOSSES", "JLN_LOSSES"]
 
 log = logging.getLogger(__name__)
@@ -61,15 +62,6 @@ JLN_LOSSES = ("plane", "fused")
 TRAIN_COLUMNS = ["step", "elapsed_s", "lr", "proposals", *HDN_LOSSES, *JLN_LOSSES, "total", "samples_per_s", "cpu_s"]
 VAL_COLUMNS = ["step", "elapsed_s", "val_joint_l1_mm", "mpjpe@500", "ap@25", "ap@50", "ap@100", "recall@500",
                "pcp3d", "hdn_root_error", "hdn_precision", "hdn_recall", "hdn_box_iou"]
-
-
-def cpu_has_bf16() -> bool:
-    """True when the CPU has native bf16 matrix instructions (AMX or AVX-512 BF16)."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
 def learning_rate(step: int, cfg: TrainingConfig) -> float:
@@ -221,7 +213,7 @@ class Trainer:
                 tdist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
             log.info("distributed: rank %d of %d (%s, %s)", self.dist.rank, self.dist.world_size,
                      tdist.get_backend(), self.device)
-        self.bf16 = r.precision == "bf16" or (r.precision == "auto" and (self.device.type == "cuda" or cpu_has_bf16()))
+        self.bf16 = r.precision == "bf16" or (r.precision == "auto" and (self.device.type == "cuda" or has_native_bf16()))
         self.model_config: ModelConfig = build_model_config(cfg.model)
         if self.model_config.skeleton and cfg.data.source == "synthetic" and cfg.data.poses == "standing" \
                 and self.model_config.num_joints != 17:
