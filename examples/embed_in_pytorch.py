@@ -26,7 +26,7 @@ from torch import nn
 from fastervoxelpose import Camera, CameraRig, HeatmapGeometry, Space
 from fastervoxelpose.io.checkpoints import load_checkpoint, save_checkpoint
 from fastervoxelpose.core.config import ModelConfig
-from fastervoxelpose.models import FasterVoxelPose, PoseTargets
+from fastervoxelpose.models import FasterVoxelPose, LossConfig, PoseTargets
 
 logger = logging.getLogger("embed_in_pytorch")
 
@@ -55,7 +55,12 @@ def make_config() -> ModelConfig:
     return ModelConfig(space=Space((4000.0, 4000.0, 2000.0), (0.0, 0.0, 800.0), (32, 32, 8)),
                        heatmap_geometry=HeatmapGeometry.resize(IMAGE_SIZE, (80, 60)),
                        num_joints=JOINTS, skeleton="toy4", root_joints=(0,), cube_voxels=16, max_people=4,
-                       min_score=0.05, train_proposals="ground_truth")
+                       min_score=0.05)
+
+
+#: The joint network trains on the ground-truth roots and boxes (stable from step 0); the
+#: loss settings are the training side's, apart from the model's config.
+LOSSES = LossConfig(train_proposals="ground_truth")
 
 
 def synthetic_frame(rig: CameraRig, geometry: HeatmapGeometry, people: int, rng: np.random.Generator):
@@ -102,7 +107,7 @@ class MultiViewPosePipeline(nn.Module):
         # network must be trained by its own 2D loss; here it runs frozen-style (no_grad).
         with torch.no_grad():
             heatmaps = self.refiner(heatmaps)
-        return self.pose3d(heatmaps, rig, targets)
+        return self.pose3d(heatmaps, rig, targets, loss_config=LOSSES if targets is not None else None)
 
     @staticmethod
     def people(output) -> list[list[dict]]:

@@ -365,10 +365,6 @@ def test_every_module_imports(name: str) -> None:
 KNOWN_EXCEPTIONS = {
     "two stats types": "Pipeline.stats is a PipelineStats (latency percentiles, stage times); run_inference "
                        "returns the InferenceStats that infer prints (input and model time per frame)",
-    "training fields in ModelConfig": "sigma_mm, match_radius_mm, box_tolerance, train_proposals and "
-                                      "loss_weights are read by FasterVoxelPose.forward's losses; moving "
-                                      "them needs a loss configuration passed to forward and a checkpoint "
-                                      "reader that drops them from old metadata",
     "numpy twins of model ops": "runtime/onnx.py keeps numpy versions of top_k_peaks, height_from_heatmap, "
                                 "soft_argmax_2d and fuse_planes (models/ imports torch)",
     "pictures rebuild the planes": "video/pictures.frame_pictures builds a VolumeBuilder to draw the person "
@@ -406,12 +402,13 @@ def test_the_stats_types_are_the_known_two() -> None:
     assert {name for name in pipeline.__all__ if name.endswith("Stats")} == {"PipelineStats", "InferenceStats"}
 
 
-def test_the_training_fields_still_in_model_config_are_the_known_ones() -> None:
-    from fastervoxelpose.core.config import ModelConfig
+def test_model_config_holds_no_training_only_field() -> None:
+    """The losses' settings are a LossConfig of the training side (models/losses.py)."""
+    from fastervoxelpose.core.config import TRAINING_ONLY_KEYS, ModelConfig
+    from fastervoxelpose.models.losses import LossConfig
 
-    assert "training fields in ModelConfig" in KNOWN_EXCEPTIONS
-    training = {"sigma_mm", "match_radius_mm", "box_tolerance", "train_proposals", "loss_weights"}
-    assert training <= set(ModelConfig.__dataclass_fields__), sorted(training - set(ModelConfig.__dataclass_fields__))
+    assert not set(TRAINING_ONLY_KEYS) & set(ModelConfig.__dataclass_fields__)
+    assert set(TRAINING_ONLY_KEYS) == set(LossConfig.__dataclass_fields__)
 
 
 def test_only_the_model_and_the_pictures_build_volume_builders() -> None:

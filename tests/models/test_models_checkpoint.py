@@ -19,7 +19,7 @@ from test_models_support import batch, panoptic_rig, small_config
 
 
 def test_config_round_trips_through_a_dict():
-    cfg = small_config(min_score=0.25, train_proposals="ground_truth")
+    cfg = small_config(min_score=0.25, box_margin_mm=150.0)
     d = cfg.to_dict()
     import json
     again = ModelConfig.from_dict(json.loads(json.dumps(d)))

@@ -8,7 +8,7 @@ import torch
 
 from fastervoxelpose import Space
 from fastervoxelpose.core.config import ModelConfig
-from fastervoxelpose.models import FasterVoxelPose, PoseTargets
+from fastervoxelpose.models import FasterVoxelPose, LossConfig, PoseTargets
 from fastervoxelpose.models.losses import match_proposals, substitute_boxes
 
 from test_models_support import batch, panoptic_rig, small_config
@@ -88,10 +88,10 @@ def test_the_joint_network_runs_on_the_gated_proposals_only(rig):
 
 @pytest.mark.parametrize("people", [[0], [1], [3, 0]])
 def test_training_shapes_and_losses_with_0_1_and_k_people(rig, people):
-    cfg = small_config(train_proposals="ground_truth")
+    cfg = small_config()
     model = FasterVoxelPose(cfg).train()
     hm, poses, n = batch(rig, cfg, people)
-    out = model(hm, rig, PoseTargets(poses, n))
+    out = model(hm, rig, PoseTargets(poses, n), loss_config=LossConfig(train_proposals="ground_truth"))
     assert set(out.losses) == {"heatmap_2d", "box", "offset", "heatmap_1d", "plane", "fused"}
     assert out.matched.shape == (len(people), cfg.max_people)
     assert bool(torch.isfinite(out.loss))
@@ -102,16 +102,16 @@ def test_training_shapes_and_losses_with_0_1_and_k_people(rig, people):
 
 @pytest.mark.parametrize("mode", ["ground_truth", "matched"])
 def test_every_trainable_parameter_gets_a_gradient(rig, mode):
-    cfg = small_config(train_proposals=mode, max_people=24, match_radius_mm=5000.0)
+    cfg, losses = small_config(max_people=24), LossConfig(train_proposals=mode, match_radius_mm=5000.0)
     model = FasterVoxelPose(cfg).train()
     hm, poses, n = batch(rig, cfg, [2, 1])
-    out = model(hm, rig, PoseTargets(poses, n))
+    out = model(hm, rig, PoseTargets(poses, n), loss_config=losses)
     assert mode == "ground_truth" or bool(out.valid.any())
     if mode == "matched":  # ground-truth box substitution: never narrower than truth - 0.1 x cube
         gt_roots = poses[:, :, list(cfg.root_joints)].mean(-2)
         truth = (2 * (poses[..., :2] - gt_roots[:, :, None, :2]).abs().amax(-2) + cfg.box_margin_mm)
         matched_truth = torch.gather(truth, 1, out.matched.clamp(min=0)[..., None].expand(-1, -1, 2))
-        slack = cfg.box_tolerance * cfg.cube_size_mm
+        slack = losses.box_tolerance * cfg.cube_size_mm
         assert bool((out.boxes[out.valid] >= matched_truth[out.valid] - slack - 1e-3).all())
     out.loss.backward()
     missing = [name for name, p in model.named_parameters()
@@ -200,7 +200,7 @@ def test_bad_inputs_raise_value_errors_naming_the_argument(rig):
 def test_overfits_one_fixed_batch(rig):
     """The loss on one fixed batch falls by more than 90% within 100 Adam steps (typically ~60)."""
     torch.manual_seed(0)
-    cfg = small_config(train_proposals="ground_truth", cube_voxels=8,
+    cfg = small_config(cube_voxels=8,
                        space=Space((4000.0, 3000.0, 2000.0), (0.0, -500.0, 800.0), (16, 12, 4)))
     model = FasterVoxelPose(cfg).train()
     hm, poses, n = batch(rig, cfg, [2, 1], seed=3)
@@ -209,7 +209,7 @@ def test_overfits_one_fixed_batch(rig):
     losses = []
     for _ in range(100):
         optimiser.zero_grad()
-        loss = model(hm, rig, targets).loss
+        loss = model(hm, rig, targets, loss_config=LossConfig(train_proposals="ground_truth")).loss
         loss.backward()
         optimiser.step()
         losses.append(float(loss.detach()))

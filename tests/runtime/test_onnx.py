@@ -5,6 +5,7 @@ the benchmark."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -18,7 +19,7 @@ pytest.importorskip("onnxruntime")
 
 from fastervoxelpose.io.checkpoints import save_checkpoint  # noqa: E402
 from fastervoxelpose.cli import main  # noqa: E402
-from fastervoxelpose.core.config import ModelConfig  # noqa: E402
+from fastervoxelpose.core.config import TRAINING_ONLY_KEYS, ModelConfig  # noqa: E402
 from fastervoxelpose.runtime.export import export_onnx  # noqa: E402
 from fastervoxelpose.core.geometry import HeatmapGeometry  # noqa: E402
 from fastervoxelpose.models import FasterVoxelPose  # noqa: E402
@@ -170,7 +171,14 @@ def test_errors_name_the_argument(tmp_path, capsys):
     model = small_model()
     save_checkpoint(model, tmp_path / "m.safetensors")
     assert main(["export", "onnx", "--model", str(tmp_path / "m.safetensors"), "--out", str(tmp_path / "o")]) == 0
-    assert json.loads((tmp_path / "o" / "config.json").read_text())["cube_voxels"] == 8
+    written = json.loads((tmp_path / "o" / "config.json").read_text())
+    assert written["cube_voxels"] == 8 and not set(TRAINING_ONLY_KEYS) & set(written)
+    # a folder exported before the loss settings left ModelConfig still loads
+    old = tmp_path / "old"
+    shutil.copytree(tmp_path / "o", old)
+    (old / "config.json").write_text(json.dumps({**written, "sigma_mm": 200.0, "train_proposals": "matched",
+                                                 "loss_weights": {"fused": 5.0}}))
+    assert OnnxModel(old).config == OnnxModel(tmp_path / "o").config
     onnx_model = OnnxModel(tmp_path / "o")
     rig = load_rig("builtin:shelf")
     with pytest.raises(ValueError, match="heatmaps: expected"):

@@ -49,7 +49,7 @@ def write_config(tmp_path: Path, name: str = "tiny.yaml", **sections) -> Path:
     doc = yaml.safe_load(yaml.safe_dump(TINY))
     for sec, values in sections.items():
         if isinstance(values, dict):
-            doc[sec].update(values)
+            doc.setdefault(sec, {}).update(values)
         else:
             doc[sec] = values
     path = tmp_path / name

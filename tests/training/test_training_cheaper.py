@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from fastervoxelpose.training.allocator import keep_freed_memory
-from fastervoxelpose.models import FasterVoxelPose, PoseTargets
+from fastervoxelpose.models import FasterVoxelPose, LossConfig, PoseTargets
 from fastervoxelpose.training import Trainer, load_config
 from fastervoxelpose.training.loop import joint_subset
 
@@ -36,18 +36,19 @@ def test_joint_subset_draws_at_most_n_distinct_people_per_sample():
 
 
 def test_ground_truth_proposals_train_on_exactly_the_masked_people(rig):
-    cfg = small_config(train_proposals="ground_truth")
+    cfg, losses = small_config(), LossConfig(train_proposals="ground_truth")
     hm, poses, n = batch(rig, cfg, [3])
     torch.manual_seed(0)
     model = FasterVoxelPose(cfg).train()
-    everyone = model(hm, rig, PoseTargets(poses, n, joint_mask=torch.ones(1, poses.shape[1], dtype=torch.bool)))
-    plain = model(hm, rig, PoseTargets(poses, n))
+    everyone = model(hm, rig, PoseTargets(poses, n, joint_mask=torch.ones(1, poses.shape[1], dtype=torch.bool)),
+                     loss_config=losses)
+    plain = model(hm, rig, PoseTargets(poses, n), loss_config=losses)
     for k in ("plane", "fused"):
         assert torch.equal(everyone.losses[k], plain.losses[k])
     mask = torch.zeros(1, poses.shape[1], dtype=torch.bool)
     mask[0, 1] = True  # the second person only
-    subset = model(hm, rig, PoseTargets(poses, n, joint_mask=mask))
-    alone = model(hm, rig, PoseTargets(poses[:, 1:2], torch.tensor([1])))
+    subset = model(hm, rig, PoseTargets(poses, n, joint_mask=mask), loss_config=losses)
+    alone = model(hm, rig, PoseTargets(poses[:, 1:2], torch.tensor([1])), loss_config=losses)
     for k in ("plane", "fused"):
         torch.testing.assert_close(subset.losses[k], alone.losses[k])
         assert not torch.equal(subset.losses[k], plain.losses[k])
@@ -56,12 +57,12 @@ def test_ground_truth_proposals_train_on_exactly_the_masked_people(rig):
 
 
 def test_matched_proposals_of_unmasked_people_skip_the_joint_network(rig):
-    cfg = small_config(train_proposals="matched", max_people=24, match_radius_mm=5000.0)
+    cfg, losses = small_config(max_people=24), LossConfig(train_proposals="matched", match_radius_mm=5000.0)
     model = FasterVoxelPose(cfg).train()
     hm, poses, n = batch(rig, cfg, [2, 1])
     mask = torch.zeros(2, poses.shape[1], dtype=torch.bool)
     mask[0, 0] = True  # sample 0: its first person; sample 1: nobody
-    out = model(hm, rig, PoseTargets(poses, n, joint_mask=mask))
+    out = model(hm, rig, PoseTargets(poses, n, joint_mask=mask), loss_config=losses)
     ran = out.poses.abs().sum((-1, -2)) > 0
     assert bool(ran.any()) and torch.equal(ran, out.valid & (out.matched == 0) & torch.tensor([[True], [False]]))
     out.loss.backward()

@@ -7,7 +7,7 @@ values (docs/METHOD.md §7.1).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -16,28 +16,21 @@ from .coverage import COVERAGE_CHANNELS
 from .geometry import HeatmapGeometry
 from .space import Space, regrid_space
 
-__all__ = ["ModelConfig", "LossWeights"]
+__all__ = ["ModelConfig", "TRAINING_ONLY_KEYS"]
 
 VolumeBackendName = Literal["auto", "rust", "torch"]
-TrainProposals = Literal["matched", "ground_truth"]
 
-
-@dataclass(frozen=True)
-class LossWeights:
-    """Weights of the training losses. 2D, 1D, box and fused come from the reference code
-    (docs/METHOD.md §6.2); offset (0.1) from the paper, whose released code has no offset head."""
-
-    heatmap_2d: float = 1.0
-    heatmap_1d: float = 1.0
-    box: float = 0.1
-    offset: float = 0.1
-    plane: float = 1.0
-    fused: float = 5.0
+#: Keys that configs written before the losses got their own configuration
+#: (:class:`fastervoxelpose.models.losses.LossConfig`) carry: :meth:`ModelConfig.from_dict` drops
+#: them, and the training config reads them from ``model.overrides`` into its ``loss`` section.
+TRAINING_ONLY_KEYS = ("sigma_mm", "match_radius_mm", "box_tolerance", "train_proposals", "loss_weights")
 
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Everything :class:`fastervoxelpose.models.FasterVoxelPose` needs besides the camera rig.
+    """Everything :class:`fastervoxelpose.models.FasterVoxelPose` needs besides the camera rig, to
+    run; what only training needs (the loss targets and weights) is a
+    :class:`fastervoxelpose.models.losses.LossConfig`, given to ``forward`` with the targets.
 
     Args:
         space: the capture space of the detection network (HDN); X and Y, and Z, divisible by 4.
@@ -62,16 +55,11 @@ class ModelConfig:
         volume_backend: ``"rust"`` (CPU core), ``"torch"`` (grid_sample, any device) or
             ``"auto"``: rust when the model is on the CPU, torch otherwise.
         clip_cubes_to_space: zero person-cube voxels outside ``space`` (the reference does).
-        sigma_mm: sigma of the 2D and 1D root heatmap targets (200 mm).
         box_margin_mm: added to twice the largest root-to-joint extent for the box target (200).
-        match_radius_mm: a proposal matches the nearest ground-truth root within this (500).
-        box_tolerance: in training a predicted box narrower than ground truth minus this (a
-            fraction of the cube size) is replaced by the ground-truth box (0.1).
         visibility_threshold: joints with visibility above this count for the box target (0.1).
-        train_proposals: what the joint network trains on: ``"matched"`` (the reference: detector
-            proposals matched to ground truth) or ``"ground_truth"`` (the ground-truth roots and
-            boxes, for both the height and the joint network: stable, used to pre-train).
-        loss_weights: see :class:`LossWeights`.
+
+    ``box_margin_mm`` and ``visibility_threshold`` define the ground-truth box that the box head
+    learns and that the held-out evaluation scores against, so they stay with the model.
     """
 
     space: Space
@@ -92,13 +80,8 @@ class ModelConfig:
     coverage_input: bool = False
     volume_backend: VolumeBackendName = "auto"
     clip_cubes_to_space: bool = True
-    sigma_mm: float = 200.0
     box_margin_mm: float = 200.0
-    match_radius_mm: float = 500.0
-    box_tolerance: float = 0.1
     visibility_threshold: float = 0.1
-    train_proposals: TrainProposals = "matched"
-    loss_weights: LossWeights = field(default_factory=LossWeights)
 
     def __post_init__(self) -> None:
         if not isinstance(self.space, Space):
@@ -123,7 +106,7 @@ class ModelConfig:
         n_cells = self.space.voxels[0] * self.space.voxels[1]
         if not isinstance(self.max_people, int) or not 1 <= self.max_people <= n_cells:
             raise ValueError(f"max_people: expected an integer in [1, {n_cells}], got {self.max_people!r}")
-        for name in ("cube_size_mm", "beta", "sigma_mm", "match_radius_mm"):
+        for name in ("cube_size_mm", "beta"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: expected a finite value > 0, got {value!r}")
@@ -136,10 +119,6 @@ class ModelConfig:
                              f"views), got aggregation {self.aggregation!r}")
         if self.volume_backend not in ("auto", "rust", "torch"):
             raise ValueError(f"volume_backend: expected 'auto', 'rust' or 'torch', got {self.volume_backend!r}")
-        if self.train_proposals not in ("matched", "ground_truth"):
-            raise ValueError(f"train_proposals: expected 'matched' or 'ground_truth', got {self.train_proposals!r}")
-        if isinstance(self.loss_weights, dict):
-            object.__setattr__(self, "loss_weights", LossWeights(**self.loss_weights))
 
     @property
     def detector_channels(self) -> int:
@@ -205,8 +184,6 @@ class ModelConfig:
             elif isinstance(value, HeatmapGeometry):
                 value = {"image_size": list(value.image_size), "heatmap_size": list(value.heatmap_size),
                          "image_to_heatmap": value.image_to_heatmap.tolist()}
-            elif isinstance(value, LossWeights):
-                value = asdict(value)
             elif isinstance(value, tuple):
                 value = list(value)
             out[f.name] = value
@@ -214,18 +191,23 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":
+        """The config of a :meth:`to_dict` dict. The training-only keys of older checkpoints and
+        ONNX folders (:data:`TRAINING_ONLY_KEYS`) are dropped: they never changed what the
+        model computes at inference.
+
+        Raises:
+            ValueError: a key that is neither a field nor one of those.
+        """
         known = {f.name for f in fields(cls)}
+        d = {k: v for k, v in d.items() if k not in TRAINING_ONLY_KEYS}
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"config: unknown keys {unknown}")
-        d = dict(d)
         s = d["space"]
         d["space"] = Space(tuple(s["size_mm"]), tuple(s["center_mm"]), tuple(s["voxels"]))
         g = d["heatmap_geometry"]
         d["heatmap_geometry"] = HeatmapGeometry(tuple(g["image_size"]), tuple(g["heatmap_size"]),
                                                 np.asarray(g["image_to_heatmap"], dtype=np.float64))
-        if "loss_weights" in d:
-            d["loss_weights"] = LossWeights(**d["loss_weights"])
         if "root_joints" in d:
             d["root_joints"] = tuple(d["root_joints"])
         return cls(**d)

@@ -41,7 +41,7 @@ from ..core.proposal_gates import ProposalGate, apply_proposal_gates
 from ..core.skeletons import pose_root
 from ..core.space import Space
 from ..volume import NoGradientWarning, PreparedHeatmaps, VolumeBuilder
-from .losses import (PoseTargets, bev_target, box_targets, gather_cells, height_target, joint_losses, masked_l1,
+from .losses import (LossConfig, PoseTargets, bev_target, box_targets, gather_cells, height_target, joint_losses, masked_l1,
                      match_proposals, substitute_boxes)
 from .networks import BirdsEyeNet, BirdsEyeOutput, HeightNet, PlaneNet, WeightNet
 from .ops import PLANE_AXES, fuse_planes, soft_argmax_2d
@@ -62,7 +62,7 @@ class PoseOutput:
 
     Attributes:
         poses: ``(B, K, J, 3)`` fused joints, world mm; zero where ``valid`` is False, and
-            everywhere in ``train_proposals="ground_truth"`` training (the joint network then
+            everywhere in ``LossConfig.train_proposals="ground_truth"`` training (the joint network then
             runs on the ground-truth roots, for the losses only), and on the slots of people
             that ``targets.joint_mask`` leaves out.
         scores: ``(B, K)`` detector score, 2D peak x 1D peak (-inf for empty slots).
@@ -191,7 +191,8 @@ class FasterVoxelPose(nn.Module):
         return self
 
     def forward(self, heatmaps: Any, rig: CameraRig, targets: PoseTargets | None = None, *,
-                layout: Layout = "auto", proposal_gates: Sequence[ProposalGate | None] | None = None) -> PoseOutput:
+                layout: Layout = "auto", proposal_gates: Sequence[ProposalGate | None] | None = None,
+                loss_config: LossConfig | None = None) -> PoseOutput:
         """Estimates the 3D poses of a batch of frames seen by ``rig``.
 
         Args:
@@ -202,6 +203,10 @@ class FasterVoxelPose(nn.Module):
             targets: ground truth; given, the model runs its training path: proposals are
                 matched to ground truth, the joint network runs on the matched proposals (with
                 the ground-truth box substitution) and ``losses`` are filled.
+            loss_config: with ``targets``: the losses' targets, matching and weights
+                (:class:`~fastervoxelpose.models.losses.LossConfig`; None: its defaults, the
+                reference's). The training side owns it (``Trainer`` passes the training
+                config's ``loss`` section), so that the model's config stays what inference needs.
             layout: ``"auto"``, ``"channel_first"`` or ``"channel_last"``.
             proposal_gates: inference only: per frame of the batch, None or a callable that
                 takes the roots ``(K, 3)`` (world mm, float64 numpy) of the frame's valid
@@ -212,9 +217,15 @@ class FasterVoxelPose(nn.Module):
             a :class:`PoseOutput`.
 
         Raises:
-            ValueError: bad heatmaps, rig or gates (see :meth:`prepare`).
+            ValueError: bad heatmaps, rig or gates (see :meth:`prepare`), or a loss configuration
+                without targets.
         """
         cfg = self.config
+        if loss_config is not None and targets is None:
+            raise ValueError("loss_config: given without targets (it configures the training losses only)")
+        if loss_config is not None and not isinstance(loss_config, LossConfig):
+            raise ValueError(f"loss_config: expected a LossConfig, got {type(loss_config).__name__}")
+        loss = loss_config if loss_config is not None else LossConfig()
         device = self._device()
         if isinstance(heatmaps, PreparedInput):
             if not isinstance(rig, CameraRig):
@@ -258,20 +269,20 @@ class FasterVoxelPose(nn.Module):
             gt_roots = pose_root(targets.poses, cfg.root_joints)
             gt_boxes = box_targets(targets.poses, gt_roots, targets.weights, cfg.box_margin_mm,
                                    cfg.cube_size_mm, cfg.visibility_threshold)
-            matched = match_proposals(roots, peaks.is_peak, gt_roots, targets.mask, cfg.match_radius_mm)
+            matched = match_proposals(roots, peaks.is_peak, gt_roots, targets.mask, loss.match_radius_mm)
             valid = matched >= 0
             safe = matched.clamp(min=0)
             truth_boxes = torch.gather(gt_boxes, 1, safe[..., None].expand(-1, -1, 2))
             if valid.any():
-                boxes = torch.where(valid[..., None], substitute_boxes(boxes, truth_boxes, cfg.box_tolerance), boxes)
-            losses.update(self._detection_losses(det, height_maps, matched, gt_roots, gt_boxes, targets.mask,
+                boxes = torch.where(valid[..., None], substitute_boxes(boxes, truth_boxes, loss.box_tolerance), boxes)
+            losses.update(self._detection_losses(loss, det, height_maps, matched, gt_roots, gt_boxes, targets.mask,
                                                  frames, builder, resolved))
 
         # JLN on the slots that carry a person.
         boxes_mm = boxes * cfg.cube_size_mm
         # In 'ground_truth' training the joint network runs on the ground-truth roots instead
         # (in _joint_losses), so the per-slot poses stay zero.
-        run_slots = targets is None or cfg.train_proposals == "matched"
+        run_slots = targets is None or loss.train_proposals == "matched"
         jln = valid  # the slots the joint network runs on
         if targets is not None and targets.joint_mask is not None and matched is not None:
             jln = valid & torch.gather(targets.joint_people, 1, matched.clamp(min=0))
@@ -288,7 +299,7 @@ class FasterVoxelPose(nn.Module):
             confidence = confidence.masked_scatter(jln, joints.confidence.detach())
 
         if targets is not None and matched is not None:  # matched is set whenever targets are
-            losses.update(self._joint_losses(joints, matched, jln, targets, frames, builder, resolved))
+            losses.update(self._joint_losses(loss, joints, matched, jln, targets, frames, builder, resolved))
         return PoseOutput(poses=poses, scores=scores, valid=valid, roots=roots, boxes=boxes_mm,
                           plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
                           bev_heatmap=det.heatmap.float(), height_heatmaps=height_maps, matched=matched,
@@ -360,12 +371,12 @@ class FasterVoxelPose(nn.Module):
         coords = plane_origin[:, :, None, :] + index * spacing
         return _Joints(fuse_planes(coords, weights), coords, weights, peak.reshape(p, 3 * j).mean(-1))
 
-    def _detection_losses(self, det: Any, height_maps: torch.Tensor, matched: torch.Tensor, gt_roots: torch.Tensor,
+    def _detection_losses(self, loss: LossConfig, det: Any, height_maps: torch.Tensor, matched: torch.Tensor, gt_roots: torch.Tensor,
                           gt_boxes: torch.Tensor, mask: torch.Tensor, frames: Sequence[PreparedHeatmaps],
                           builder: VolumeBuilder, layout: ResolvedLayout) -> dict[str, torch.Tensor]:
-        cfg, w, space = self.config, self.config.loss_weights, self.config.space
+        w, space = loss.loss_weights, self.config.space
         losses = {"heatmap_2d": w.heatmap_2d * torch.mean(
-            (det.heatmap.float() - bev_target(gt_roots, mask, space, cfg.sigma_mm)) ** 2)}
+            (det.heatmap.float() - bev_target(gt_roots, mask, space, loss.sigma_mm)) ** 2)}
         # Box and offset at the ground truth's nearest cell (the reference: floor, see .training).
         loc = self._world_to_index(gt_roots)
         cells = loc[..., :2].round().long()
@@ -377,7 +388,7 @@ class FasterVoxelPose(nn.Module):
             losses["offset"] = w.offset * masked_l1(gather_cells(det.offset.float(), cells),
                                                     loc[..., :2] - cells.to(loc.dtype), inside)
         # 1D: on the matched proposals (reference), or on the ground-truth cells.
-        if cfg.train_proposals == "matched":
+        if loss.train_proposals == "matched":
             sel = matched >= 0
             pred = height_maps[sel]
             z = torch.gather(gt_roots[..., 2], 1, matched.clamp(min=0))[sel]
@@ -388,15 +399,15 @@ class FasterVoxelPose(nn.Module):
             pred = self._run(self.height, gt_columns).float() if len(gt_columns) else height_maps[:0].flatten(0, 1)
             z = gt_roots[..., 2][sel]
         if len(pred):
-            losses["heatmap_1d"] = w.heatmap_1d * torch.mean((pred - height_target(z, space, cfg.sigma_mm)) ** 2)
+            losses["heatmap_1d"] = w.heatmap_1d * torch.mean((pred - height_target(z, space, loss.sigma_mm)) ** 2)
         else:
             losses["heatmap_1d"] = height_maps.sum() * 0.0
         return losses
 
-    def _joint_losses(self, joints: _Joints | None, matched: torch.Tensor, valid: torch.Tensor, targets: PoseTargets,
+    def _joint_losses(self, loss: LossConfig, joints: _Joints | None, matched: torch.Tensor, valid: torch.Tensor, targets: PoseTargets,
                       frames: Sequence[PreparedHeatmaps], builder: VolumeBuilder, layout: ResolvedLayout) -> dict[str, torch.Tensor]:
-        cfg, w = self.config, self.config.loss_weights
-        if cfg.train_proposals == "ground_truth":
+        cfg, w = self.config, loss.loss_weights
+        if loss.train_proposals == "ground_truth":
             mask = targets.joint_people
             gt_roots = pose_root(targets.poses, cfg.root_joints)
             gt_boxes = box_targets(targets.poses, gt_roots, targets.weights, cfg.box_margin_mm,

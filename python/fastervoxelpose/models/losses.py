@@ -14,15 +14,84 @@ Deviations from the reference code, on purpose (docs/METHOD.md §16):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Literal
 
 import torch
 
 from ..core.space import Space
 from .ops import PLANE_AXES
 
-__all__ = ["PoseTargets", "box_targets", "bev_target", "height_target", "match_proposals",
+__all__ = ["LossConfig", "LossWeights", "TrainProposals", "PoseTargets", "box_targets", "bev_target", "height_target", "match_proposals",
            "substitute_boxes", "gather_cells", "masked_l1", "joint_losses"]
+
+
+TrainProposals = Literal["matched", "ground_truth"]
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the training losses. 2D, 1D, box and fused come from the reference code
+    (docs/METHOD.md §6.2); offset (0.1) from the paper, whose released code has no offset head."""
+
+    heatmap_2d: float = 1.0
+    heatmap_1d: float = 1.0
+    box: float = 0.1
+    offset: float = 0.1
+    plane: float = 1.0
+    fused: float = 5.0
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """How :meth:`FasterVoxelPose.forward <fastervoxelpose.models.FasterVoxelPose.forward>` trains
+    when it is given targets: the loss targets, the proposal matching and the loss weights. The
+    training side owns it (the ``loss`` section of a training config); the model's
+    :class:`~fastervoxelpose.core.config.ModelConfig` holds only what inference needs.
+
+    Args:
+        sigma_mm: sigma of the 2D and 1D root heatmap targets (200 mm).
+        match_radius_mm: a proposal matches the nearest ground-truth root within this (500).
+        box_tolerance: a predicted box narrower than ground truth minus this (a fraction of the
+            cube size) is replaced by the ground-truth box (0.1).
+        train_proposals: what the joint network trains on: ``"matched"`` (the reference: detector
+            proposals matched to ground truth) or ``"ground_truth"`` (the ground-truth roots and
+            boxes, for both the height and the joint network: stable, used to pre-train).
+        loss_weights: a :class:`LossWeights` (or a mapping of its fields).
+
+    Raises:
+        ValueError: a value out of range or an unknown loss weight, naming the field.
+    """
+
+    sigma_mm: float = 200.0
+    match_radius_mm: float = 500.0
+    box_tolerance: float = 0.1
+    train_proposals: TrainProposals = "matched"
+    loss_weights: LossWeights = field(default_factory=LossWeights)
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_mm", "match_radius_mm"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: expected a finite value > 0, got {value!r}")
+        if not (isinstance(self.box_tolerance, (int, float)) and 0 <= self.box_tolerance < math.inf):
+            raise ValueError(f"box_tolerance: expected a finite value >= 0, got {self.box_tolerance!r}")
+        if self.train_proposals not in ("matched", "ground_truth"):
+            raise ValueError(f"train_proposals: expected 'matched' or 'ground_truth', got {self.train_proposals!r}")
+        if isinstance(self.loss_weights, dict):
+            known = {f.name for f in fields(LossWeights)}
+            unknown = sorted(set(self.loss_weights) - known)
+            if unknown:
+                raise ValueError(f"loss_weights: unknown keys {unknown} (known: {sorted(known)})")
+            object.__setattr__(self, "loss_weights", LossWeights(**self.loss_weights))
+        if not isinstance(self.loss_weights, LossWeights):
+            raise ValueError(f"loss_weights: expected a LossWeights or a mapping, got "
+                             f"{type(self.loss_weights).__name__}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-compatible dict; ``LossConfig(**d)`` rebuilds an equal config."""
+        return asdict(self)
 
 
 @dataclass

@@ -1,6 +1,7 @@
 """Training configuration: typed dataclasses read from YAML.
 
-A file has four sections, each a dataclass below; unknown keys raise a ``ValueError`` naming
+A file has five sections, each a dataclass below (``loss`` is the model's
+:class:`~fastervoxelpose.models.losses.LossConfig`; optional); unknown keys raise a ``ValueError`` naming
 the file and the key, and relative paths are resolved against the config file's folder::
 
     name: shelf
@@ -8,6 +9,7 @@ the file and the key, and relative paths are resolved against the config file's 
     model:   {preset: shelf, overrides: {cube_voxels: 32}}
     data:    {source: synthetic, rig: builtin:shelf, poses: mocap, mocap: ../../shared/data/mocap_cmu}
     optim:   {lr: 1.0e-3, schedule: cosine, warmup_steps: 20, ground_truth_proposal_steps: 200}
+    loss:    {sigma_mm: 200, loss_weights: {fused: 5.0}}
     run:     {steps: 600, batch_size: 2, checkpoint_every: 50, output_dir: runs/shelf}
 """
 
@@ -20,13 +22,14 @@ from typing import Any, Literal, Optional
 
 import yaml  # type: ignore[import-untyped]
 
-from ..core.config import ModelConfig
+from ..core.config import TRAINING_ONLY_KEYS, ModelConfig
 from ..core.geometry import HeatmapGeometry
 from ..core.space import Space
 from ..core.validation import read_yaml_mapping
+from ..models.losses import LossConfig
 
 __all__ = ["ModelSection", "RandomRigs", "DataSection", "OptimSection", "RunSection", "TrainingConfig", "load_config",
-           "build_model_config", "PRESETS"]
+           "build_model_config", "build_loss_config", "PRESETS"]
 
 PRESETS = ("panoptic", "shelf", "campus", "none")
 
@@ -37,7 +40,9 @@ class ModelSection:
     ``overrides`` must hold a whole :meth:`ModelConfig.to_dict`); ``overrides``: keys of
     :meth:`ModelConfig.to_dict`, merged into the preset (nested dicts key by key); ``init``: start from
     these weights, a shipped model name (``shelf``...) or a checkpoint path (the networks must
-    have the same shapes; the optimizer starts fresh)."""
+    have the same shapes; the optimizer starts fresh). The loss keys that older configs set here
+    (``sigma_mm``, ``match_radius_mm``, ``box_tolerance``, ``train_proposals``, ``loss_weights``)
+    still work: they are read into the ``loss`` section (:func:`build_loss_config`)."""
 
     preset: str = "shelf"
     overrides: dict[str, Any] = field(default_factory=dict)
@@ -235,6 +240,7 @@ class TrainingConfig:
     data: DataSection = field(default_factory=DataSection)
     optim: OptimSection = field(default_factory=OptimSection)
     run: RunSection = field(default_factory=RunSection)
+    loss: LossConfig = field(default_factory=LossConfig)
     source_path: Optional[str] = None
 
     def __post_init__(self) -> None:
@@ -303,7 +309,8 @@ class TrainingConfig:
         return Path(self.run.output_dir)
 
 
-_SECTIONS = {"model": ModelSection, "data": DataSection, "optim": OptimSection, "run": RunSection}
+_SECTIONS = {"model": ModelSection, "data": DataSection, "optim": OptimSection, "run": RunSection,
+             "loss": LossConfig}
 _PATH_KEYS = {"model": ("init",), "data": ("rig", "mocap", "pose_file"), "run": ("output_dir",)}
 #: ``model.init`` values that name a shipped model rather than a file.
 _ZOO_NAMES = ("shelf", "campus", "panoptic", "universal")
@@ -318,7 +325,10 @@ def _section(cls: type, value: Any, name: str, where: str) -> Any:
     unknown = sorted(set(value) - known)
     if unknown:
         raise ValueError(f"{where}: {name}: unknown keys {unknown} (known: {sorted(known)})")
-    return cls(**value)
+    try:
+        return cls(**value)
+    except ValueError as exc:  # LossConfig checks its values
+        raise ValueError(f"{where}: {name}.{exc}") from exc
 
 
 def config_from_dict(doc: dict[str, Any], where: str = "config", base: Path | None = None) -> TrainingConfig:
@@ -345,8 +355,10 @@ def config_from_dict(doc: dict[str, Any], where: str = "config", base: Path | No
                 doc[sec] = part
     kwargs = {k: _section(cls, doc.get(k), k, where) for k, cls in _SECTIONS.items()}
     try:
-        return TrainingConfig(name=str(doc.get("name", "model")), seed=int(doc.get("seed", 0)),
-                              source_path=where, **kwargs)
+        cfg = TrainingConfig(name=str(doc.get("name", "model")), seed=int(doc.get("seed", 0)),
+                             source_path=where, **kwargs)
+        build_loss_config(cfg)  # a loss key both in model.overrides and in loss raises here
+        return cfg
     except TypeError as exc:
         raise ValueError(f"{where}: {exc}") from exc
 
@@ -386,9 +398,9 @@ def build_model_config(section: ModelSection) -> ModelConfig:
     """The :class:`ModelConfig` of a model section (preset + overrides)."""
     presets = {"panoptic": ModelConfig.panoptic, "shelf": ModelConfig.shelf, "campus": _campus}
     if section.preset == "none":
-        return ModelConfig.from_dict(section.overrides)
+        return ModelConfig.from_dict(section.overrides)  # which drops the loss keys
     base = presets[section.preset]().to_dict()
-    over = dict(section.overrides)
+    over = {k: v for k, v in section.overrides.items() if k not in TRAINING_ONLY_KEYS}
     if "heatmap_geometry" in over and "letterbox" in over["heatmap_geometry"]:
         lb = over.pop("heatmap_geometry")["letterbox"]
         geo = HeatmapGeometry.letterbox(tuple(lb[0]), tuple(lb[1]), tuple(lb[2]))
@@ -398,3 +410,28 @@ def build_model_config(section: ModelSection) -> ModelConfig:
         return ModelConfig.from_dict(_merge(base, over))
     except (TypeError, KeyError) as exc:
         raise ValueError(f"model.overrides: {exc}") from exc
+
+
+def build_loss_config(cfg: TrainingConfig) -> LossConfig:
+    """The losses a run trains with: the ``loss`` section, with the loss keys that older configs
+    put in ``model.overrides`` (:data:`~fastervoxelpose.core.config.TRAINING_ONLY_KEYS`) read into it.
+
+    Raises:
+        ValueError: a key set in both places.
+    """
+    legacy = {k: v for k, v in cfg.model.overrides.items() if k in TRAINING_ONLY_KEYS}
+    if not legacy:
+        return cfg.loss
+    where = f"{cfg.source_path}: " if cfg.source_path else ""
+    defaults = LossConfig()
+    both = sorted(k for k in legacy if getattr(cfg.loss, k) != getattr(defaults, k))
+    if both:
+        raise ValueError(f"{where}model.overrides: {both} are loss settings, also set in the loss section; "
+                         f"keep them in loss only")
+    try:
+        merged = {**cfg.loss.to_dict(), **legacy}
+        if isinstance(legacy.get("loss_weights"), dict):
+            merged["loss_weights"] = {**cfg.loss.to_dict()["loss_weights"], **legacy["loss_weights"]}
+        return LossConfig(**merged)
+    except ValueError as exc:
+        raise ValueError(f"{where}model.overrides.{exc}") from exc

@@ -45,7 +45,7 @@ from ..evaluation.heldout import batches, evaluate_samples
 from ..io.checkpoints import save_checkpoint
 from ..models import FasterVoxelPose, PoseTargets
 from .checkpointing import latest_checkpoint, list_checkpoints, load_training_checkpoint, save_training_checkpoint
-from .config import TrainingConfig, build_model_config
+from .config import TrainingConfig, build_loss_config, build_model_config
 from .data import build_datasets, collate
 
 __all__ = ["Trainer", "TrainResult", "Distributed", "distributed_from_env", "rank_indices", "cpu_has_bf16", "joint_subset",
@@ -247,8 +247,10 @@ class Trainer:
         hdn = [p for mod in (m.birds_eye, m.height) for p in mod.parameters()]
         jln = [p for mod in (m.plane_net, m.weight_net) for p in mod.parameters()]
         self.optimizers = {"hdn": torch.optim.Adam(hdn, lr=cfg.optim.lr), "jln": torch.optim.Adam(jln, lr=cfg.optim.lr)}
-        self._configs = {mode: dataclasses.replace(self.model_config, train_proposals=mode)
-                         for mode in ("matched", "ground_truth")}
+        # The losses of each proposal mode (optim.ground_truth_proposal_steps switches them).
+        self.loss_config = build_loss_config(cfg)
+        self._losses = {mode: dataclasses.replace(self.loss_config, train_proposals=mode)
+                        for mode in ("matched", "ground_truth")}
         self.out = cfg.output_dir
         self._cpu_s = 0.0  # CPU seconds of the training steps (TRAIN_COLUMNS)
 
@@ -310,7 +312,7 @@ class Trainer:
 
     # ------------------------------------------------------------------------------------------
     def _mode(self, step: int) -> str:
-        if self.model_config.train_proposals == "ground_truth":
+        if self.loss_config.train_proposals == "ground_truth":
             return "ground_truth"
         return "ground_truth" if step < self.cfg.optim.ground_truth_proposal_steps else "matched"
 
@@ -330,7 +332,7 @@ class Trainer:
         for opt in self.optimizers.values():
             for g in opt.param_groups:
                 g["lr"] = lr
-        self.model.config = self._configs[self._mode(step)]
+        self.model.config = self.model_config
         rig = self.rig
         setup = batch.get("setup")
         if setup is not None:  # a randomised rig: its space and heatmap geometry for this step
@@ -339,7 +341,8 @@ class Trainer:
             if setup.key != self._setup_key:
                 self.model.clear_builders()  # the builder cache is keyed by rig, not by space
                 self._setup_key = setup.key
-        out = self.net(batch["heatmaps"].to(self.device), rig, self._targets(batch, subset=True))
+        out = self.net(batch["heatmaps"].to(self.device), rig, self._targets(batch, subset=True),
+                       loss_config=self._losses[self._mode(step)])
         zero = torch.zeros((), device=self.device)
         hdn = sum((out.losses.get(k, zero) for k in HDN_LOSSES), zero)
         jln = sum((out.losses.get(k, zero) for k in JLN_LOSSES), zero)
@@ -378,13 +381,13 @@ class Trainer:
             model.clear_builders()
             self._setup_key = None
         l1, n = 0.0, 0
-        model.config = self._configs["ground_truth"]
+        model.config = self.model_config
+        losses = self._losses["ground_truth"]
         for chunk in batches(self.val_set, self.cfg.run.batch_size):
             batch = collate(chunk)
-            out = model(batch["heatmaps"].to(self.device), self.rig, self._targets(batch))
-            l1 += float(out.losses["fused"]) / self.model_config.loss_weights.fused * len(chunk)
+            out = model(batch["heatmaps"].to(self.device), self.rig, self._targets(batch), loss_config=losses)
+            l1 += float(out.losses["fused"]) / losses.loss_weights.fused * len(chunk)
             n += len(chunk)
-        model.config = self.model_config
         head = "campus" if self.cfg.model.preset == "campus" else "shelf"
         metrics = evaluate_samples(model, self.rig, batches(self.val_set, self.cfg.run.batch_size), pcp_head=head)
         self._train_mode()
