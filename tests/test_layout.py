@@ -363,8 +363,6 @@ def test_every_module_imports(name: str) -> None:
 #: pins each one, so it fails (and says to shorten this list) once the work is done, and fails
 #: when the debt grows.
 KNOWN_EXCEPTIONS = {
-    "two stats types": "Pipeline.stats is a PipelineStats (latency percentiles, stage times); run_inference "
-                       "returns the InferenceStats that infer prints (input and model time per frame)",
     "numpy twins of model ops": "runtime/onnx.py keeps numpy versions of top_k_peaks, height_from_heatmap, "
                                 "soft_argmax_2d and fuse_planes (models/ imports torch)",
     "pictures rebuild the planes": "video/pictures.frame_pictures builds a VolumeBuilder to draw the person "
@@ -395,11 +393,14 @@ def test_one_frame_loop() -> None:
     assert "fastervoxelpose.runtime.pipeline:run_inference" in _callers_of("Pipeline")
 
 
-def test_the_stats_types_are_the_known_two() -> None:
+def test_one_stats_type() -> None:
+    """What infer prints and what Pipeline.stats holds is one InferenceStats (PipelineStats: its older name)."""
     from fastervoxelpose.runtime import pipeline
 
-    assert "two stats types" in KNOWN_EXCEPTIONS
-    assert {name for name in pipeline.__all__ if name.endswith("Stats")} == {"PipelineStats", "InferenceStats"}
+    classes = [f"{m.name}:{n.name}" for m in modules().values() for n in ast.walk(m.tree)
+               if isinstance(n, ast.ClassDef) and n.name.endswith("Stats")]
+    assert classes == ["fastervoxelpose.runtime.pipeline:InferenceStats"], classes
+    assert pipeline.PipelineStats is pipeline.InferenceStats
 
 
 def test_model_config_holds_no_training_only_field() -> None:

@@ -11,7 +11,7 @@ import torch
 
 from fastervoxelpose import FasterVoxelPose, Pipeline, TrackerConfig
 from fastervoxelpose.io.sources import FrameInput
-from fastervoxelpose.runtime.pipeline import FrameFeed
+from fastervoxelpose.runtime.pipeline import FrameFeed, InferenceStats, PipelineStats, run_inference
 
 from test_models_support import batch, panoptic_rig, small_config
 
@@ -71,6 +71,30 @@ def test_run_matches_the_model_frame_by_frame_in_order(model, rig, frames, overl
         assert r.latency_s >= r.network_s > 0 and r.prepare_s > 0
     assert stats.frames == len(frames) and stats.fps > 0 and len(stats.latencies_s) == len(frames)
     assert "frames/s" in stats.text()
+
+
+def test_run_inference_and_the_pipeline_keep_one_kind_of_stats(model, rig, frames):
+    """run_inference returns the stats its Pipeline kept: what infer prints, with the latencies."""
+    slow = [0.0]
+
+    def source():
+        for f in frames:
+            t0 = time.perf_counter()
+            while time.perf_counter() - t0 < 0.02:  # a reader taking 20 ms per frame
+                pass
+            slow[0] += time.perf_counter() - t0
+            yield f
+
+    stats = run_inference(model, rig, source(), track=False, refine="none")
+    assert isinstance(stats, InferenceStats) and PipelineStats is InferenceStats
+    assert stats.frames == len(frames) and stats.people == sum(int(e.valid.sum()) for e in reference(model, rig, frames))
+    assert len(stats.latencies_s) == len(stats.prepare_s) == len(stats.network_s) == len(frames)
+    assert stats.model_s == pytest.approx(sum(stats.prepare_s) + sum(stats.network_s))
+    assert slow[0] <= stats.input_s < stats.total_s and stats.refine_s >= 0
+    line = stats.text()
+    for part in (f"{len(frames)} frames", "frames/s", "input", "model", "refine and track", "latency median", "p95"):
+        assert part in line, (part, line)
+    assert "0 frames, 0 people" in InferenceStats().text() and "latency" not in InferenceStats().text()
 
 
 def test_process_and_tracking_ids(model, rig, frames):

@@ -14,7 +14,7 @@ from ..evaluation.tracking import clear_mot
 from ..io.sources import FrameInput
 from ..models import FasterVoxelPose
 from ..runtime.loading import adapt_model, load_model, rig_geometry
-from ..runtime.pipeline import Pipeline, PipelineResult, PipelineStats
+from ..runtime.pipeline import InferenceStats, Pipeline, PipelineResult
 from ..runtime.zoo import model_rig
 
 
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     outputs: dict[str, list[PipelineResult]] = {}
     serial = 0.0
     for source_name, source in sources.items():
-        results: dict[str, list[PipelineStats]] = {name: [] for name in modes}
+        results: dict[str, list[InferenceStats]] = {name: [] for name in modes}
         for _ in range(args.repeats):
             for name, overlap in modes.items():
                 with Pipeline(model, rig, overlap=overlap) as pipe:

@@ -46,7 +46,7 @@ from ..tracking.tracker import PoseTracker, TrackerConfig, model_skeleton
 from .loading import InferenceModel
 from .onnx import OnnxModel
 
-__all__ = ["Pipeline", "PipelineResult", "PipelineStats", "FrameFeed", "run_inference", "InferenceStats",
+__all__ = ["Pipeline", "PipelineResult", "FrameFeed", "run_inference", "InferenceStats",
            "STREAM_TRACKING", "output_array", "frame_evidence_of", "frame_people"]
 
 
@@ -58,22 +58,62 @@ STREAM_TRACKING = TrackerConfig()
 
 @dataclass
 class InferenceStats:
+    """The numbers of a run of frames: what :func:`run_inference` returns, ``fastervoxelpose
+    infer`` prints (:meth:`text`) and :attr:`Pipeline.stats` holds (updated as each result comes).
+
+    Attributes:
+        frames, people: results given and the people in them.
+        input_s: waiting for the source's frames (reading files, rendering heatmaps).
+        total_s: the first frame asked for to the end of the run (or to the latest result while
+            it runs).
+        refine_s: the verification and refinement, the tracker and the smoother, summed.
+        latencies_s: per frame, its arrival (when the source handed it over) to its result.
+        prepare_s, network_s: per frame, the model's two stages: the first geometry stage, and the
+            networks with the rest of the geometry (:class:`~fastervoxelpose.io.results.FrameResult`).
+    """
+
     frames: int = 0
     people: int = 0
-    input_s: float = 0.0   # reading files and rendering heatmaps
-    model_s: float = 0.0   # the model's forward
-    refine_s: float = 0.0  # the verification and refinement, the tracker, the smoother
+    input_s: float = 0.0
     total_s: float = 0.0
+    refine_s: float = 0.0
+    latencies_s: list[float] = field(default_factory=list)
+    prepare_s: list[float] = field(default_factory=list)
+    network_s: list[float] = field(default_factory=list)
+
+    def add(self, result: FrameResult) -> None:
+        """Counts one frame's result."""
+        self.frames += 1
+        self.people += len(result.people)
+        self.refine_s += result.refine_s
+        self.latencies_s.append(result.latency_s)
+        self.prepare_s.append(result.prepare_s)
+        self.network_s.append(result.network_s)
+
+    @property
+    def model_s(self) -> float:
+        """The model's forward, summed over the frames (both stages)."""
+        return float(sum(self.prepare_s) + sum(self.network_s))
 
     @property
     def fps(self) -> float:
         return self.frames / self.total_s if self.total_s > 0 else float("nan")
 
+    def latency_ms(self, percentile: float) -> float:
+        """A percentile (0-100) of the frames' latencies, ms (NaN before the first frame)."""
+        return float(np.percentile(self.latencies_s, percentile) * 1e3) if self.latencies_s else float("nan")
+
     def text(self) -> str:
+        """One line: frames, people, time, frames/s, the per-frame input, model and refine and
+        track times, and the latency median, p95 and max."""
         n = max(self.frames, 1)
-        return (f"{self.frames} frames, {self.people} people in {self.total_s:.2f} s: {self.fps:.1f} frames/s "
+        line = (f"{self.frames} frames, {self.people} people in {self.total_s:.2f} s: {self.fps:.1f} frames/s "
                 f"(input {1e3 * self.input_s / n:.1f} ms/frame, model {1e3 * self.model_s / n:.1f} ms/frame, "
                 f"refine and track {1e3 * self.refine_s / n:.1f} ms/frame)")
+        if self.frames:
+            line += (f"; latency median {self.latency_ms(50):.0f} ms, p95 {self.latency_ms(95):.0f} ms, "
+                     f"max {self.latency_ms(100):.0f} ms")
+        return line
 
 
 def output_array(x: Any) -> np.ndarray:
@@ -135,31 +175,8 @@ def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | None,
 PipelineResult = FrameResult
 
 
-@dataclass(frozen=True)
-class PipelineStats:
-    """A run's numbers: ``frames``, ``wall_s`` (first frame asked for to last result) and the
-    per-frame latencies and stage times, seconds."""
-
-    frames: int
-    wall_s: float
-    latencies_s: tuple[float, ...] = ()
-    prepare_s: tuple[float, ...] = ()
-    network_s: tuple[float, ...] = ()
-
-    @property
-    def fps(self) -> float:
-        return self.frames / self.wall_s if self.wall_s > 0 else float("nan")
-
-    def latency_ms(self, percentile: float) -> float:
-        return float(np.percentile(self.latencies_s, percentile) * 1e3) if self.latencies_s else float("nan")
-
-    def text(self) -> str:
-        if not self.frames:
-            return "0 frames"
-        return (f"{self.frames} frames in {self.wall_s:.2f} s: {self.fps:.2f} frames/s; latency median "
-                f"{self.latency_ms(50):.0f} ms, p95 {self.latency_ms(95):.0f} ms, max {self.latency_ms(100):.0f} ms; "
-                f"prepare {1e3 * float(np.mean(self.prepare_s)):.0f} ms/frame, networks "
-                f"{1e3 * float(np.mean(self.network_s)):.0f} ms/frame")
+#: The run statistics under their older name (:class:`InferenceStats`; one type for both).
+PipelineStats = InferenceStats
 
 
 class FrameFeed:
@@ -219,7 +236,7 @@ _END = object()
 class _Run:
     """State shared by one run's worker and consumer."""
 
-    source: Iterator[Any]
+    source: "_Timed"  # the frames, timing the waits for them
     out: "queue.Queue[Any]"
     stop: threading.Event = field(default_factory=threading.Event)
     thread: threading.Thread | None = None
@@ -268,7 +285,7 @@ class Pipeline:
         self.refine = check_mode(refine)
         self.refiner = (Refiner(rig, model.config.skeleton, refine_config, model.config.root_joints)
                         if refine != "none" else None)
-        self.stats = PipelineStats(0, 0.0)
+        self.stats = InferenceStats()
         self._run: _Run | None = None
         self._closed = False
         self._lock = threading.Lock()
@@ -307,14 +324,12 @@ class Pipeline:
         with self._lock:
             if self._run is not None:
                 raise RuntimeError("Pipeline.run: another run of this pipeline is in progress")
-            state = _Run(iter(frames), queue.Queue(self.queue_size))
+            state = _Run(_Timed(frames), queue.Queue(self.queue_size))
             self._run = state
         return self._consume(state, callback)
 
     def _consume(self, state: _Run, callback: Callable[[PipelineResult], None] | None) -> Iterator[PipelineResult]:
-        latencies: list[float] = []
-        prepare: list[float] = []
-        network: list[float] = []
+        stats = self.stats = InferenceStats()
         start = time.perf_counter()
         try:
             if self.overlap:
@@ -331,16 +346,14 @@ class Pipeline:
                     result = self._finish(item)
                 except Exception as exc:
                     _raise(_Failure(item.index, item.frame, "networks", exc))
-                latencies.append(result.latency_s)
-                prepare.append(result.prepare_s)
-                network.append(result.network_s)
-                self.stats = PipelineStats(len(latencies), time.perf_counter() - start, tuple(latencies),
-                                           tuple(prepare), tuple(network))
+                stats.add(result)
+                stats.input_s, stats.total_s = state.source.seconds, time.perf_counter() - start
                 if callback is not None:
                     callback(result)
                 yield result
         finally:
             self._stop(state)
+            stats.input_s, stats.total_s = state.source.seconds, time.perf_counter() - start
 
     def _queued(self, state: _Run) -> Iterator[Any]:
         while True:
@@ -492,24 +505,16 @@ def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameI
                         warm_up=False, refine=refine, refine_config=refine_config)
     if track and tracker is not None:
         pipeline.tracker = tracker
-    stats = InferenceStats()
-    start = time.perf_counter()
-    source = _Timed(frames)
+    source = _Timed(frames)  # its last frame goes to on_result
     try:
         for result in pipeline.run(source):
-            stats.frames += 1
-            stats.people += len(result.people)
-            stats.model_s += result.prepare_s + result.network_s
-            stats.refine_s += result.refine_s
             if on_result is not None:
                 on_result(result, source.last)
             if progress is not None:
                 progress.update(1)
     finally:
         pipeline.close()
-    stats.input_s = source.seconds
-    stats.total_s = time.perf_counter() - start
-    return stats
+    return pipeline.stats
 
 
 class _Timed:
