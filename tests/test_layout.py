@@ -365,8 +365,6 @@ def test_every_module_imports(name: str) -> None:
 KNOWN_EXCEPTIONS = {
     "numpy twins of model ops": "runtime/onnx.py keeps numpy versions of top_k_peaks, height_from_heatmap, "
                                 "soft_argmax_2d and fuse_planes (models/ imports torch)",
-    "pictures rebuild the planes": "video/pictures.frame_pictures builds a VolumeBuilder to draw the person "
-                                   "planes that the model computed but does not return",
 }
 
 
@@ -412,8 +410,7 @@ def test_model_config_holds_no_training_only_field() -> None:
     assert set(TRAINING_ONLY_KEYS) == set(LossConfig.__dataclass_fields__)
 
 
-def test_only_the_model_and_the_pictures_build_volume_builders() -> None:
-    assert "pictures rebuild the planes" in KNOWN_EXCEPTIONS
+def test_only_the_model_builds_volume_builders() -> None:
+    """The pictures draw the planes the model computed (``keep_planes=True``), not a rebuilt copy."""
     assert [c for c in _callers_of("VolumeBuilder") if not c.startswith("fastervoxelpose.bench.")] == [
-        "fastervoxelpose.models.faster_voxelpose:FasterVoxelPose._builder",
-        "fastervoxelpose.video.pictures:frame_pictures"]
+        "fastervoxelpose.models.faster_voxelpose:FasterVoxelPose._builder"]

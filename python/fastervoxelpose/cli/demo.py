@@ -140,7 +140,7 @@ def run_shelf(model: Any, out_dir: Path, frames: int, seed: int, pictures: bool,
             if pictures and result.frame == 0:
                 frame_pictures(model, rig, item, result, out_dir / "shelf", truth=gt)
             result.output = None
-        stats = run_inference(model, rig, items, on, refine=refine)
+        stats = run_inference(model, rig, items, on, refine=refine, keep_planes=pictures)
     print("\n".join(lines))
     metrics = ap.compute()
     print(f"  metrics over {frames} frames: AP@25 {metrics['ap@25']:.3f}  AP@50 {metrics['ap@50']:.3f}  "
@@ -172,7 +172,7 @@ def run_pose2sim(model: Any, out_dir: Path, pictures: bool, refine: str = "full"
             if pictures and result.frame == 0:
                 frame_pictures(model, rig, item, result, out_dir / "pose2sim")
             result.output = None
-        stats = run_inference(model, rig, items, on, refine=refine)
+        stats = run_inference(model, rig, items, on, refine=refine, keep_planes=pictures)
     print("\n".join(lines))
     print(f"  {stats.text()}")
     return count

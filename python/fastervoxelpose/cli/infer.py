@@ -481,7 +481,8 @@ def _run(args: argparse.Namespace) -> int:
 
             try:
                 stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress,
-                                      tracker_config=tracking, tracker=tracker, refine=args.refine)
+                                      tracker_config=tracking, tracker=tracker, refine=args.refine,
+                                      keep_planes=pictures is not None)
             except KeyboardInterrupt as exc:
                 interrupted = exc
         if interrupted is not None and arrays is not None:

@@ -76,6 +76,10 @@ class PoseOutput:
         bev_heatmap: ``(B, X, Y)`` raw root heatmap; height_heatmaps: ``(B, K, Z)``.
         matched: ``(B, K)`` ground-truth index of each slot, -1 for none (only with targets).
         losses: the weighted loss terms (only with targets); ``loss`` is their sum.
+        person_planes: only with ``forward(..., keep_planes=True)``: ``(B, K, 3, J, N, N)`` the
+            xy/xz/yz planes the joint network saw (:class:`~fastervoxelpose.volume.PersonPlanes`),
+            zero on the slots it did not run on; ``cube_origins`` ``(B, K, 3)`` world mm of each
+            cube's voxel (0, 0, 0), ``cube_spacing_mm`` its voxel spacing (None when no slot ran).
     """
 
     poses: torch.Tensor
@@ -90,6 +94,9 @@ class PoseOutput:
     height_heatmaps: torch.Tensor
     matched: torch.Tensor | None = None
     losses: dict[str, torch.Tensor] = field(default_factory=dict)
+    person_planes: torch.Tensor | None = None
+    cube_origins: torch.Tensor | None = None
+    cube_spacing_mm: float | None = None
 
     @property
     def loss(self) -> torch.Tensor:
@@ -121,6 +128,9 @@ class _Joints:
     planes: torch.Tensor  # (P, 3, J, 2)
     weights: torch.Tensor  # (P, 3, J)
     confidence: torch.Tensor  # (P,)
+    inputs: torch.Tensor  # (P, 3, J, N, N) the planes the network saw
+    origins: torch.Tensor  # (P, 3) world mm of each cube's voxel (0, 0, 0)
+    spacing_mm: float
 
 
 class FasterVoxelPose(nn.Module):
@@ -192,7 +202,7 @@ class FasterVoxelPose(nn.Module):
 
     def forward(self, heatmaps: Any, rig: CameraRig, targets: PoseTargets | None = None, *,
                 layout: Layout = "auto", proposal_gates: Sequence[ProposalGate | None] | None = None,
-                loss_config: LossConfig | None = None) -> PoseOutput:
+                loss_config: LossConfig | None = None, keep_planes: bool = False) -> PoseOutput:
         """Estimates the 3D poses of a batch of frames seen by ``rig``.
 
         Args:
@@ -207,6 +217,8 @@ class FasterVoxelPose(nn.Module):
                 (:class:`~fastervoxelpose.models.losses.LossConfig`; None: its defaults, the
                 reference's). The training side owns it (``Trainer`` passes the training
                 config's ``loss`` section), so that the model's config stays what inference needs.
+            keep_planes: also return the person planes the joint network saw
+                (``PoseOutput.person_planes``, for pictures); off, the output does not hold them.
             layout: ``"auto"``, ``"channel_first"`` or ``"channel_last"``.
             proposal_gates: inference only: per frame of the batch, None or a callable that
                 takes the roots ``(K, 3)`` (world mm, float64 numpy) of the frame's valid
@@ -297,13 +309,23 @@ class FasterVoxelPose(nn.Module):
             plane_poses = plane_poses.masked_scatter(jln[..., None, None, None], joints.planes.detach())
             plane_weights = plane_weights.masked_scatter(jln[..., None, None], joints.weights.detach())
             confidence = confidence.masked_scatter(jln, joints.confidence.detach())
+        kept: dict[str, Any] = {}
+        if keep_planes:
+            n = cfg.cube_voxels
+            planes_in = roots.new_zeros((batch, k, 3, j, n, n))
+            origins = roots.new_zeros((batch, k, 3))
+            if joints is not None:
+                planes_in = planes_in.masked_scatter(jln[..., None, None, None, None], joints.inputs.detach().float())
+                origins = origins.masked_scatter(jln[..., None], joints.origins)
+            kept = {"person_planes": planes_in, "cube_origins": origins,
+                    "cube_spacing_mm": None if joints is None else joints.spacing_mm}
 
         if targets is not None and matched is not None:  # matched is set whenever targets are
             losses.update(self._joint_losses(loss, joints, matched, jln, targets, frames, builder, resolved))
         return PoseOutput(poses=poses, scores=scores, valid=valid, roots=roots, boxes=boxes_mm,
                           plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
                           bev_heatmap=det.heatmap.float(), height_heatmaps=height_maps, matched=matched,
-                          losses=losses)
+                          losses=losses, **kept)
 
     def prepare(self, heatmaps: Any, rig: CameraRig, *, layout: Layout = "auto") -> "PreparedInput":
         """The first geometry stage of :meth:`forward` alone: checks the heatmaps and builds the
@@ -369,7 +391,8 @@ class FasterVoxelPose(nn.Module):
         index = index.reshape(p, 3, j, 2)
         plane_origin = torch.stack([origins_t[:, list(pair)] for pair in PLANE_AXES], dim=1)  # (P, 3, 2)
         coords = plane_origin[:, :, None, :] + index * spacing
-        return _Joints(fuse_planes(coords, weights), coords, weights, peak.reshape(p, 3 * j).mean(-1))
+        return _Joints(fuse_planes(coords, weights), coords, weights, peak.reshape(p, 3 * j).mean(-1), planes_t,
+                       origins_t, spacing)
 
     def _detection_losses(self, loss: LossConfig, det: Any, height_maps: torch.Tensor, matched: torch.Tensor, gt_roots: torch.Tensor,
                           gt_boxes: torch.Tensor, mask: torch.Tensor, frames: Sequence[PreparedHeatmaps],

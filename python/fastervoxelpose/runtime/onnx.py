@@ -59,7 +59,8 @@ class OnnxOutput:
     ``poses`` (B, K, J, 3) mm (zero where not ``valid``), ``scores`` (B, K), ``valid`` (B, K),
     ``roots`` (B, K, 3), ``boxes`` (B, K, 2) mm, ``plane_poses`` (B, K, 3, J, 2),
     ``plane_weights`` (B, K, 3, J), ``joint_confidence`` (B, K), ``bev_heatmap`` (B, X, Y),
-    ``height_heatmaps`` (B, K, Z)."""
+    ``height_heatmaps`` (B, K, Z); with ``keep_planes``, ``person_planes`` (B, K, 3, J, N, N),
+    ``cube_origins`` (B, K, 3) and ``cube_spacing_mm`` (None otherwise)."""
 
     poses: np.ndarray
     scores: np.ndarray
@@ -71,6 +72,9 @@ class OnnxOutput:
     joint_confidence: np.ndarray
     bev_heatmap: np.ndarray
     height_heatmaps: np.ndarray
+    person_planes: np.ndarray | None = None
+    cube_origins: np.ndarray | None = None
+    cube_spacing_mm: float | None = None
 
 
 # --- numpy versions of the model's proposal and joint operations -------------------------------
@@ -237,9 +241,10 @@ class OnnxModel:
         raise ValueError(f"heatmaps: expected {expected}, got shape {hm.shape}")
 
     def __call__(self, heatmaps: Any, rig: CameraRig, *,
-                 proposal_gates: Sequence[ProposalGate | None] | None = None) -> OnnxOutput:
+                 proposal_gates: Sequence[ProposalGate | None] | None = None, keep_planes: bool = False
+                 ) -> OnnxOutput:
         """Estimates the 3D poses of a batch of frames (numpy heatmaps, either layout);
-        ``proposal_gates`` as :meth:`fastervoxelpose.models.FasterVoxelPose.forward`'s."""
+        ``proposal_gates`` and ``keep_planes`` as :meth:`fastervoxelpose.models.FasterVoxelPose.forward`'s."""
         cfg = self.config
         hm = self._channel_last(heatmaps, rig)
         core_rig, table, coverage = self._geometry(rig)
@@ -279,7 +284,12 @@ class OnnxModel:
         planes: list[np.ndarray] = []
         origins: list[np.ndarray] = []
         owners: list[tuple[int, int]] = []
-        plane_spacing = 0.0
+        plane_spacing: float | None = None
+        kept: dict[str, Any] = {}
+        if keep_planes:
+            n = cfg.cube_voxels
+            kept = {"person_planes": np.zeros((batch, k, 3, j, n, n), np.float32),
+                    "cube_origins": np.zeros((batch, k, 3), np.float32)}
         for b in range(batch):
             idx = np.flatnonzero(valid[b])
             if len(idx) == 0:
@@ -306,6 +316,10 @@ class OnnxModel:
             bi = np.array([o[0] for o in owners])
             ki = np.array([o[1] for o in owners])
             poses[bi, ki], plane_poses[bi, ki], plane_weights[bi, ki], confidence[bi, ki] = fused, coords, weights, conf
+            if keep_planes:
+                kept["person_planes"][bi, ki], kept["cube_origins"][bi, ki] = planes_a, origins_a
+        if keep_planes:
+            kept["cube_spacing_mm"] = None if plane_spacing is None else float(plane_spacing)
         return OnnxOutput(poses=poses, scores=scores, valid=valid, roots=roots.astype(np.float32), boxes=boxes_mm,
                           plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
-                          bev_heatmap=heat, height_heatmaps=height_maps)
+                          bev_heatmap=heat, height_heatmaps=height_maps, **kept)

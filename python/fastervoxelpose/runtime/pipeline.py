@@ -262,12 +262,14 @@ class Pipeline:
         refine: verify and refine the poses with each frame's 2D evidence (``"full"``, the
             default; ``"verify"``; ``"none"``: the network's poses alone), :mod:`fastervoxelpose.refine`.
         refine_config: the refinement's :class:`~fastervoxelpose.refine.RefineConfig`.
+        keep_planes: each result's ``output`` also holds the person planes the joint network saw
+            (``person_planes``, for :func:`fastervoxelpose.video.pictures.frame_pictures`).
     """
 
     def __init__(self, model: FasterVoxelPose, rig: CameraRig, *, track: bool = True,
                  tracker_config: TrackerConfig | None = None, overlap: bool = True, queue_size: int = 2,
                  warm_up: bool = True, stop_timeout_s: float = 5.0, smoother: OnlineSmoother | None = None,
-                 refine: str = "full", refine_config: RefineConfig | None = None):
+                 refine: str = "full", refine_config: RefineConfig | None = None, keep_planes: bool = False):
         if not isinstance(model, (FasterVoxelPose, OnnxModel)):
             raise ValueError(f"model: expected a FasterVoxelPose or an OnnxModel, got {type(model).__name__}")
         if not isinstance(rig, CameraRig):
@@ -277,6 +279,7 @@ class Pipeline:
         self.model = model.eval() if isinstance(model, FasterVoxelPose) else model
         self.rig = rig
         self.overlap = bool(overlap)
+        self.keep_planes = bool(keep_planes)
         self.queue_size = queue_size
         self.stop_timeout_s = float(stop_timeout_s)
         self.tracker = PoseTracker(model_skeleton(model.config.skeleton, model.config.num_joints),
@@ -448,7 +451,7 @@ class Pipeline:
         t0 = time.perf_counter()
         with torch.no_grad():
             gate = self.refiner.proposal_gate(item.evidence, self.refine) if self.refiner is not None else None
-            out = self.model(item.prepared, self.rig, proposal_gates=[gate])
+            out = self.model(item.prepared, self.rig, proposal_gates=[gate], keep_planes=self.keep_planes)
         t1 = time.perf_counter()
         people = frame_people(self.model, out, self.tracker, item.frame, self.refiner, item.evidence, self.refine)
         if self.smoother is not None:
@@ -491,18 +494,19 @@ def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameI
                   on_result: Callable[[PipelineResult, FrameInput], None] | None = None,
                   track: bool = True, progress: Any = None,
                   tracker_config: TrackerConfig | None = None, tracker: PoseTracker | None = None,
-                  refine: str = "full", refine_config: RefineConfig | None = None) -> InferenceStats:
+                  refine: str = "full", refine_config: RefineConfig | None = None,
+                  keep_planes: bool = False) -> InferenceStats:
     """Runs ``model`` (torch, or the ONNX networks in an :class:`OnnxModel`) on each frame as it
     arrives, frame by frame (a :class:`Pipeline` with ``overlap=False``), and calls
     ``on_result(result, frame_input)`` (which may keep ``result.output``, the :class:`PoseOutput`
-    or :class:`OnnxOutput`, for pictures). The poses are verified and refined with each frame's 2D
+    or :class:`OnnxOutput`, for pictures: with ``keep_planes`` it holds the person planes too). The poses are verified and refined with each frame's 2D
     evidence (``refine``: ``"full"``, ``"verify"``, or ``"none"`` for the network's poses alone;
     ``refine_config``, :mod:`fastervoxelpose.refine`). ``track`` gives ids with a
     :class:`~fastervoxelpose.tracking.tracker.PoseTracker` (``tracker_config``, default
     :data:`STREAM_TRACKING`), or ``tracker`` when given (e.g. one that has seen earlier frames);
     frame numbers must then increase. Returns the timing statistics."""
     pipeline = Pipeline(model, rig, track=track and tracker is None, tracker_config=tracker_config, overlap=False,
-                        warm_up=False, refine=refine, refine_config=refine_config)
+                        warm_up=False, refine=refine, refine_config=refine_config, keep_planes=keep_planes)
     if track and tracker is not None:
         pipeline.tracker = tracker
     source = _Timed(frames)  # its last frame goes to on_result

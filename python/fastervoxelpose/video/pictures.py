@@ -256,11 +256,15 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
                    truth: np.ndarray | None = None) -> list[Path]:
     """Writes ``frame_<n>_bev.png``, ``_planes.png``, ``_3d.png`` and ``_views.png`` for one
     inference result (``result.output`` is the model's :class:`PoseOutput`, or the
-    :class:`OnnxOutput` of ``--backend onnx``; ``truth`` optional ground-truth poses for the 3D
-    view). Returns the paths."""
+    :class:`OnnxOutput` of ``--backend onnx``, run with ``keep_planes=True``: the planes picture
+    shows the planes the joint network saw; ``truth`` optional ground-truth poses for the 3D
+    view). Returns the paths.
+
+    Raises:
+        ValueError: the output holds no person planes but has people to draw them for.
+    """
     plt = _plt()
     from ..runtime.inference import output_array
-    from ..volume import VolumeBuilder
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -287,10 +291,12 @@ def frame_pictures(model: Any, rig: CameraRig, item: Any, result: Any, out_dir: 
     plt.close(fig)
 
     if len(keep):
-        builder = VolumeBuilder(rig, cfg.space, cfg.heatmap_geometry, aggregation=cfg.aggregation)
-        planes = builder.person_planes(item.heatmaps, roots, boxes, cube_size_mm=cfg.cube_size_mm,
-                                       cube_voxels=cfg.cube_voxels, clip_to_space=cfg.clip_cubes_to_space)
-        fig = plot_planes(planes.planes, planes.origins, planes.spacing_mm, plane_poses, poses, cfg.skeleton)
+        if out.person_planes is None:
+            raise ValueError("result.output: holds no person planes; run the model with keep_planes=True "
+                             "(run_inference(..., keep_planes=True), Pipeline(..., keep_planes=True))")
+        planes = output_array(out.person_planes[0])[keep]
+        origins = output_array(out.cube_origins[0])[keep]
+        fig = plot_planes(planes, origins, float(out.cube_spacing_mm), plane_poses, poses, cfg.skeleton)
         paths.append(out_dir / f"{stem}_planes.png")
         fig.savefig(paths[-1], dpi=100)
         plt.close(fig)
