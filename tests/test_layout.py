@@ -359,15 +359,6 @@ def test_every_module_imports(name: str) -> None:
     importlib.import_module(name)
 
 
-#: What issue 18 asks for and this layout does not do yet, each with its reason. A test below
-#: pins each one, so it fails (and says to shorten this list) once the work is done, and fails
-#: when the debt grows.
-KNOWN_EXCEPTIONS = {
-    "numpy twins of model ops": "runtime/onnx.py keeps numpy versions of top_k_peaks, height_from_heatmap, "
-                                "soft_argmax_2d and fuse_planes (models/ imports torch)",
-}
-
-
 def _callers_of(name: str) -> list[str]:
     out = []
     for module in modules().values():
@@ -414,3 +405,21 @@ def test_only_the_model_builds_volume_builders() -> None:
     """The pictures draw the planes the model computed (``keep_planes=True``), not a rebuilt copy."""
     assert [c for c in _callers_of("VolumeBuilder") if not c.startswith("fastervoxelpose.bench.")] == [
         "fastervoxelpose.models.faster_voxelpose:FasterVoxelPose._builder"]
+
+
+def test_the_model_ops_are_written_once_for_numpy_and_torch() -> None:
+    """top_k_peaks, height_from_heatmap, soft_argmax_2d and fuse_planes live in core/array_ops.py
+    (torch-free); the model's versions only hand it torch's primitives, the ONNX path has none."""
+    pattern = r"top_k_peaks|refine_peak_1d|height_from_heatmap|soft_argmax_2d|fuse_planes"
+    found = _definitions(pattern)
+    assert [d for d in found if d.startswith("fastervoxelpose.core.")] == [
+        f"fastervoxelpose.core.array_ops:{n}" for n in
+        ("fuse_planes", "height_from_heatmap", "refine_peak_1d", "soft_argmax_2d", "top_k_peaks")]
+    others = [d for d in found if not d.startswith("fastervoxelpose.core.")]
+    assert all(d.startswith("fastervoxelpose.models.") for d in others), others
+    for d in others:
+        module, name = d.split(":")
+        func = next(f for f in modules()[module].tree.body if isinstance(f, ast.FunctionDef) and f.name == name)
+        body = [n for n in func.body if not (isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant))]
+        assert len(body) == 1 and isinstance(body[0], ast.Return) and f"array_ops.{name}(" in ast.unparse(body[0]), \
+            f"{d} is more than a call of core.array_ops.{name}"

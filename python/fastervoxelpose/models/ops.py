@@ -1,52 +1,64 @@
-"""Soft-argmax and the per-axis weighted fusion of the three plane predictions (docs/METHOD.md §5)."""
+"""Soft-argmax and the per-axis weighted fusion of the three plane predictions (docs/METHOD.md §5),
+on torch tensors: :mod:`fastervoxelpose.core.array_ops` holds them (one implementation for the
+model and the torch-free ONNX path); :data:`TORCH` is torch's :class:`~fastervoxelpose.core.array_ops.ArrayOps`."""
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
-__all__ = ["soft_argmax_2d", "fuse_planes", "PLANE_AXES"]
+from ..core import array_ops
+from ..core.array_ops import PLANE_AXES
 
-#: World axes (0 = x, 1 = y, 2 = z) of the two image axes of each plane: xy, xz, yz.
-PLANE_AXES = ((0, 1), (0, 2), (1, 2))
+__all__ = ["soft_argmax_2d", "fuse_planes", "PLANE_AXES", "TorchOps", "TORCH"]
+
+
+class TorchOps:
+    """:class:`~fastervoxelpose.core.array_ops.ArrayOps` for torch tensors (any device)."""
+
+    def max_pool_3x3(self, maps: torch.Tensor) -> torch.Tensor:
+        return F.max_pool2d(maps[:, None], kernel_size=3, stride=1, padding=1)[:, 0]
+
+    def top_k(self, values: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return values.topk(k, dim=1)
+
+    def max_last(self, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        found = values.max(dim=-1)
+        return found.values, found.indices
+
+    def take_last(self, values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        return values.gather(-1, index[..., None])[..., 0]
+
+    def softmax_last(self, values: torch.Tensor, scale: float) -> torch.Tensor:
+        return torch.softmax(scale * values.float(), dim=-1)
+
+    def where(self, condition: torch.Tensor, a: torch.Tensor, b: torch.Tensor | float) -> torch.Tensor:
+        return torch.where(condition, a, b if isinstance(b, torch.Tensor) else torch.full_like(a, b))
+
+    def clip(self, values: torch.Tensor, low: float | None, high: float | None) -> torch.Tensor:
+        return values.clamp(min=low, max=high)
+
+    def stack(self, arrays: list[torch.Tensor], axis: int) -> torch.Tensor:
+        return torch.stack(arrays, dim=axis)
+
+    def arange(self, n: int, like: torch.Tensor) -> torch.Tensor:
+        return torch.arange(n, dtype=like.dtype, device=like.device)
+
+    def isfinite(self, values: torch.Tensor) -> torch.Tensor:
+        return torch.isfinite(values)
+
+    def as_float(self, index: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        return index.to(like.dtype)
+
+
+TORCH = TorchOps()
 
 
 def soft_argmax_2d(maps: torch.Tensor, beta: float = 100.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Expected index of ``softmax(beta * map)`` over the last two dimensions.
-
-    Args:
-        maps: ``(..., H, W)`` raw maps.
-        beta: inverse temperature (the reference uses 100 on raw network outputs).
-
-    Returns:
-        ``coords`` ``(..., 2)``: fractional (row, column) indices, i.e. along dims -2 and -1,
-        and ``peak`` ``(...)``: the largest probability of each softmax (the reference's
-        per-joint confidence).
-    """
-    h, w = maps.shape[-2:]
-    probs = torch.softmax(beta * maps.flatten(-2).float(), dim=-1).reshape(*maps.shape[:-2], h, w)
-    rows = torch.arange(h, dtype=probs.dtype, device=probs.device)
-    cols = torch.arange(w, dtype=probs.dtype, device=probs.device)
-    coords = torch.stack([(probs.sum(-1) * rows).sum(-1), (probs.sum(-2) * cols).sum(-1)], dim=-1)
-    return coords, probs.flatten(-2).amax(-1)
+    """:func:`fastervoxelpose.core.array_ops.soft_argmax_2d` on torch tensors."""
+    return array_ops.soft_argmax_2d(maps, beta, TORCH)
 
 
 def fuse_planes(plane_coords: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """Per-axis weighted mean of the two planes that contain each axis.
-
-    Args:
-        plane_coords: ``(..., 3, J, 2)`` world coordinates predicted on the xy, xz and yz planes.
-        weights: ``(..., 3, J)`` positive confidences of each plane's prediction.
-
-    Returns:
-        ``(..., J, 3)``: x = (w_xy x_xy + w_xz x_xz) / (w_xy + w_xz), and likewise y from xy and
-        yz, z from xz and yz.
-    """
-    if plane_coords.shape[-3] != 3 or plane_coords.shape[-1] != 2 or weights.shape != plane_coords.shape[:-1]:
-        raise ValueError(f"plane_coords, weights: expected (..., 3, J, 2) and (..., 3, J), got "
-                         f"{tuple(plane_coords.shape)} and {tuple(weights.shape)}")
-    axes = []
-    for axis in range(3):
-        (p, i), (q, k) = [(plane, pair.index(axis)) for plane, pair in enumerate(PLANE_AXES) if axis in pair]
-        wp, wq = weights[..., p, :], weights[..., q, :]
-        axes.append((wp * plane_coords[..., p, :, i] + wq * plane_coords[..., q, :, k]) / (wp + wq))
-    return torch.stack(axes, dim=-1)
+    """:func:`fastervoxelpose.core.array_ops.fuse_planes` on torch tensors."""
+    return array_ops.fuse_planes(plane_coords, weights, TORCH)

@@ -33,14 +33,14 @@ import numpy as np
 
 from ..core import kernels
 from ..core.cameras import CameraRig
+from ..core.array_ops import PLANE_AXES, fuse_planes, height_from_heatmap, soft_argmax_2d, top_k_peaks
 from ..core.config import ModelConfig
 from ..core.coverage import coverage_maps, image_masks
 from ..core.geometry import HeatmapGeometry
 from ..core.proposal_gates import ProposalGate, apply_proposal_gates
 from ..core.space import Space
 
-__all__ = ["NETWORKS", "OnnxOutput", "OnnxModel", "top_k_peaks", "height_from_heatmap", "soft_argmax_2d",
-           "fuse_planes"]
+__all__ = ["NETWORKS", "OnnxOutput", "OnnxModel"]
 
 #: file stem -> (input names, output names) of the exported networks.
 NETWORKS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -49,7 +49,6 @@ NETWORKS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "plane": (("planes",), ("maps",)),
     "weight": (("maps",), ("weights",)),
 }
-_PLANE_AXES = ((0, 1), (0, 2), (1, 2))
 _MAX_CACHED_TABLES = 8
 
 
@@ -75,65 +74,6 @@ class OnnxOutput:
     person_planes: np.ndarray | None = None
     cube_origins: np.ndarray | None = None
     cube_spacing_mm: float | None = None
-
-
-# --- numpy versions of the model's proposal and joint operations -------------------------------
-def top_k_peaks(heatmap: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(B, X, Y)`` -> cells ``(B, K, 2)`` int64, values ``(B, K)``, is_peak ``(B, K)``: 3x3
-    max-pool NMS (borders padded with -inf), non-maxima -inf, the K largest per map (ties by
-    the lower flat index), ``ix = f // Y``, ``iy = f % Y`` (as :func:`fastervoxelpose.models.proposals.top_k_peaks`)."""
-    b, nx, ny = heatmap.shape
-    if not 1 <= k <= nx * ny:
-        raise ValueError(f"k: expected 1 <= k <= {nx * ny} (cells of the map), got {k}")
-    padded = np.pad(heatmap, ((0, 0), (1, 1), (1, 1)), constant_values=-np.inf)
-    pooled = np.max(np.stack([padded[:, i:i + nx, j:j + ny] for i in range(3) for j in range(3)]), axis=0)
-    kept = np.where(heatmap == pooled, heatmap, np.float32(-np.inf)).reshape(b, -1)
-    flat = np.argsort(-kept, axis=1, kind="stable")[:, :k]
-    values = np.take_along_axis(kept, flat, axis=1)
-    cells = np.stack([flat // ny, flat % ny], axis=-1).astype(np.int64)
-    return cells, values, np.isfinite(values)
-
-
-def height_from_heatmap(maps: np.ndarray, refine: bool) -> tuple[np.ndarray, np.ndarray]:
-    """``(P, Z)`` -> fractional height bins ``(P,)`` and peak values ``(P,)``: the argmax,
-    refined by the vertex of the parabola through the peak and its neighbours (clamped to +-0.5,
-    not on the first/last bin or without a strict maximum), as the torch model."""
-    index = np.argmax(maps, axis=-1)
-    peak = np.take_along_axis(maps, index[:, None], -1)[:, 0]
-    if not refine:
-        return index.astype(maps.dtype), peak
-    z = maps.shape[-1]
-    left = np.take_along_axis(maps, np.clip(index - 1, 0, None)[:, None], -1)[:, 0]
-    right = np.take_along_axis(maps, np.clip(index + 1, None, z - 1)[:, None], -1)[:, 0]
-    curvature = left - 2 * peak + right
-    inner = (index > 0) & (index < z - 1) & (curvature < 0)
-    delta = np.float32(0.5) * (left - right) / np.where(inner, curvature, np.float32(1.0))
-    delta = np.where(inner, np.clip(delta, -0.5, 0.5), np.float32(0.0))
-    return index.astype(maps.dtype) + delta.astype(maps.dtype), peak
-
-
-def soft_argmax_2d(maps: np.ndarray, beta: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(..., H, W)`` -> expected (row, column) index of ``softmax(beta * map)`` ``(..., 2)``
-    and the softmax peak ``(...)``, in float32."""
-    h, w = maps.shape[-2:]
-    logits = np.float32(beta) * maps.reshape(*maps.shape[:-2], h * w).astype(np.float32)
-    logits = logits - logits.max(-1, keepdims=True)
-    e = np.exp(logits)
-    probs = (e / e.sum(-1, keepdims=True)).reshape(maps.shape)
-    rows = (probs.sum(-1) * np.arange(h, dtype=np.float32)).sum(-1)
-    cols = (probs.sum(-2) * np.arange(w, dtype=np.float32)).sum(-1)
-    return np.stack([rows, cols], axis=-1), probs.reshape(*maps.shape[:-2], h * w).max(-1)
-
-
-def fuse_planes(coords: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """``(..., 3, J, 2)`` plane coordinates and ``(..., 3, J)`` weights -> ``(..., J, 3)``: each
-    axis the weighted mean of the two planes that contain it."""
-    axes = []
-    for axis in range(3):
-        (p, i), (q, k) = [(plane, pair.index(axis)) for plane, pair in enumerate(_PLANE_AXES) if axis in pair]
-        wp, wq = weights[..., p, :], weights[..., q, :]
-        axes.append((wp * coords[..., p, :, i] + wq * coords[..., q, :, k]) / (wp + wq))
-    return np.stack(axes, axis=-1)
 
 
 def _gather_cells(maps: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -309,7 +249,7 @@ class OnnxModel:
             idx2, peak = soft_argmax_2d(maps, cfg.beta)
             weights = self._run("weight", maps)[0].reshape(p_count, 3, j)
             idx2 = idx2.reshape(p_count, 3, j, 2)
-            plane_origin = np.stack([origins_a[:, list(pair)] for pair in _PLANE_AXES], axis=1)  # (P, 3, 2)
+            plane_origin = np.stack([origins_a[:, list(pair)] for pair in PLANE_AXES], axis=1)  # (P, 3, 2)
             coords = plane_origin[:, :, None, :] + idx2 * np.float32(plane_spacing)
             fused = fuse_planes(coords, weights)
             conf = peak.reshape(p_count, 3 * j).mean(-1)
