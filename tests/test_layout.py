@@ -359,23 +359,6 @@ def test_every_module_imports(name: str) -> None:
     importlib.import_module(name)
 
 
-#: What issue 18 asks for and this layout does not do yet, each with its reason. A test below
-#: pins each one, so it fails (and says to shorten this list) once the work is done, and fails
-#: when the debt grows.
-KNOWN_EXCEPTIONS = {
-    "two stats types": "Pipeline.stats is a PipelineStats (latency percentiles, stage times); run_inference "
-                       "returns the InferenceStats that infer prints (input and model time per frame)",
-    "training fields in ModelConfig": "sigma_mm, match_radius_mm, box_tolerance, train_proposals and "
-                                      "loss_weights are read by FasterVoxelPose.forward's losses; moving "
-                                      "them needs a loss configuration passed to forward and a checkpoint "
-                                      "reader that drops them from old metadata",
-    "numpy twins of model ops": "runtime/onnx.py keeps numpy versions of top_k_peaks, height_from_heatmap, "
-                                "soft_argmax_2d and fuse_planes (models/ imports torch)",
-    "pictures rebuild the planes": "video/pictures.frame_pictures builds a VolumeBuilder to draw the person "
-                                   "planes that the model computed but does not return",
-}
-
-
 def _callers_of(name: str) -> list[str]:
     out = []
     for module in modules().values():
@@ -399,23 +382,44 @@ def test_one_frame_loop() -> None:
     assert "fastervoxelpose.runtime.pipeline:run_inference" in _callers_of("Pipeline")
 
 
-def test_the_stats_types_are_the_known_two() -> None:
+def test_one_stats_type() -> None:
+    """What infer prints and what Pipeline.stats holds is one InferenceStats (PipelineStats: its older name)."""
     from fastervoxelpose.runtime import pipeline
 
-    assert "two stats types" in KNOWN_EXCEPTIONS
-    assert {name for name in pipeline.__all__ if name.endswith("Stats")} == {"PipelineStats", "InferenceStats"}
+    classes = [f"{m.name}:{n.name}" for m in modules().values() for n in ast.walk(m.tree)
+               if isinstance(n, ast.ClassDef) and n.name.endswith("Stats")]
+    assert classes == ["fastervoxelpose.runtime.pipeline:InferenceStats"], classes
+    assert pipeline.PipelineStats is pipeline.InferenceStats
 
 
-def test_the_training_fields_still_in_model_config_are_the_known_ones() -> None:
-    from fastervoxelpose.core.config import ModelConfig
+def test_model_config_holds_no_training_only_field() -> None:
+    """The losses' settings are a LossConfig of the training side (models/losses.py)."""
+    from fastervoxelpose.core.config import TRAINING_ONLY_KEYS, ModelConfig
+    from fastervoxelpose.models.losses import LossConfig
 
-    assert "training fields in ModelConfig" in KNOWN_EXCEPTIONS
-    training = {"sigma_mm", "match_radius_mm", "box_tolerance", "train_proposals", "loss_weights"}
-    assert training <= set(ModelConfig.__dataclass_fields__), sorted(training - set(ModelConfig.__dataclass_fields__))
+    assert not set(TRAINING_ONLY_KEYS) & set(ModelConfig.__dataclass_fields__)
+    assert set(TRAINING_ONLY_KEYS) == set(LossConfig.__dataclass_fields__)
 
 
-def test_only_the_model_and_the_pictures_build_volume_builders() -> None:
-    assert "pictures rebuild the planes" in KNOWN_EXCEPTIONS
+def test_only_the_model_builds_volume_builders() -> None:
+    """The pictures draw the planes the model computed (``keep_planes=True``), not a rebuilt copy."""
     assert [c for c in _callers_of("VolumeBuilder") if not c.startswith("fastervoxelpose.bench.")] == [
-        "fastervoxelpose.models.faster_voxelpose:FasterVoxelPose._builder",
-        "fastervoxelpose.video.pictures:frame_pictures"]
+        "fastervoxelpose.models.faster_voxelpose:FasterVoxelPose._builder"]
+
+
+def test_the_model_ops_are_written_once_for_numpy_and_torch() -> None:
+    """top_k_peaks, height_from_heatmap, soft_argmax_2d and fuse_planes live in core/array_ops.py
+    (torch-free); the model's versions only hand it torch's primitives, the ONNX path has none."""
+    pattern = r"top_k_peaks|refine_peak_1d|height_from_heatmap|soft_argmax_2d|fuse_planes"
+    found = _definitions(pattern)
+    assert [d for d in found if d.startswith("fastervoxelpose.core.")] == [
+        f"fastervoxelpose.core.array_ops:{n}" for n in
+        ("fuse_planes", "height_from_heatmap", "refine_peak_1d", "soft_argmax_2d", "top_k_peaks")]
+    others = [d for d in found if not d.startswith("fastervoxelpose.core.")]
+    assert all(d.startswith("fastervoxelpose.models.") for d in others), others
+    for d in others:
+        module, name = d.split(":")
+        func = next(f for f in modules()[module].tree.body if isinstance(f, ast.FunctionDef) and f.name == name)
+        body = [n for n in func.body if not (isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant))]
+        assert len(body) == 1 and isinstance(body[0], ast.Return) and f"array_ops.{name}(" in ast.unparse(body[0]), \
+            f"{d} is more than a call of core.array_ops.{name}"
