@@ -186,10 +186,8 @@ def test_duplicates_are_merged(shelf_scene, rng: np.random.Generator) -> None:
     assert len(result.ghosts) + len(result.duplicates) == 1
 
 
-def test_classic_ghosts_of_two_people_in_two_views_are_removed() -> None:
-    """Two people, two views: the rays meet in four places, two people and two ghosts (each one
-    person's joints in one view with the other person's in the other). The ghosts' rays do not
-    meet joint by joint, and each 2D person explains one pose only: the two people remain."""
+def two_people_two_views() -> tuple[CameraRig, np.ndarray, np.ndarray, list[np.ndarray]]:
+    """The classic ghost set-up: two cameras, two people and their perfect detections."""
     K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
     target = np.array([0.0, 0.0, 900.0])
     cams = [Camera.from_rotation_centre(look_at(np.array(c, float), target), np.array(c, float), K,
@@ -198,6 +196,14 @@ def test_classic_ghosts_of_two_people_in_two_views_are_removed() -> None:
     rig = CameraRig(tuple(cams))
     a, b = standing_person(-700, 300, 1.0, 0.2), standing_person(800, -200, 1.1, 2.5, arm=350)
     views = detections(rig, [a, b])
+    return rig, a, b, views
+
+
+def test_classic_ghosts_of_two_people_in_two_views_are_removed() -> None:
+    """Two people, two views: the rays meet in four places, two people and two ghosts (each one
+    person's joints in one view with the other person's in the other). The ghosts' rays do not
+    meet joint by joint, and each 2D person explains one pose only: the two people remain."""
+    rig, a, b, views = two_people_two_views()
     cam_arrays = RigArrays.from_rig(rig)
 
     def triangulated(first: np.ndarray, second: np.ndarray) -> np.ndarray:
@@ -286,14 +292,7 @@ def test_the_gate_keeps_people_and_drops_roots_no_two_views_see(shelf_scene, rng
 
 
 def test_the_classic_ghost_passes_the_gate_for_the_verification_to_remove() -> None:
-    K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
-    target = np.array([0.0, 0.0, 900.0])
-    cams = [Camera.from_rotation_centre(look_at(np.array(c, float), target), np.array(c, float), K,
-                                        image_size=(1280, 720), name=f"c{i}")
-            for i, c in enumerate([(-4000.0, -3000.0, 2600.0), (3500.0, -3500.0, 1500.0)])]
-    rig = CameraRig(tuple(cams))
-    a, b = standing_person(-700, 300, 1.0, 0.2), standing_person(800, -200, 1.1, 2.5, arm=350)
-    views = detections(rig, [a, b])
+    rig, a, b, views = two_people_two_views()
     arrays = RigArrays.from_rig(rig)
     px = np.stack([views[0][0][[11, 12], :2].mean(0), views[1][1][[11, 12], :2].mean(0)])[None]
     ghost_root = triangulate(arrays, px, np.ones((1, 2)), 1e9).points
