@@ -166,9 +166,12 @@ def test_zoo_main_records_what_the_run_started_from_down_to_the_shipped_model(tm
     assert (extra["steps"], extra["training_seconds"], extra["command"]) == (3, 0.5, "continue")
     assert extra["init"]["from"] == str(first / "final.safetensors")
     assert (extra["init"]["steps"], extra["init"]["training_seconds"]) == (7, 1.5)
-    assert extra["init"]["init"] == {"from": "shelf", "steps": shipped["steps"],
-                                     "training_seconds": shipped["training_seconds"],
-                                     "command": shipped["command"], "hardware": shipped["hardware"]}
+    # the shipped model's own record, with what it was trained from in turn (a continued model)
+    expected = {"from": "shelf", "steps": shipped["steps"], "training_seconds": shipped["training_seconds"],
+                "command": shipped["command"], "hardware": shipped["hardware"]}
+    if "init" in shipped:
+        expected["init"] = shipped["init"]
+    assert extra["init"]["init"] == expected
     assert zoo.lineage(None) is None and zoo.lineage(str(tmp_path / "missing.safetensors")) is None
 
 
