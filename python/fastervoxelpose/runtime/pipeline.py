@@ -154,7 +154,8 @@ def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | None,
     keep = [k for k in np.argsort(-scores) if valid[k]]
     confidence: list[np.ndarray | None] = [None] * len(keep)
     if refiner is not None and evidence is not None and refine != "none" and keep:
-        result = refiner(poses[keep], scores[keep], evidence, refine, roots=roots[keep])
+        # no roots: the model already ran the refiner's proposal gate (Pipeline._finish)
+        result = refiner(poses[keep], scores[keep], evidence, refine)
         by_score = sorted(range(len(result)), key=lambda i: -float(result.scores[i]))  # people sorted by score
         keep = [keep[int(result.index[i])] for i in by_score]
         poses = poses.copy()
