@@ -21,7 +21,7 @@ from ..core.config import ModelConfig
 from ..models import FasterVoxelPose
 
 __all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint_metadata", "official_to_model_state_dict",
-           "load_official_state_dict", "with_coverage_input", "OFFICIAL_KEY_MAP"]
+           "load_official_state_dict", "with_coverage_input", "narrowed_state_dict", "OFFICIAL_KEY_MAP"]
 
 FORMAT = "fastervoxelpose.checkpoint/1"
 _METADATA_KEY = "fastervoxelpose"
@@ -61,6 +61,49 @@ def with_coverage_input(state: Mapping[str, torch.Tensor], config: ModelConfig) 
                          f"joint, no coverage input), got shape {tuple(weight.shape)}")
     extra = weight.new_zeros((weight.shape[0], config.detector_channels - config.num_joints, *weight.shape[2:]))
     return {**state, DETECTOR_INPUT_KEY: torch.cat([weight, extra], dim=1)}
+
+
+def narrowed_state_dict(wide: Mapping[str, torch.Tensor], narrow: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The weights of a wider model (``wide``: e.g. the reference's 32-wide networks) cut down to
+    the shapes of ``narrow`` (the state dict of a model with smaller ``detector_width`` /
+    ``joint_width``): a warm start for the narrow model's training.
+
+    Every channel dimension that is smaller in ``narrow`` keeps a subset of the wide model's
+    channels. Layers joined by a residual sum or a skip addition must keep the *same* channels, and
+    such layers always have the same channel count; so one subset is chosen per (wide, narrow)
+    channel count and used for every tensor dimension of that count, which keeps every residual
+    sum consistent without tracing the graph. The subset: the channels whose batch-norm scales
+    (``|gamma|``, each layer's divided by its mean) sum highest over the layers of that count.
+    The narrowed networks compute something close to, not equal to, the wide ones; training
+    recovers the rest (docs/MODEL_ZOO.md, "A network sized for the CPU").
+
+    Raises:
+        ValueError: a key of one dict missing from the other, or a dimension larger in ``narrow``.
+    """
+    if set(wide) != set(narrow):
+        missing = sorted(set(wide) ^ set(narrow))[:3]
+        raise ValueError(f"wide: expected the same keys as the narrow model's state dict, they differ at {missing}")
+    scores: dict[int, torch.Tensor] = {}
+    for key, value in wide.items():
+        if key.endswith(".weight") and f"{key[:-len('weight')]}running_var" in wide:  # a batch norm's gamma
+            gamma = value.detach().abs().double()
+            scores[gamma.numel()] = scores.get(gamma.numel(), torch.zeros_like(gamma)) + gamma / gamma.mean().clamp_min(1e-12)
+    keep: dict[tuple[int, int], torch.Tensor] = {}
+    out: dict[str, torch.Tensor] = {}
+    for key, target in narrow.items():
+        value = wide[key]
+        if value.dim() != target.dim() or any(n > w for n, w in zip(target.shape, value.shape)):
+            raise ValueError(f"wide: {key} has shape {tuple(value.shape)}, which cannot be narrowed to "
+                             f"{tuple(target.shape)}")
+        for dim, (w, n) in enumerate(zip(value.shape, target.shape)):
+            if n < w:
+                if (w, n) not in keep:
+                    score = scores.get(w, torch.zeros(w, dtype=torch.float64))
+                    # ties (no batch norm of this count) keep the first channels
+                    keep[(w, n)] = torch.sort(torch.argsort(-score, stable=True)[:n]).values
+                value = value.index_select(dim, keep[(w, n)].to(value.device))
+        out[key] = value.clone()
+    return out
 
 
 def read_checkpoint_metadata(path: str | Path) -> dict[str, Any]:

@@ -248,8 +248,9 @@ class Trainer:
 
     def _init_weights(self, source: str) -> None:
         """``model.init``: a shipped model name or a checkpoint path; the shapes must match, except
-        that weights without coverage input start a model with it (:func:`with_coverage_input`)."""
-        from ..io.checkpoints import load_checkpoint, with_coverage_input
+        that weights without coverage input start a model with it (:func:`with_coverage_input`) and
+        weights of wider networks start narrower ones (:func:`narrowed_state_dict`)."""
+        from ..io.checkpoints import load_checkpoint, narrowed_state_dict, with_coverage_input
         from ..runtime.zoo import MODELS, lineage, load_model
 
         init = load_model(source) if source in MODELS else load_checkpoint(source)
@@ -259,6 +260,12 @@ class Trainer:
         if self.model_config.coverage_input and not init.config.coverage_input:
             theirs = with_coverage_input(theirs, self.model_config)
             log.info("model.init: the coverage channels of %s start at zero weight", source)
+        widths = ("detector_width", "joint_width")
+        if any(getattr(init.config, w) > getattr(self.model_config, w) for w in widths) and \
+                all(getattr(init.config, w) >= getattr(self.model_config, w) for w in widths):
+            theirs = narrowed_state_dict(theirs, mine)
+            log.info("model.init: %s narrowed from widths %s to %s", source,
+                     [getattr(init.config, w) for w in widths], [getattr(self.model_config, w) for w in widths])
         bad = sorted(k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape)
         if bad or set(theirs) - set(mine):
             raise ValueError(f"model.init: {source} has other network shapes than this model "
