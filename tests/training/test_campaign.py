@@ -5,8 +5,11 @@ state a campaign on another machine continues from. Tiny models keep it fast."""
 from __future__ import annotations
 
 import datetime as dt
+import fcntl
 import json
 import shutil
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -115,6 +118,33 @@ def test_a_cut_later_stage_resumes_here_without_the_stage_before_it(tmp_path):
     campaign = Campaign(cfg)
     assert [r.stage for r in campaign.history(cfg.models[0])] == [1]
     assert [r.stage for _, r in campaign.run().finished] == [2]
+
+
+def test_two_campaigns_on_disjoint_models_share_the_ledger(tmp_path):
+    """A second process trains another model (``--model``) into the same state folder: its ledger
+    write waits for the lock, and neither drops the other's entry."""
+    path = write_campaign(tmp_path, max_stages=1)
+    doc = yaml.safe_load(path.read_text())
+    doc["models"]["other"] = {**doc["models"]["tiny"], "seed": 5}
+    path.write_text(yaml.safe_dump(doc))
+    cfg = load_campaign(path)
+    Campaign(cfg, only=["tiny"]).run()
+    other = threading.Thread(target=lambda: Campaign(cfg, only=["other"]).run())
+    with open(tmp_path / "state" / ".ledger.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # the first campaign, in the middle of its own write
+        other.start()
+        final = tmp_path / "out" / "other" / "stage01" / "final.safetensors"
+        deadline = time.monotonic() + 120
+        while not final.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        other.join(2.0)
+        assert final.exists() and other.is_alive()  # trained, and waiting to write the ledger
+        ledger = json.loads((tmp_path / "state" / "ledger.json").read_text())
+        ledger["tiny"]["note"] = "written while the lock was held"
+        (tmp_path / "state" / "ledger.json").write_text(json.dumps(ledger))
+    other.join(120)
+    ledger = json.loads((tmp_path / "state" / "ledger.json").read_text())
+    assert sorted(ledger) == ["other", "tiny"] and ledger["tiny"]["note"] == "written while the lock was held"
 
 
 def test_no_stage_starts_with_too_little_time_left(tmp_path):

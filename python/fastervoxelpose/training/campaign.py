@@ -27,7 +27,9 @@ candidate to ship, and its last validation row is a point of the model's learnin
 from __future__ import annotations
 
 import csv
+import fcntl
 import json
+import os
 import logging
 import time
 from dataclasses import dataclass, field
@@ -299,19 +301,23 @@ class Campaign:
         self.cfg.state_dir.mkdir(parents=True, exist_ok=True)
         export_model(self.stage_dir(model, last.stage) / "final.safetensors", model.name,
                      {"campaign": str(self.cfg.source), "campaign_stage": last.stage}, self.cfg.state_dir)
-        ledger = self.ledger()
         first = _val_rows(self.stage_dir(model, 1))
-        entry = ledger.get(model.name, {})
-        if first and first[0].get("step") == 0:
-            entry["start"] = first[0]
-        entry.update({"init": model.init, "stage_steps": model.stage_steps, "weights": f"{model.name}.safetensors",
-                      "stages": [r.__dict__ for r in history],
-                      "steps": sum(r.steps for r in history), "train_s": sum(r.train_s for r in history)})
-        ledger[model.name] = entry
         path = self.cfg.state_dir / "ledger.json"
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(ledger, indent=1))
-        tmp.replace(path)
+        # Two campaigns on disjoint models (--model) may share the state folder: the lock makes
+        # each read-modify-write of the ledger whole, so that neither drops the other's entry.
+        with open(self.cfg.state_dir / ".ledger.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            ledger = self.ledger()
+            entry = ledger.get(model.name, {})
+            if first and first[0].get("step") == 0:
+                entry["start"] = first[0]
+            entry.update({"init": model.init, "stage_steps": model.stage_steps,
+                          "weights": f"{model.name}.safetensors", "stages": [r.__dict__ for r in history],
+                          "steps": sum(r.steps for r in history), "train_s": sum(r.train_s for r in history)})
+            ledger[model.name] = entry
+            tmp = path.with_name(f"ledger.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(ledger, indent=1))
+            tmp.replace(path)
 
     # --- the loop ----------------------------------------------------------------------------
     def remaining_s(self) -> float:
