@@ -107,8 +107,8 @@ def test_weight_net_eval_fast_path_equals_the_layer_by_layer_path():
     with torch.no_grad():
         reference = net.score(net.features(maps.reshape(15, 1, 16, 16))).reshape(3, 5)
         assert torch.allclose(net(maps), reference, atol=1e-6)
-        many = torch.randn(5, 15, 8, 8)  # 75 maps: three chunks of the eval path
-        assert many.shape[0] * many.shape[1] > 2 * net.EVAL_CHUNK_MAPS
+        many = torch.randn(5, 15, 8, 8)  # 75 maps: four chunks of the eval path
+        net.EVAL_CHUNK_BYTES = 20 * (4 * 32 * 4 * 4 * 4)  # 20 maps of 8 x 8 per chunk
         assert torch.allclose(net(many), net.score(net.features(many.reshape(75, 1, 8, 8))).reshape(5, 15), atol=1e-6)
         odd = torch.randn(2, 2, 15, 15)  # odd sizes take the layer-by-layer path
         assert torch.allclose(net(odd), net.score(net.features(odd.reshape(4, 1, 15, 15))).reshape(2, 2))

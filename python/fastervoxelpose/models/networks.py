@@ -119,10 +119,12 @@ class WeightNet(nn.Module):
             features = self._pooled_features_eval(x)
         return self.score(features).reshape(p, j)
 
-    #: Maps per convolution call of the eval path: bounds its intermediate (32 maps of 64x64: 16 MiB),
-    #: which otherwise grows with people x joints and made the stage memory-bound (whole-batch
-    #: intermediates of 24-94 MB ran 13-62 ms for 4 people at 64^3 on a 2-core machine; chunked, 14 ms).
-    EVAL_CHUNK_MAPS = 32
+    #: Bytes of the eval path's intermediate per convolution call (the four pooling phases of every
+    #: channel of a chunk of maps): 32 maps at 32^3, 8 at 64^3. Unchunked, it grows with people x
+    #: joints and made the stage memory-bound (whole-batch intermediates of 24-94 MB ran 13-62 ms for
+    #: 4 people at 64^3 on the AMX Xeon); a fixed 32 maps (16 MiB at 64^3) still ran 134-142 ms of
+    #: CPU time for 4 people at 64^3 on one AVX2 core (AMD EPYC, 512 KB L2), 8 maps 40-50 ms.
+    EVAL_CHUNK_BYTES = 4 << 20
 
     def _pooled_features_eval(self, x: torch.Tensor) -> torch.Tensor:
         """The same features in eval mode without the full-resolution intermediate: BN folded into
@@ -141,9 +143,10 @@ class WeightNet(nn.Module):
             phases[phase, :, :, a:a + 3, b:b + 3] = weight
         phases, phase_bias = phases.reshape(4 * channels, 1, 4, 4), bias.repeat(4)
         padded = F.pad(x, (1, 1, 1, 1))
+        maps_per_chunk = max(1, self.EVAL_CHUNK_BYTES // (4 * channels * (x.shape[-2] // 2) * (x.shape[-1] // 2) * 4))
         # A trace (TorchScript, ONNX) would freeze the chunk sizes of its example: no chunks there.
         chunks = [padded] if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() else \
-            padded.split(self.EVAL_CHUNK_MAPS)
+            padded.split(maps_per_chunk)
         features = []
         for chunk in chunks:
             pooled = F.conv2d(chunk, phases, phase_bias, stride=2).unflatten(1, (4, channels)).amax(dim=1)
