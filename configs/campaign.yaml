@@ -39,3 +39,16 @@ models:
     seed: 11
     overrides: {optim.lr: 2.5e-4, optim.ground_truth_proposal_steps: 0, optim.joint_people: 2, run.val_every: 400,
                 run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
+  # the CPU-sized family (docs/MODEL_ZOO.md, "A network sized for the CPU"): every network at half
+  # width (bird's-eye 16, plane 16, weight 16), warm-started from the shipped universal weights cut
+  # down to those widths (training.loop: model.init of a wider model); lr 4e-4 (the cut networks
+  # start far from a minimum: 284 mm MPJPE@500 at step 0). Run it beside the others:
+  #   fastervoxelpose campaign --config configs/campaign.yaml --model universal_cpu
+  universal_cpu:
+    config: universal.yaml
+    init: universal
+    stage_steps: 800
+    seed: 31
+    overrides: {model.overrides.coverage_input: true, model.overrides.detector_width: 16,
+                model.overrides.joint_width: 16, model.overrides.weight_width: 16, optim.lr: 4.0e-4,
+                run.val_every: 200, run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}

@@ -14,7 +14,8 @@ from fastervoxelpose.rigs.formats import load_rig
 
 
 def _config(width: int) -> ModelConfig:
-    return ModelConfig.shelf(cube_voxels=16, detector_width=width, joint_width=width, coverage_input=True)
+    return ModelConfig.shelf(cube_voxels=16, detector_width=width, joint_width=width, weight_width=width,
+                             coverage_input=True)
 
 
 def _embedded(narrow: dict[str, torch.Tensor], wide: dict[str, torch.Tensor],

@@ -23,8 +23,9 @@ def test_default_widths_are_the_reference_networks():
 
 
 def test_half_width_networks_run_and_round_trip(tmp_path):
-    cfg = ModelConfig.shelf(cube_voxels=16, max_people=3, detector_width=16, joint_width=16)
+    cfg = ModelConfig.shelf(cube_voxels=16, max_people=3, detector_width=16, joint_width=16, weight_width=16)
     model = FasterVoxelPose(cfg).eval()
+    assert model.weight_net.features[0].out_channels == 16 and model.weight_net.score[0].out_features == 32
     # every trunk layer has half the channels: about a quarter of the weights
     assert 0.2 < params(model.plane_net.trunk) / params(PlaneNet(17).trunk) < 0.3
     assert 0.2 < params(model.birds_eye.trunk) / params(BirdsEyeNet(17).trunk) < 0.3
@@ -36,6 +37,8 @@ def test_half_width_networks_run_and_round_trip(tmp_path):
     loaded = load_checkpoint(tmp_path / "narrow.safetensors")
     assert loaded.config == cfg and loaded.config.joint_width == 16
     torch.testing.assert_close(loaded.plane_net(planes), model.plane_net(planes))
+    maps = torch.rand(2, 17, 16, 16)
+    torch.testing.assert_close(loaded.weight_net(maps), model.weight_net(maps))
 
 
 @pytest.mark.parametrize("width", [0, 15, 1.5])
@@ -44,3 +47,5 @@ def test_bad_widths_name_the_field(width):
         ModelConfig.shelf(joint_width=width)
     with pytest.raises(ValueError, match="detector_width"):
         ModelConfig.shelf(detector_width=width)
+    with pytest.raises(ValueError, match="weight_width"):
+        ModelConfig.shelf(weight_width=width)

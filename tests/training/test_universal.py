@@ -142,14 +142,15 @@ def test_training_on_random_rigs_runs_and_init_loads_weights(tmp_path):
     assert load_checkpoint(after.final_path).config.coverage_input
     # weights of wider networks start narrower ones (the CPU-sized family)
     doc["run"]["output_dir"] = str(tmp_path / "d")
-    doc["model"]["overrides"].update(coverage_input=False, detector_width=16, joint_width=16)
+    doc["model"]["overrides"].update(coverage_input=False, detector_width=16, joint_width=16, weight_width=16)
     from fastervoxelpose.io.checkpoints import narrowed_state_dict
     narrowed = Trainer(config_from_dict(doc))
     expected = narrowed_state_dict(start, narrowed.model.state_dict())
     assert narrowed.model.birds_eye.trunk[0][0].weight.shape[0] == 8
     for k, v in narrowed.model.state_dict().items():
         assert torch.equal(v, expected[k]), k
-    del doc["model"]["overrides"]["detector_width"], doc["model"]["overrides"]["joint_width"]
+    for key in ("detector_width", "joint_width", "weight_width"):
+        del doc["model"]["overrides"][key]
     doc["model"]["overrides"]["coverage_input"] = False
     doc["model"]["overrides"]["cube_voxels"] = 8
     doc["model"]["overrides"]["offset_head"] = False

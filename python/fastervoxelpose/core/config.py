@@ -43,6 +43,8 @@ class ModelConfig:
         detector_width, joint_width: the trunk widths of the bird's-eye network and of the plane
             network (32, the reference; 16 halves the channels of every layer: the CPU-sized
             variants of docs/MODEL_ZOO.md).
+        weight_width: the weight network's convolution channels (32, the reference; its hidden
+            layer is twice as wide).
         max_people: top-K proposals per frame.
         min_score: a proposal is valid when 2D peak x 1D peak exceeds this.
         beta: soft-argmax inverse temperature (100).
@@ -71,6 +73,7 @@ class ModelConfig:
     cube_voxels: int = 64
     detector_width: int = 32
     joint_width: int = 32
+    weight_width: int = 32
     max_people: int = 10
     min_score: float = 0.3
     beta: float = 100.0
@@ -99,7 +102,7 @@ class ModelConfig:
         object.__setattr__(self, "root_joints", roots)
         if not isinstance(self.cube_voxels, int) or self.cube_voxels < 4 or self.cube_voxels % 4:
             raise ValueError(f"cube_voxels: expected a multiple of 4, got {self.cube_voxels!r}")
-        for name in ("detector_width", "joint_width"):
+        for name in ("detector_width", "joint_width", "weight_width"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 2 or value % 2:
                 raise ValueError(f"{name}: expected an even number of channels >= 2, got {value!r}")

@@ -65,8 +65,8 @@ def with_coverage_input(state: Mapping[str, torch.Tensor], config: ModelConfig) 
 
 def narrowed_state_dict(wide: Mapping[str, torch.Tensor], narrow: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """The weights of a wider model (``wide``: e.g. the reference's 32-wide networks) cut down to
-    the shapes of ``narrow`` (the state dict of a model with smaller ``detector_width`` /
-    ``joint_width``): a warm start for the narrow model's training.
+    the shapes of ``narrow`` (the state dict of a model with smaller ``detector_width``,
+    ``joint_width`` or ``weight_width``): a warm start for the narrow model's training.
 
     Every channel dimension that is smaller in ``narrow`` keeps a subset of the wide model's
     channels. Layers joined by a residual sum or a skip addition must keep the *same* channels, and

@@ -155,7 +155,7 @@ class FasterVoxelPose(nn.Module):
                                      width=config.detector_width)
         self.height = HeightNet(joints)
         self.plane_net = PlaneNet(joints, width=config.joint_width)
-        self.weight_net = WeightNet()
+        self.weight_net = WeightNet(config.weight_width, 2 * config.weight_width)
         self._builders: OrderedDict[tuple, VolumeBuilder] = OrderedDict()
         self._bf16 = False
         self._warned_no_gradient = False

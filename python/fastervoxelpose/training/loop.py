@@ -260,7 +260,7 @@ class Trainer:
         if self.model_config.coverage_input and not init.config.coverage_input:
             theirs = with_coverage_input(theirs, self.model_config)
             log.info("model.init: the coverage channels of %s start at zero weight", source)
-        widths = ("detector_width", "joint_width")
+        widths = ("detector_width", "joint_width", "weight_width")
         if any(getattr(init.config, w) > getattr(self.model_config, w) for w in widths) and \
                 all(getattr(init.config, w) >= getattr(self.model_config, w) for w in widths):
             theirs = narrowed_state_dict(theirs, mine)
