@@ -32,21 +32,30 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every command listed; only ``command``'s own arguments are added (None:
+    every command's), so that a run imports one command module, not all of them and torch with
+    them (``fastervoxelpose --help`` took 6 s)."""
     parser = argparse.ArgumentParser(prog="fastervoxelpose",
                                      description="Real-time multi-view multi-person 3D human pose estimation.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
-        command = sub.add_parser(name, help=help_text, description=help_text)
-        importlib.import_module(module).add_arguments(command)
+        parsed = sub.add_parser(name, help=help_text, description=help_text)
+        if command is None or name == command:
+            importlib.import_module(module).add_arguments(parsed)
     return parser
+
+
+def _command_of(argv: Sequence[str]) -> str:
+    """The command word of ``argv`` (its first argument that is not an option), or '' if none."""
+    return next((a for a in argv if not a.startswith("-")), "")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     set_default_spin()  # before the sub-commands import torch
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    args = build_parser(_command_of(argv)).parse_args(argv)
     args.argv = argv  # which options were written, whatever their value (--config must not override them)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s")
     module = importlib.import_module(COMMANDS[args.command][0])
