@@ -12,6 +12,7 @@
 * ``refine``: the verification and refinement stage per person, against a per-point loop;
 * ``widths``: narrower networks and 32^3 / 64^3 cubes: parameters, MACs, inference and training ms;
 * ``train``: training samples/s per core, today's step against the cheaper ones, interleaved;
+* ``family``: heatmaps to poses, the CPU-sized family against the reference width and the reference method;
 * ``onnx``: the exported networks in onnxruntime against the torch model, ms per frame;
 * ``pipeline``: a shipped model frame by frame against the overlapped :class:`Pipeline`;
 * ``all --out DIR``: every suite, the tables (markdown + JSON) and the PNG plots.
@@ -41,6 +42,7 @@ SUITES: dict[str, tuple[str, str]] = {
     "refine": (".refine", "verification and refinement cost per person, keypoints and heatmaps, vs a per-point loop"),
     "widths": (".widths", "narrower bird's-eye and plane networks, 32^3 vs 64^3: parameters, MACs, inference and training ms"),
     "train": (".train_step", "training samples/s per core: today's step against the cheaper ones (A/B, interleaved)"),
+    "family": (".cpu_family", "heatmaps to poses: the CPU-sized model family vs the reference width and method, 1-10 people"),
     "onnx": (".onnx", "the exported networks in onnxruntime vs the torch model, ms per frame on held-out scenes"),
     "pipeline": (".pipeline", "frames/s of a shipped model: frame by frame vs Pipeline.run (overlapped)"),
     "all": (".report", "every suite, tables (markdown + JSON) and PNG plots into --out"),
