@@ -113,7 +113,9 @@ class WeightNet(nn.Module):
         # Contiguous first: a channels-last input (the plane network's output) gave the 1-channel
         # maps strides that oneDNN ran 2x slower.
         x = maps.contiguous().reshape(p * j, 1, h, w)
-        if self.training or h % 2 or w % 2:
+        # onnxruntime runs the layers (it folds the batch norm itself) 1.4-1.8x faster than the
+        # phase convolution below; torch runs the phase convolution 5-15x faster than the layers.
+        if self.training or h % 2 or w % 2 or torch.onnx.is_in_onnx_export():
             features = self.features(x)
         else:
             features = self._pooled_features_eval(x)
@@ -144,9 +146,8 @@ class WeightNet(nn.Module):
         phases, phase_bias = phases.reshape(4 * channels, 1, 4, 4), bias.repeat(4)
         padded = F.pad(x, (1, 1, 1, 1))
         maps_per_chunk = max(1, self.EVAL_CHUNK_BYTES // (4 * channels * (x.shape[-2] // 2) * (x.shape[-1] // 2) * 4))
-        # A trace (TorchScript, ONNX) would freeze the chunk sizes of its example: no chunks there.
-        chunks = [padded] if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() else \
-            padded.split(maps_per_chunk)
+        # A TorchScript trace would freeze the chunk sizes of its example: no chunks there.
+        chunks = [padded] if torch.jit.is_tracing() else padded.split(maps_per_chunk)
         features = []
         for chunk in chunks:
             pooled = F.conv2d(chunk, phases, phase_bias, stride=2).unflatten(1, (4, channels)).amax(dim=1)

@@ -23,7 +23,7 @@ from pathlib import Path
 from .. import __version__
 from ..core.cpu import cpu_model, has_native_bf16
 from ..models import FasterVoxelPose
-from .export import export_onnx
+from .export import ONNX_GRAPH_REVISION, export_onnx
 
 __all__ = ["BackendChoice", "choose_backend", "onnx_cache_dir", "cached_onnx_export"]
 
@@ -73,8 +73,9 @@ def onnx_cache_dir() -> Path:
 
 
 def _export_key(model: FasterVoxelPose) -> str:
-    """A digest of what the export depends on: the weights, the config and this package's version."""
-    digest = hashlib.sha256(__version__.encode())
+    """A digest of what the export depends on: the weights, the config, this package's version and
+    the revision of the exported graphs."""
+    digest = hashlib.sha256(f"{__version__} graph {ONNX_GRAPH_REVISION}".encode())
     digest.update(json.dumps(asdict(model.config), sort_keys=True, default=str).encode())
     for name, tensor in sorted(model.state_dict().items()):
         digest.update(name.encode())

@@ -9,6 +9,11 @@ import torch
 
 from ..models import FasterVoxelPose
 
+#: The revision of the exported ONNX graphs: part of the export cache's key, so that a cached
+#: export of an older graph (same weights, same package version) is not reused. 2: the weight
+#: network as its layers (onnxruntime runs them faster than the phase convolution).
+ONNX_GRAPH_REVISION = 2
+
 
 def export_torchscript(model: FasterVoxelPose, out_dir: str | Path) -> list[Path]:
     """Traces ``birds_eye``, ``height``, ``plane_net`` and ``weight_net`` (eval mode) at the
