@@ -81,6 +81,14 @@ def test_config_errors_name_the_file_and_field(tmp_path):
         load_config(tmp_path / "missing.yaml")
     cfg = load_config(write_config(tmp_path), {"run.steps": 3, "run.output_dir": "out"})
     assert cfg.run.steps == 3 and cfg.run.output_dir == str(tmp_path / "out")  # relative to the config file
+    # YAML 1.1 reads 1e-3 (no dot) as text: a float field takes it as the number it is
+    from fastervoxelpose.cli.train import parse_overrides
+    overrides = parse_overrides(["optim.lr=4e-4", "loss.sigma_mm=2E2"])
+    assert overrides["optim.lr"] == "4e-4"
+    cfg = load_config(write_config(tmp_path), overrides)
+    assert cfg.optim.lr == 4e-4 and cfg.loss.sigma_mm == 200.0
+    with pytest.raises(ValueError, match="optim.lr: expected a number, got 'fast'"):
+        load_config(write_config(tmp_path), {"optim.lr": "fast"})
 
 
 def test_learning_rate_schedules():

@@ -16,6 +16,7 @@ the file and the key, and relative paths are resolved against the config file's 
 from __future__ import annotations
 
 import copy
+import typing
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal, Optional
@@ -316,6 +317,21 @@ _PATH_KEYS = {"model": ("init",), "data": ("rig", "mocap", "pose_file"), "run": 
 _ZOO_NAMES = ("shelf", "campus", "panoptic", "universal")
 
 
+def _floats(cls: type, value: dict[str, Any], name: str, where: str) -> dict[str, Any]:
+    """``value`` with the float fields of ``cls`` that YAML read as text made numbers: YAML 1.1
+    reads ``1e-3`` (no dot) as a string, so ``lr: 1e-3`` or ``--set optim.lr=1e-3`` arrive as
+    ``'1e-3'``."""
+    hints = typing.get_type_hints(cls)
+    out = dict(value)
+    for key, item in value.items():
+        if isinstance(item, str) and hints.get(key) in (float, Optional[float]):
+            try:
+                out[key] = float(item)
+            except ValueError:
+                raise ValueError(f"{where}: {name}.{key}: expected a number, got {item!r}") from None
+    return out
+
+
 def _section(cls: type, value: Any, name: str, where: str) -> Any:
     if value is None:
         return cls()
@@ -325,6 +341,7 @@ def _section(cls: type, value: Any, name: str, where: str) -> Any:
     unknown = sorted(set(value) - known)
     if unknown:
         raise ValueError(f"{where}: {name}: unknown keys {unknown} (known: {sorted(known)})")
+    value = _floats(cls, value, name, where)
     try:
         return cls(**value)
     except ValueError as exc:  # LossConfig checks its values
