@@ -108,6 +108,11 @@ class OnnxModel:
         if threads:
             options.intra_op_num_threads = int(threads)
             options.inter_op_num_threads = 1
+        # No spinning: onnxruntime's pool threads otherwise spin on after every run, on the cores
+        # the Rust core, numpy and the next stage need. With --threads 2 on the 2-core AMD EPYC,
+        # infer on the Pose2Sim trial ran at 9.8-10.7 frames/s spinning and 24.6-30.0 without
+        # (one thread, which has no pool: 22.3-25.0) (docs/PERFORMANCE.md).
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.sessions: dict[str, Any] = {}
         for name in NETWORKS:
             path = self.folder / f"{name}.onnx"
