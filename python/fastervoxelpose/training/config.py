@@ -28,6 +28,7 @@ from ..core.geometry import HeatmapGeometry
 from ..core.space import Space
 from ..core.validation import read_yaml_mapping
 from ..models.losses import LossConfig
+from ..runtime.zoo import MODELS
 
 __all__ = ["ModelSection", "RandomRigs", "DataSection", "OptimSection", "RunSection", "TrainingConfig", "load_config",
            "build_model_config", "build_loss_config", "PRESETS"]
@@ -313,8 +314,6 @@ class TrainingConfig:
 _SECTIONS = {"model": ModelSection, "data": DataSection, "optim": OptimSection, "run": RunSection,
              "loss": LossConfig}
 _PATH_KEYS = {"model": ("init",), "data": ("rig", "mocap", "pose_file"), "run": ("output_dir",)}
-#: ``model.init`` values that name a shipped model rather than a file.
-_ZOO_NAMES = ("shelf", "campus", "panoptic", "universal")
 
 
 def _floats(cls: type, value: dict[str, Any], name: str, where: str) -> dict[str, Any]:
@@ -363,7 +362,7 @@ def config_from_dict(doc: dict[str, Any], where: str = "config", base: Path | No
             for key in keys:
                 value = part.get(key)
                 if isinstance(value, str) and not value.startswith("builtin:") and not Path(value).is_absolute() \
-                        and not (sec == "model" and value in _ZOO_NAMES):
+                        and not (sec == "model" and value in MODELS):
                     part[key] = str((base / value).resolve())
             if sec == "data" and part.get("panoptic_sequences"):
                 part["panoptic_sequences"] = [p if Path(p).is_absolute() else str((base / p).resolve())
