@@ -41,8 +41,14 @@ def rig_curve(name: str, rig_name: str, scenes: int) -> dict[float, dict[str, fl
     """Precision@500 / recall@500 of the refined output per threshold of :data:`GRID`."""
     model = load_model(name)
     own = config_from_dict(model_info(name)["extra"]["training_config"], name)
-    adapt = name == "universal"
-    tcfg = load_config(RIG_CONFIGS[rig_name]) if adapt else own
+    # a model trained on random rigs is pointed at each rig; a rig model is measured on its own
+    adapt = own.data.random_rigs is not None
+    tcfg = load_config(RIG_CONFIGS[rig_name])
+    if not adapt and tcfg.data.rig != own.data.rig:
+        raise ValueError(f"--rigs: {name} was trained for {own.data.rig}, not for the {rig_name} rig "
+                         f"({tcfg.data.rig}); only a model trained on random rigs is measured on other rigs")
+    if not adapt:
+        tcfg = own
     rig, ds = heldout_scenes(model, tcfg, scenes, VALIDATION_SEED, adapt=adapt)
     model.config = dataclasses.replace(model.config, min_score=-1e9)  # every slot: thresholds below
     refiner = Refiner(rig, model.config.skeleton, root_joints=model.config.root_joints)

@@ -30,10 +30,10 @@ __all__ = ["WEIGHTS_DIR", "MODELS", "available_models", "load_model", "model_inf
            "load_universal", "lineage", "set_min_score"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
-#: Shipped model names -> the packaged rig they were trained for ("universal": randomised rigs;
-#: its entry is the rig of its validation scenes).
+#: Shipped model names -> the packaged rig they were trained for ("universal" and its CPU-sized
+#: family "universal_cpu": randomised rigs; their entry is the rig of their validation scenes).
 MODELS = {"shelf": "builtin:shelf", "campus": "builtin:campus", "panoptic": "builtin:panoptic",
-          "universal": "builtin:shelf"}
+          "universal": "builtin:shelf", "universal_cpu": "builtin:shelf"}
 
 
 def available_models() -> list[str]:
