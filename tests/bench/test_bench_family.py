@@ -8,14 +8,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fastervoxelpose.bench.cpu_family import family_benchmark, format_family, standing_people
+from fastervoxelpose.bench.common import standing_people
+from fastervoxelpose.bench.cpu_family import family_benchmark, format_family
 from fastervoxelpose.io.checkpoints import narrowed_state_dict, save_checkpoint
 from fastervoxelpose.models import FasterVoxelPose
 from fastervoxelpose.runtime.zoo import load_model
 
 
 def test_standing_people_are_a_metre_apart_and_upright():
-    people = standing_people(10)
+    people = standing_people(10, np.random.default_rng(0))
     assert people.shape == (10, 17, 3)
     roots = people[:, 11:13].mean(1)
     gaps = np.linalg.norm(roots[:, None, :2] - roots[None, :, :2], axis=-1) + np.eye(10) * 1e9

@@ -55,6 +55,23 @@ def place_people(placements: list[tuple[float, float, float]]) -> np.ndarray:
     return np.stack(poses)
 
 
+#: A standing COCO-17 person (mm, facing +y, feet at z = 0).
+STANDING_COCO17 = np.array([[0, 60, 1650], [-35, 80, 1680], [35, 80, 1680], [-80, 40, 1660], [80, 40, 1660],
+                            [-190, 0, 1420], [190, 0, 1420], [-240, 0, 1150], [240, 0, 1150], [-260, 40, 900],
+                            [260, 40, 900], [-110, 0, 950], [110, 0, 950], [-120, 20, 500], [120, 20, 500],
+                            [-120, 0, 80], [120, 0, 80]], dtype=np.float64)
+
+
+def standing_people(n: int, rng: np.random.Generator) -> np.ndarray:
+    """``(n, 17, 3)`` standing COCO-17 people 1 m apart on a 4-wide grid in the Shelf space, headings from ``rng``."""
+    out = []
+    for i in range(n):
+        a = rng.uniform(-np.pi, np.pi)
+        rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        out.append(STANDING_COCO17 @ rot.T + [-1500 + 1000 * (i % 4), -1000 + 1000 * (i // 4), 0])
+    return np.stack(out)
+
+
 def scene_heatmaps(rig: CameraRig, geometry: HeatmapGeometry, poses: np.ndarray) -> np.ndarray:
     """Channel-last Gaussian heatmaps of the poses in every view (reference sigma 3)."""
     pixels = []

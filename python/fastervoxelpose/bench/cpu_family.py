@@ -40,28 +40,10 @@ from ..rigs.formats import load_rig
 from ..runtime.backend import BackendChoice, cached_onnx_export, choose_backend
 from ..runtime.loading import load_model
 from ..runtime.onnx import OnnxModel
-from .common import check_run_arguments, machine_summary, write_json
+from .common import check_run_arguments, machine_summary, standing_people, write_json
 from .end_to_end import FrameRunner
 
-__all__ = ["standing_people", "family_benchmark", "format_family"]
-
-#: A standing COCO-17 person (mm, facing +y, feet at z = 0).
-_STANDING = np.array([[0, 60, 1650], [-35, 80, 1680], [35, 80, 1680], [-80, 40, 1660], [80, 40, 1660],
-                      [-190, 0, 1420], [190, 0, 1420], [-240, 0, 1150], [240, 0, 1150], [-260, 40, 900],
-                      [260, 40, 900], [-110, 0, 950], [110, 0, 950], [-120, 20, 500], [120, 20, 500],
-                      [-120, 0, 80], [120, 0, 80]], dtype=np.float64)
-
-
-def standing_people(n: int, seed: int = 0) -> np.ndarray:
-    """``(n, 17, 3)`` COCO-17 people 1 m apart on a 4-wide grid in the Shelf space, random headings."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(n):
-        a = rng.uniform(-np.pi, np.pi)
-        rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        out.append(_STANDING @ rot.T + [-1500 + 1000 * (i % 4), -1000 + 1000 * (i // 4), 0])
-    return np.stack(out)
-
+__all__ = ["family_benchmark", "format_family"]
 
 @dataclass
 class _Runner:
@@ -119,7 +101,7 @@ def family_benchmark(model: str = "universal_cpu", reference: str = "universal",
     rows = []
     with num_threads(threads):
         for n in people:
-            heatmaps = render_heatmaps([cam.project(standing_people(n).reshape(-1, 3))[0].reshape(n, 17, 2)
+            heatmaps = render_heatmaps([cam.project(standing_people(n, np.random.default_rng(0)).reshape(-1, 3))[0].reshape(n, 17, 2)
                                         for cam in rig], [wide.config.heatmap_geometry] * len(rig), sigma=3.0)
             runners = [_frame_runner("reference method (64^3, torch geometry, fp32)", official.eval(), rig, n,
                                      geometry="torch"),

@@ -26,27 +26,12 @@ from ..core.geometry import HeatmapGeometry
 from ..core.heatmap_render import render_heatmaps
 from ..refine import HeatmapEvidence, KeypointEvidence, Refiner
 from ..rigs.formats import load_rig
-from .common import check_run_arguments, machine_summary, median_ms
+from .common import check_run_arguments, machine_summary, median_ms, standing_people
 from .refine_reference import numpy_kernels
 
 __all__ = ["refine_benchmark", "per_point_triangulation"]
 
 TARGET_MS_PER_PERSON = 1.0
-
-
-def _people(rng: np.random.Generator, n: int) -> np.ndarray:
-    """``n`` COCO-17 people standing 1 m apart on a grid in the Shelf space, random headings."""
-    local = np.array([[0, 60, 1650], [-35, 80, 1680], [35, 80, 1680], [-80, 40, 1660], [80, 40, 1660],
-                      [-190, 0, 1420], [190, 0, 1420], [-240, 0, 1150], [240, 0, 1150], [-260, 40, 900],
-                      [260, 40, 900], [-110, 0, 950], [110, 0, 950], [-120, 20, 500], [120, 20, 500],
-                      [-120, 0, 80], [120, 0, 80]], dtype=np.float64)
-    out = []
-    for i in range(n):
-        x, y = -1500 + 1000 * (i % 4), -1000 + 1000 * (i // 4)
-        a = rng.uniform(-np.pi, np.pi)
-        rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        out.append(local @ rot.T + [x, y, 0])
-    return np.stack(out)
 
 
 def per_point_triangulation(rig: CameraRig, pixels: np.ndarray, weights: np.ndarray,
@@ -120,7 +105,7 @@ def refine_benchmark(people: tuple[int, ...] = (1, 2, 4, 8), repeats: int = 20, 
     rng = np.random.default_rng(seed)
     rows = []
     for n in people:
-        truth = _people(rng, n)
+        truth = standing_people(n, rng)
         candidates = truth + rng.normal(0, 35, truth.shape)
         scores = np.linspace(0.9, 0.5, n)
         pixels, ok = zip(*(cam.project(truth.reshape(-1, 3)) for cam in rig))
