@@ -162,6 +162,21 @@ def test_flat_curves():
     assert is_flat([100.0, 90.0, 95.0, 92.0], plateau)
 
 
+def test_a_model_may_replace_keys_of_the_campaigns_plateau(tmp_path):
+    cfg = load_campaign(write_campaign(tmp_path, plateau={"metric": "mpjpe@500", "patience": 3}))
+    (model,) = cfg.models
+    assert model.plateau == Plateau(metric="mpjpe@500", patience=3, min_delta=0.0, max_stages=2)
+    assert cfg.plateau.metric == "val_joint_l1_mm"  # the campaign's own rule is unchanged
+    campaign = Campaign(cfg)
+    assert campaign.plateau(model) is model.plateau
+    bad = write_campaign(tmp_path, plateau={"patience": 0})
+    with pytest.raises(ValueError, match=r"models.tiny.plateau: expected patience >= 1"):
+        load_campaign(bad)
+    bad = write_campaign(tmp_path, plateau={"metrik": "x"})
+    with pytest.raises(ValueError, match=r"models.tiny.plateau: unknown keys \['metrik'\]"):
+        load_campaign(bad)
+
+
 def test_campaign_file_errors_name_the_file_and_key(tmp_path):
     path = write_campaign(tmp_path)
     doc = yaml.safe_load(path.read_text())

@@ -53,8 +53,8 @@ def run(args: argparse.Namespace) -> int:
     limit = parse_duration(args.time_limit) if args.time_limit else seconds_until(args.until) if args.until else 0.0
     campaign = Campaign(cfg, limit, only=args.model or None)
     if args.status:
-        metric = cfg.plateau.metric
         for model in campaign.models:
+            metric = campaign.plateau(model).metric
             history = campaign.history(model)
             curve = " -> ".join(f"{v:.1f}" for v in campaign.curve(model)) or "-"
             hours = sum(r.train_s for r in history) / 3600
@@ -68,11 +68,12 @@ def run(args: argparse.Namespace) -> int:
                   f"{metric} (start, stage ends): {curve}; {state}")
         return 0
     result = campaign.run()
+    metrics = {m.name: campaign.plateau(m).metric for m in campaign.models}
     for name, record in result.finished:
         print(f"{name} stage {record.stage}: {record.steps} steps, {record.train_s:.0f} s, "
-              f"{cfg.plateau.metric} {record.val.get(cfg.plateau.metric, float('nan')):.1f}")
+              f"{metrics[name]} {record.val.get(metrics[name], float('nan')):.1f}")
     if result.out_of_time:
         print("stopped on the time limit; run the same command again to continue")
     elif len(result.flat) == len(campaign.models):
-        print(f"every model's curve is flat ({cfg.plateau.metric}): {', '.join(result.flat)}")
+        print(f"every model's curve is flat: {', '.join(f'{n} ({metrics[n]})' for n in result.flat)}")
     return 0

@@ -32,7 +32,7 @@ import json
 import os
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -62,6 +62,9 @@ class CampaignModel:
         stage_steps: optimizer steps per stage.
         seed: the seed of stage 1 (stage ``k``: ``seed + k - 1``).
         overrides: ``--set``-style keys applied to every stage (e.g. ``optim.lr: 1.0e-4``).
+        plateau: this model's flat-curve rule: the campaign's ``plateau`` with these keys
+            replaced (e.g. ``{metric: val_joint_l1_mm}`` where 8 validation scenes make
+            ``mpjpe@500`` too noisy to tell a slow, steady gain from a flat curve).
     """
 
     name: str
@@ -70,6 +73,7 @@ class CampaignModel:
     stage_steps: int = 800
     seed: int = 1
     overrides: dict[str, Any] = field(default_factory=dict)
+    plateau: Plateau | None = None
 
 
 @dataclass
@@ -132,6 +136,7 @@ def load_campaign(path: str | Path) -> CampaignConfig:
     raw = doc.get("models")
     if not isinstance(raw, dict) or not raw:
         raise ValueError(f"{p}: models: expected a mapping of model name -> settings, got {raw!r}")
+    base_plateau = _plateau(doc.get("plateau"), f"{p}: plateau", Plateau())
     models = []
     for name, settings in raw.items():
         where = f"{p}: models.{name}"
@@ -145,6 +150,7 @@ def load_campaign(path: str | Path) -> CampaignConfig:
             raise FileNotFoundError(f"{where}.config: {values['config']} does not exist")
         if values.get("init") and ("/" in values["init"] or values["init"].endswith(".safetensors")):
             values["init"] = str((base / values["init"]).resolve())
+        values["plateau"] = _plateau(values.get("plateau"), f"{where}.plateau", base_plateau)
         model = CampaignModel(**values)
         if not isinstance(model.stage_steps, int) or model.stage_steps < 1:
             raise ValueError(f"{where}.stage_steps: expected an integer >= 1, got {model.stage_steps!r}")
@@ -152,12 +158,17 @@ def load_campaign(path: str | Path) -> CampaignConfig:
         if clash:
             raise ValueError(f"{where}.overrides: {clash} are set by the campaign for each stage")
         models.append(model)
-    plateau = Plateau(**_fields(Plateau, doc.get("plateau") or {}, f"{p}: plateau"))
-    if plateau.patience < 1 or not 0 <= plateau.min_delta < 1 or plateau.max_stages < 1:
-        raise ValueError(f"{p}: plateau: expected patience >= 1, 0 <= min_delta < 1, max_stages >= 1, got {plateau}")
     return CampaignConfig(output_dir=(base / str(doc.get("output_dir", "../out/campaign"))).resolve(),
                           state_dir=(base / str(doc.get("state_dir", "../campaign"))).resolve(),
-                          models=models, plateau=plateau, source=p.resolve())
+                          models=models, plateau=base_plateau, source=p.resolve())
+
+
+def _plateau(value: Any, where: str, default: Plateau) -> Plateau:
+    """``default`` with the keys of ``value`` (a mapping, or None for ``default`` itself) replaced."""
+    plateau = replace(default, **_fields(Plateau, value or {}, where))
+    if plateau.patience < 1 or not 0 <= plateau.min_delta < 1 or plateau.max_stages < 1:
+        raise ValueError(f"{where}: expected patience >= 1, 0 <= min_delta < 1, max_stages >= 1, got {plateau}")
+    return plateau
 
 
 def is_flat(values: list[float], plateau: Plateau) -> bool:
@@ -254,7 +265,7 @@ class Campaign:
 
     def curve(self, model: CampaignModel) -> list[float]:
         """The plateau metric at the start (stage 1's step-0 row) and at every finished stage's end."""
-        metric = self.cfg.plateau.metric
+        metric = self.plateau(model).metric
         values = []
         first = _val_rows(self.stage_dir(model, 1))
         start = self.ledger().get(model.name, {}).get("start") or (first[0] if first and first[0].get("step") == 0
@@ -264,9 +275,13 @@ class Campaign:
         values += [float(r.val[metric]) for r in self.history(model) if metric in r.val and not r.cut]
         return values
 
+    def plateau(self, model: CampaignModel) -> Plateau:
+        """The flat-curve rule of ``model``: its own where it has one, else the campaign's."""
+        return model.plateau or self.cfg.plateau
+
     def is_done(self, model: CampaignModel) -> bool:
-        return (len(self.history(model)) >= self.cfg.plateau.max_stages
-                or is_flat(self.curve(model), self.cfg.plateau))
+        plateau = self.plateau(model)
+        return len(self.history(model)) >= plateau.max_stages or is_flat(self.curve(model), plateau)
 
     def _init_of(self, model: CampaignModel, stage: int) -> str | None:
         if stage == 1:
