@@ -33,10 +33,16 @@ def test_family_report_times_every_runner_and_checks_the_fast_path(tmp_path, mon
     assert [r["people"] for r in report["rows"]] == [1, 2] and report["backend"] in ("onnx", "torch")
     for row in report["rows"]:
         runners = [k for k, v in row.items() if isinstance(v, dict)]
-        assert len(runners) == 4 and all(row[k]["ms"] > 0 for k in runners)
+        assert len(runners) == 5 and all(row[k]["ms"] > 0 for k in runners)
         assert row["family_fast_vs_slow_mm"] < 1.0  # the chosen backend gives the slow path's poses
+        # the reference method runs on the true people: it finds every one of them
+        reference = row["reference method (64^3, torch geometry, fp32)"]
+        assert reference["true_people_found"] == row["people"] and reference["mpjpe_mm"] < 200
+        default = next(v for k, v in row.items() if isinstance(v, dict) and "default output" in k)
+        assert default["people_found"] <= row[runners[2]]["people_found"]  # the gate and verification only drop
     table = format_family(report)
     assert "| reference method (64^3, torch geometry, fp32) |" in table and "1 person:" in table
+    assert "people out (true found), MPJPE" in table
     with pytest.raises(ValueError, match="another space"):
         space = dataclasses.replace(narrow.config.space, center_mm=(0.0, 0.0, 900.0))
         other = FasterVoxelPose(dataclasses.replace(narrow.config, space=space))

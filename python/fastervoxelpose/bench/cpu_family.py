@@ -15,6 +15,14 @@ Runners, on the same rendered heatmaps of 1-10 standing COCO-17 people on the Sh
 * **CPU family**: ``--model`` (all networks at half width), on the same backend;
 * **CPU family, torch fp32** (the slow, obvious path of the same weights): its poses are the ones
   the fast path must reproduce within 1 mm.
+* **CPU family, default output**: what a user of ``Pipeline`` (and ``infer``) gets from the same
+  heatmaps on the chosen backend: the proposal gate before the joint network, then the
+  verification and refinement (``refine="full"``, :mod:`fastervoxelpose.refine`), tracking off.
+  The runners above are the network alone, which runs the joint network on every proposal,
+  ghosts included; the reference method runs it on exactly the true people.
+
+Each runner's people are also scored against the scene's true poses (mean joint error of each
+true person's nearest output, MPJPE over the people found within 500 mm).
 
 The chosen backend and why, the CPU and the threads are printed with the table. Growth is the
 10-people time over the 1-person time of the same runner.
@@ -40,6 +48,7 @@ from ..rigs.formats import load_rig
 from ..runtime.backend import BackendChoice, cached_onnx_export, choose_backend
 from ..runtime.loading import load_model
 from ..runtime.onnx import OnnxModel
+from ..runtime.pipeline import Pipeline
 from .common import check_run_arguments, machine_summary, standing_people, write_json
 from .end_to_end import FrameRunner
 
@@ -74,6 +83,36 @@ def _backend_runner(name: str, model: FasterVoxelPose, rig: CameraRig, choice: B
     return _frame_runner(name, model, rig, None, bf16=choice.bf16)
 
 
+def _pipeline_runner(name: str, model: FasterVoxelPose, rig: CameraRig, choice: BackendChoice,
+                     threads: int) -> _Runner:
+    """``model`` on the backend ``choice`` names, through :class:`Pipeline` with its default
+    refinement (the proposal gate, verification and refinement), tracking off."""
+    runnable: FasterVoxelPose | OnnxModel = model
+    if choice.backend == "onnx":
+        folder, _ = cached_onnx_export(model)
+        runnable = OnnxModel(folder, threads=threads)
+        runnable.config = model.config
+    elif choice.bf16:
+        runnable = copy.deepcopy(model).optimize_for_inference(bf16=True)
+    pipeline = Pipeline(runnable, rig, track=False, overlap=False, warm_up=False)
+
+    def call(heatmaps: np.ndarray) -> np.ndarray:
+        people = pipeline.process(heatmaps).people
+        j = model.config.num_joints
+        return np.stack([p.joints for p in people]) if people else np.zeros((0, j, 3), np.float32)
+    return _Runner(name, call)
+
+
+def _truth_error_mm(found: np.ndarray, truth: np.ndarray, limit_mm: float = 500.0) -> tuple[float, int]:
+    """MPJPE of each true person's nearest found pose, over those within ``limit_mm``, and how
+    many true people were found that way (NaN, 0 when none)."""
+    if len(found) == 0:
+        return float("nan"), 0
+    errors = np.linalg.norm(truth[:, None] - found[None], axis=-1).mean(-1).min(1)  # (T,)
+    hit = errors <= limit_mm
+    return (float(errors[hit].mean()) if hit.any() else float("nan")), int(hit.sum())
+
+
 def _nearest_difference_mm(a: np.ndarray, b: np.ndarray) -> float:
     """Largest joint distance between each pose of ``a`` and the pose of ``b`` nearest to it (by
     mean joint distance); inf when one side has people and the other none."""
@@ -101,13 +140,16 @@ def family_benchmark(model: str = "universal_cpu", reference: str = "universal",
     rows = []
     with num_threads(threads):
         for n in people:
-            heatmaps = render_heatmaps([cam.project(standing_people(n, np.random.default_rng(0)).reshape(-1, 3))[0].reshape(n, 17, 2)
-                                        for cam in rig], [wide.config.heatmap_geometry] * len(rig), sigma=3.0)
+            truth = standing_people(n, np.random.default_rng(0))
+            heatmaps = render_heatmaps([cam.project(truth.reshape(-1, 3))[0].reshape(n, 17, 2) for cam in rig],
+                                       [wide.config.heatmap_geometry] * len(rig), sigma=3.0)
             runners = [_frame_runner("reference method (64^3, torch geometry, fp32)", official.eval(), rig, n,
                                      geometry="torch"),
                        _backend_runner(f"reference width ({choice.backend})", wide.eval(), rig, choice, threads),
                        _backend_runner(f"CPU family ({choice.backend})", family.eval(), rig, choice, threads),
-                       _frame_runner("CPU family (torch fp32, rust geometry)", family.eval(), rig, None)]
+                       _frame_runner("CPU family (torch fp32, rust geometry)", family.eval(), rig, None),
+                       _pipeline_runner(f"CPU family ({choice.backend}), default output (gate, verification, "
+                                        "refinement)", family.eval(), rig, choice, threads)]
             times: dict[str, list[float]] = {r.name: [] for r in runners}
             poses = {r.name: r.call(heatmaps) for r in runners}  # warm-up: tables, sessions
             for _ in range(repeats):
@@ -117,7 +159,9 @@ def family_benchmark(model: str = "universal_cpu", reference: str = "universal",
                     times[r.name].append(time.perf_counter() - t0)
             row: dict[str, Any] = {"people": n}
             for r in runners:
-                row[r.name] = {"ms": 1e3 * statistics.median(times[r.name]), "people_found": int(len(poses[r.name]))}
+                error, hits = _truth_error_mm(poses[r.name], truth)
+                row[r.name] = {"ms": 1e3 * statistics.median(times[r.name]), "people_found": int(len(poses[r.name])),
+                               "true_people_found": hits, "mpjpe_mm": error}
             fast, slow = runners[2].name, runners[3].name
             row["family_fast_vs_slow_mm"] = _nearest_difference_mm(poses[fast], poses[slow])
             rows.append(row)
@@ -146,8 +190,16 @@ def format_family(report: dict[str, Any]) -> str:
         growth = rows[-1][name]["ms"] / rows[0][name]["ms"] - 1.0
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {100 * growth:+.0f} % |")
     lines.append("")
-    lines.append("people found: " + "; ".join(
-        f"{_people(r['people'])}: " + ", ".join(f"{r[n]['people_found']}" for n in names) for r in rows))
+    lines.append("| runner | " + " | ".join(f"{_people(r['people'])}: people out (true found), MPJPE" for r in rows)
+                 + " |")
+    lines.append("|---|" + "---:|" * len(rows))
+    for name in names:
+        lines.append(f"| {name} | " + " | ".join(
+            f"{r[name]['people_found']} ({r[name]['true_people_found']}), {r[name]['mpjpe_mm']:.1f} mm" for r in rows)
+            + " |")
+    lines.append("")
+    lines.append(f"({official}: the reference width's 32^3 weights run at 64^3 cubes, to time the official "
+                 "computation; its poses are not those of a model trained at 64^3.)")
     lines.append("CPU family, fast vs slow path, largest joint difference: " + ", ".join(
         f"{r['family_fast_vs_slow_mm']:.3f} mm ({_people(r['people'])})" for r in rows))
     return "\n".join(lines)
