@@ -81,8 +81,11 @@ def test_export_matches_torch_and_has_dynamic_axes(tmp_path):
     onnx_model = OnnxModel(tmp_path / "onnx", threads=1)
     assert onnx_model.config == model.config
     # no pool thread spins on after a run, on the cores the rest of the frame needs
-    for session in OnnxModel(tmp_path / "onnx", threads=2).sessions.values():
-        assert session.get_session_options().get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    for name, session in OnnxModel(tmp_path / "onnx", threads=2).sessions.items():
+        options = session.get_session_options()
+        assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+        # the height network's ten columns a frame run on one thread; the others on the budget
+        assert options.intra_op_num_threads == (1 if name == "height" else 2)
     hm = scene_heatmaps(model, rig, 3)
     with torch.no_grad():
         ref = model(torch.from_numpy(hm), rig)

@@ -113,13 +113,18 @@ class OnnxModel:
         # infer on the Pose2Sim trial ran at 9.8-10.7 frames/s spinning and 24.6-30.0 without
         # (one thread, which has no pool: 22.3-25.0) (docs/PERFORMANCE.md).
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        # The height network's input is ten 1D columns a frame: a second thread costs more than it
+        # gives (AMD EPYC, (10, 17, 20) columns: 2.18 ms on one thread, 2.68 ms on two).
+        single = ort.SessionOptions()
+        single.intra_op_num_threads = single.inter_op_num_threads = 1
+        single.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.sessions: dict[str, Any] = {}
         for name in NETWORKS:
             path = self.folder / f"{name}.onnx"
             if not path.exists():
                 raise FileNotFoundError(f"folder: {path} does not exist (write it with 'fastervoxelpose export onnx')")
             try:
-                self.sessions[name] = ort.InferenceSession(str(path), options,
+                self.sessions[name] = ort.InferenceSession(str(path), single if name == "height" else options,
                                                            providers=list(providers or ["CPUExecutionProvider"]))
             except Exception as exc:  # onnxruntime's own types (InvalidProtobuf, Fail, ...), not a public base
                 first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
