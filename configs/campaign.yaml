@@ -47,7 +47,9 @@ models:
   # down to those widths (training.loop: model.init of a wider model); lr 4e-4 (the cut networks
   # start far from a minimum: 284 mm MPJPE@500 at step 0). Run it beside the others:
   #   fastervoxelpose campaign --config configs/campaign.yaml --model universal_cpu
-  # Stages 1-8 at lr 4e-4; from stage 9 lr 2e-4 (stages 6-8 stopped gaining on MPJPE@500). Its flat
+  # Stages 1-8 at lr 4e-4; from stage 9 lr 2e-4 (stages 6-8 stopped gaining on MPJPE@500); from
+  # stage 10 the joint network on 2 people of each scene, as the rig models (the cheaper step:
+  # 2.25x the samples per CPU second, docs/MODEL_ZOO.md "A cheaper training step"). Its flat
   # rule reads the validation joint L1, which fell 24.1 -> 23.3 mm over stages 5-8 while the
   # 8-scene MPJPE@500 moved 53.6 -> 60.5 -> 57.8 -> 56.2 with detector and proposal noise.
   universal_cpu:
@@ -58,4 +60,4 @@ models:
     plateau: {metric: val_joint_l1_mm}
     overrides: {model.overrides.coverage_input: true, model.overrides.detector_width: 16,
                 model.overrides.joint_width: 16, model.overrides.weight_width: 16, optim.lr: 2.0e-4,
-                run.val_every: 200, run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
+                optim.joint_people: 2, run.val_every: 200, run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
