@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fastervoxelpose.bench.common import standing_people
+from fastervoxelpose.bench.common import nearest_poses, standing_people
 from fastervoxelpose.bench.cpu_family import family_benchmark, format_family
 from fastervoxelpose.io.checkpoints import narrowed_state_dict, save_checkpoint
 from fastervoxelpose.models import FasterVoxelPose
@@ -21,6 +21,14 @@ def test_standing_people_are_a_metre_apart_and_upright():
     roots = people[:, 11:13].mean(1)
     gaps = np.linalg.norm(roots[:, None, :2] - roots[None, :, :2], axis=-1) + np.eye(10) * 1e9
     assert gaps.min() > 900 and np.allclose(people[:, 15:, 2], 80)
+
+
+def test_nearest_poses_pairs_each_pose_with_the_closest_by_mean_joint_distance():
+    people = standing_people(3, np.random.default_rng(1))
+    found = people[[2, 0]] + np.array([0.0, 0.0, 30.0])  # two of them, 30 mm higher, in another order
+    errors, index = nearest_poses(people, found)
+    assert index[0] == 1 and index[2] == 0
+    assert np.allclose(errors[[0, 2]], 30.0) and errors[1] > 900
 
 
 def test_family_report_times_every_runner_and_checks_the_fast_path(tmp_path, monkeypatch):

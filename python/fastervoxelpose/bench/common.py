@@ -72,6 +72,14 @@ def standing_people(n: int, rng: np.random.Generator) -> np.ndarray:
     return np.stack(out)
 
 
+def nearest_poses(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each pose of ``a`` ``(A, J, 3)``, the pose of ``b`` ``(B >= 1, J, 3)`` nearest to it by
+    mean joint distance: that distance ``(A,)`` and the index into ``b`` ``(A,)``."""
+    d = np.linalg.norm(a[:, None] - b[None], axis=-1).mean(-1)  # (A, B)
+    nearest = d.argmin(1)
+    return d[np.arange(len(a)), nearest], nearest
+
+
 def scene_heatmaps(rig: CameraRig, geometry: HeatmapGeometry, poses: np.ndarray) -> np.ndarray:
     """Channel-last Gaussian heatmaps of the poses in every view (reference sigma 3)."""
     pixels = []

@@ -49,7 +49,7 @@ from ..runtime.backend import BackendChoice, cached_onnx_export, choose_backend
 from ..runtime.loading import load_model
 from ..runtime.onnx import OnnxModel
 from ..runtime.pipeline import Pipeline
-from .common import check_run_arguments, machine_summary, standing_people, write_json
+from .common import check_run_arguments, machine_summary, nearest_poses, standing_people, write_json
 from .end_to_end import FrameRunner
 
 __all__ = ["family_benchmark", "format_family"]
@@ -108,7 +108,7 @@ def _truth_error_mm(found: np.ndarray, truth: np.ndarray, limit_mm: float = 500.
     many true people were found that way (NaN, 0 when none)."""
     if len(found) == 0:
         return float("nan"), 0
-    errors = np.linalg.norm(truth[:, None] - found[None], axis=-1).mean(-1).min(1)  # (T,)
+    errors, _ = nearest_poses(truth, found)
     hit = errors <= limit_mm
     return (float(errors[hit].mean()) if hit.any() else float("nan")), int(hit.sum())
 
@@ -118,9 +118,8 @@ def _nearest_difference_mm(a: np.ndarray, b: np.ndarray) -> float:
     mean joint distance); inf when one side has people and the other none."""
     if len(a) == 0 or len(b) == 0:
         return 0.0 if len(a) == len(b) else float("inf")
-    d = np.linalg.norm(a[:, None] - b[None], axis=-1)  # (A, B, J)
-    nearest = d.mean(-1).argmin(1)
-    return float(max(d[i, k].max() for i, k in enumerate(nearest)))
+    _, nearest = nearest_poses(a, b)
+    return float(np.linalg.norm(a - b[nearest], axis=-1).max())
 
 
 def family_benchmark(model: str = "universal_cpu", reference: str = "universal", people: tuple[int, ...] = (1, 4, 10),

@@ -39,8 +39,8 @@ from ..models.losses import gather_cells
 from ..models.ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from ..models.proposals import height_from_heatmap, top_k_peaks
 from ..volume import VolumeBuilder
-from .common import (check_run_arguments, flushes_denormals, hardware, load_average, panoptic_rig, scene_heatmaps,
-                     scene_poses, write_json)
+from .common import (check_run_arguments, flushes_denormals, hardware, load_average, nearest_poses, panoptic_rig,
+                     scene_heatmaps, scene_poses, write_json)
 
 __all__ = ["STAGES", "Sections", "FrameResult", "FrameRunner", "panoptic_model", "benchmark_model", "e2e_benchmark", "pose_difference_mm",
            "gt_mpjpe_mm", "run_pipelined"]
@@ -238,8 +238,7 @@ def gt_mpjpe_mm(result: FrameResult, truth: np.ndarray) -> float:
     """MPJPE of every ground-truth person against its nearest predicted pose (mm)."""
     if len(result.poses) == 0:
         return float("inf")
-    d = np.linalg.norm(truth[:, None] - result.poses[None], axis=-1).mean(-1)  # (G, P)
-    return float(d.min(1).mean())
+    return float(nearest_poses(truth, result.poses)[0].mean())
 
 
 @dataclass
