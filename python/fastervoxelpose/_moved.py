@@ -14,7 +14,7 @@ from types import ModuleType
 
 #: old dotted path -> the module that now holds its code
 MOVED: dict[str, str] = {
-    "fastervoxelpose.allocator": "fastervoxelpose.training.allocator",
+    "fastervoxelpose.allocator": "fastervoxelpose.core.allocator",
     "fastervoxelpose.backbone": "fastervoxelpose.models.backbone",
     "fastervoxelpose.cameras": "fastervoxelpose.core.cameras",
     "fastervoxelpose.checkpoints": "fastervoxelpose.io.checkpoints",
@@ -35,6 +35,7 @@ MOVED: dict[str, str] = {
     "fastervoxelpose.synthetic": "fastervoxelpose.datasets.synthetic",
     "fastervoxelpose.threading_defaults": "fastervoxelpose.core.threading_defaults",
     "fastervoxelpose.tracking_eval": "fastervoxelpose.evaluation.tracking",
+    "fastervoxelpose.training.allocator": "fastervoxelpose.core.allocator",
     "fastervoxelpose.trajectories": "fastervoxelpose.tracking.trajectories",
     "fastervoxelpose.viz": "fastervoxelpose.video.pictures",
     "fastervoxelpose.zoo": "fastervoxelpose.runtime.zoo",

@@ -82,9 +82,12 @@ def test_infer_pose2sim_openpose_folders(tmp_path, model_path, capsys):
     np.testing.assert_allclose(z["poses"][1, 0], docs[1]["people"][0]["joints"], atol=0.06)
 
 
-def test_threads_are_one_budget_for_the_networks_and_the_rust_core(tmp_path, model_path):
+def test_threads_are_one_budget_for_the_networks_and_the_rust_core(tmp_path, model_path, monkeypatch):
     import fastervoxelpose
+    import fastervoxelpose.cli.infer as infer_command
 
+    kept = []  # infer keeps freed memory mapped for the next frame (core/allocator.py)
+    monkeypatch.setattr(infer_command, "keep_freed_memory", lambda: kept.append(True) or True)
     torch_threads = torch.get_num_threads()
     try:
         with fastervoxelpose.num_threads(2):  # restores the core's setting after
@@ -92,6 +95,7 @@ def test_threads_are_one_budget_for_the_networks_and_the_rust_core(tmp_path, mod
                          "--skeleton", "body25b", "--model", str(model_path), "--out", str(tmp_path / "p.jsonl"),
                          "--max-frames", "1", "--no-progress", "--threads", "1"]) == 0
             assert (torch.get_num_threads(), fastervoxelpose.get_num_threads()) == (1, 1)
+            assert kept == [True]
     finally:
         torch.set_num_threads(torch_threads)
 

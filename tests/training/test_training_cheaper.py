@@ -1,15 +1,13 @@
 """The cheaper training step: the joint-network subset (``optim.joint_people``, ``PoseTargets.joint_mask``):
-the people drawn, what the joint network then sees and trains on, a short run with it; the allocator."""
+the people drawn, what the joint network then sees and trains on, a short run with it."""
 
 from __future__ import annotations
 
 import csv
-import platform
 
 import pytest
 import torch
 
-from fastervoxelpose.training.allocator import keep_freed_memory
 from fastervoxelpose.models import FasterVoxelPose, LossConfig, PoseTargets
 from fastervoxelpose.training import Trainer, load_config
 from fastervoxelpose.training.loop import joint_subset
@@ -80,12 +78,6 @@ def test_a_run_with_the_subset_trains_and_validates(tmp_path):
     bad = write_config(tmp_path, "bad.yaml", optim={"joint_people": -1})
     with pytest.raises(ValueError, match="optim.joint_people"):
         load_config(bad)
-
-
-def test_keep_freed_memory_sets_glibc_malloc_once():
-    if platform.libc_ver()[0] != "glibc":
-        pytest.skip("glibc only")
-    assert keep_freed_memory() and keep_freed_memory()  # idempotent
 
 
 def test_the_log_records_cpu_seconds_and_a_resume_continues_them(tmp_path):

@@ -40,6 +40,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from ..core.allocator import keep_freed_memory
 from ..core.cameras import CameraRig
 from ..core.heatmap_render import render_heatmaps
 from ..core.kernels import num_threads
@@ -219,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--people: expected counts in 1..10, got {args.people}")
     if args.threads < 1:
         raise ValueError(f"--threads: expected >= 1, got {args.threads}")
+    keep_freed_memory()  # as the infer command does: every runner's frames reuse freed memory
     report = family_benchmark(args.model, args.reference, tuple(args.people), args.repeats, args.threads)
     print(format_family(report))
     write_json(report, args.json)

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..core.allocator import keep_freed_memory
 from ..core.kernels import set_num_threads as set_core_threads
 from ..core.space import Space
 from ..io.results import FrameResult
@@ -86,6 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_run_arguments(args.rounds)
+    keep_freed_memory()  # as the infer command does
     torch.set_num_threads(args.threads)
     set_core_threads(args.threads)
     start = time.perf_counter()

@@ -193,7 +193,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core.allocator import keep_freed_memory
+
     t0 = time.perf_counter()
+    keep_freed_memory()  # as infer: every frame allocates the same large arrays again
     if args.threads:
         torch.set_num_threads(args.threads)
     out = Path(args.out)

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from ..core.cameras import CameraRig
+from ..core.allocator import keep_freed_memory
 from ..core.kernels import set_num_threads as set_core_threads
 from ..core.space import Space
 from ..core.validation import argument_names
@@ -375,6 +376,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.backend in ("auto", "torch"):
         check_device(args.device)
     check_outputs(args)
+    keep_freed_memory()  # every frame allocates the same large arrays again (core/allocator.py)
     if args.threads:  # one budget: the networks (torch/OpenMP) and the Rust core take turns on the same cores
         torch.set_num_threads(args.threads)
         set_core_threads(args.threads)

@@ -212,7 +212,7 @@ class RunSection:
         time_limit_s: stop after this much training time (0: no limit), with a checkpoint and
             the final weights written as at the last step.
         keep_freed_memory: on the CPU, glibc keeps freed memory for the next step instead of
-            unmapping and page-faulting every large tensor again (:mod:`fastervoxelpose.training.allocator`;
+            unmapping and page-faulting every large tensor again (:mod:`fastervoxelpose.core.allocator`;
             the numbers computed are the same).
     """
 

@@ -200,7 +200,7 @@ class Trainer:
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError("run.device: 'cuda' requested but no CUDA device is available")
         if r.keep_freed_memory and self.device.type == "cpu":
-            from .allocator import keep_freed_memory
+            from ..core.allocator import keep_freed_memory
             keep_freed_memory()
         self.dist = distributed_from_env()
         if self.dist is not None:

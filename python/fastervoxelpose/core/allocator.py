@@ -1,12 +1,18 @@
-"""glibc malloc settings for the CPU training loop: keep freed memory for reuse.
+"""glibc malloc settings for a process that runs the same work over and over (the CPU training
+loop, ``infer``): keep freed memory for reuse.
 
 By default glibc serves every block above a (dynamic, 128 KiB to 32 MiB) threshold with its own
 ``mmap`` and unmaps it on ``free``; and it returns the heap's free top to the OS above 128 KiB.
 A training step allocates and frees the same large tensors (activations, their gradients) every
 step, so each step page-faults them all in again: on a 2-core AMD EPYC this was half of the
-step's time (``fastervoxelpose bench train``: ``malloc`` against ``baseline``). With
+step's time (``fastervoxelpose bench train``: ``malloc`` against ``baseline``). An inference
+frame does the same with its prepared heatmaps (14.6 MB for 5 views of 200 x 152 x 17) and the
+networks' inputs and outputs: the preparation took 5-6.5 ms instead of 3.1 ms, and a 4-person
+frame of the CPU family 58-62 ms instead of 51-54 ms (docs/PERFORMANCE.md). With
 :func:`keep_freed_memory` blocks up to 32 MiB (glibc's largest threshold) come from the heap and
-freed memory stays mapped, so the process keeps its peak footprint instead.
+freed memory stays mapped, so the process keeps its peak footprint instead. It changes the whole
+process's allocator, so the package's commands call it (training, ``infer``, ``demo``, ``bench``);
+the library itself (``Pipeline``, the models) never does: an embedding program decides.
 """
 
 from __future__ import annotations
