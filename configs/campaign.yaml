@@ -49,15 +49,17 @@ models:
   #   fastervoxelpose campaign --config configs/campaign.yaml --model universal_cpu
   # Stages 1-8 at lr 4e-4; from stage 9 lr 2e-4 (stages 6-8 stopped gaining on MPJPE@500); from
   # stage 10 the joint network on 2 people of each scene, as the rig models (the cheaper step:
-  # 2.25x the samples per CPU second, docs/MODEL_ZOO.md "A cheaper training step"). Its flat
+  # 2.25x the samples per CPU second, docs/MODEL_ZOO.md "A cheaper training step"; stage 10 took
+  # 0.81 s a step against 1.18 for stage 9 and ended at the best joint L1 yet, 23.0 mm). Its flat
   # rule reads the validation joint L1, which fell 24.1 -> 23.3 mm over stages 5-8 while the
-  # 8-scene MPJPE@500 moved 53.6 -> 60.5 -> 57.8 -> 56.2 with detector and proposal noise.
+  # 8-scene MPJPE@500 moved 53.6 -> 60.5 -> 57.8 -> 56.2 with detector and proposal noise; a 1 %
+  # gain over three stages counts (0.2-0.5 mm a stage now, the rows' noise ~0.3 mm).
   universal_cpu:
     config: universal.yaml
     init: universal
     stage_steps: 800
     seed: 31
-    plateau: {metric: val_joint_l1_mm}
+    plateau: {metric: val_joint_l1_mm, min_delta: 0.01}
     overrides: {model.overrides.coverage_input: true, model.overrides.detector_width: 16,
                 model.overrides.joint_width: 16, model.overrides.weight_width: 16, optim.lr: 2.0e-4,
                 optim.joint_people: 2, run.val_every: 200, run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
