@@ -19,14 +19,15 @@ from __future__ import annotations
 
 import argparse
 import json
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from fastervoxelpose.rigs.formats import load_rig
 
-HOLDOUT = Path(__file__).resolve().parent.parent / "python" / "fastervoxelpose" / "data" / "demo" / \
-    "holdout_131_03_coco17.npz"
+#: the package's held-out mocap (the demo's), found where the package is installed, wheel or source
+HOLDOUT = resources.files("fastervoxelpose") / "data" / "demo" / "holdout_131_03_coco17.npz"
 #: where the people stand (x, y mm in the Shelf space, centre (450, -320)), at least 1.2 m apart
 SPOTS = [(-900.0, -1400.0), (1300.0, -900.0), (-500.0, 900.0), (1700.0, 1100.0), (-2200.0, -200.0),
          (400.0, -2500.0), (2600.0, -2300.0), (-1800.0, 2200.0)]
@@ -34,7 +35,7 @@ SPOTS = [(-900.0, -1400.0), (1300.0, -900.0), (-500.0, 900.0), (1700.0, 1100.0),
 
 def scene_sequence(frames: int, people: int, seed: int) -> np.ndarray:
     """``(frames, people, 17, 3)`` world mm."""
-    with np.load(HOLDOUT) as z:
+    with resources.as_file(HOLDOUT) as path, np.load(path) as z:
         pool = z["poses"].astype(np.float64)
     bounce = np.concatenate([np.arange(len(pool)), np.arange(len(pool) - 2, 0, -1)])
     rng = np.random.default_rng(seed)
