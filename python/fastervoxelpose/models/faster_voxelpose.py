@@ -42,7 +42,7 @@ from ..core.skeletons import pose_root
 from ..core.space import Space
 from ..volume import NoGradientWarning, PreparedHeatmaps, VolumeBuilder
 from .losses import (LossConfig, PoseTargets, bev_target, box_targets, gather_cells, height_target, joint_losses, masked_l1,
-                     match_proposals, substitute_boxes)
+                     match_proposals, plane_distillation, substitute_boxes)
 from .networks import BirdsEyeNet, BirdsEyeOutput, HeightNet, PlaneNet, WeightNet
 from .ops import PLANE_AXES, fuse_planes, soft_argmax_2d
 from .proposals import height_from_heatmap, top_k_peaks
@@ -130,6 +130,7 @@ class _Joints:
     confidence: torch.Tensor  # (P,)
     inputs: torch.Tensor  # (P, 3, J, N, N) the planes the network saw
     origins: torch.Tensor  # (P, 3) world mm of each cube's voxel (0, 0, 0)
+    maps: torch.Tensor  # (3P, J, N, N) the plane network's heatmaps
     spacing_mm: float
 
 
@@ -202,7 +203,8 @@ class FasterVoxelPose(nn.Module):
 
     def forward(self, heatmaps: Any, rig: CameraRig, targets: PoseTargets | None = None, *,
                 layout: Layout = "auto", proposal_gates: Sequence[ProposalGate | None] | None = None,
-                loss_config: LossConfig | None = None, keep_planes: bool = False) -> PoseOutput:
+                loss_config: LossConfig | None = None, keep_planes: bool = False,
+                teacher: nn.Module | None = None) -> PoseOutput:
         """Estimates the 3D poses of a batch of frames seen by ``rig``.
 
         Args:
@@ -217,6 +219,11 @@ class FasterVoxelPose(nn.Module):
                 (:class:`~fastervoxelpose.models.losses.LossConfig`; None: its defaults, the
                 reference's). The training side owns it (``Trainer`` passes the training
                 config's ``loss`` section), so that the model's config stays what inference needs.
+            teacher: with ``targets``: a teacher's plane network (the ``plane_net`` of a model
+                with the same joints and cube); the ``distill`` loss then pulls this model's plane
+                heatmaps towards the teacher's on the same planes
+                (:func:`~fastervoxelpose.models.losses.plane_distillation`, weight
+                ``loss_weights.distill``).
             keep_planes: also return the person planes the joint network saw
                 (``PoseOutput.person_planes``, for pictures); off, the output does not hold them.
             layout: ``"auto"``, ``"channel_first"`` or ``"channel_last"``.
@@ -235,6 +242,8 @@ class FasterVoxelPose(nn.Module):
         cfg = self.config
         if loss_config is not None and targets is None:
             raise ValueError("loss_config: given without targets (it configures the training losses only)")
+        if teacher is not None and targets is None:
+            raise ValueError("teacher: given without targets (it teaches the training losses only)")
         if loss_config is not None and not isinstance(loss_config, LossConfig):
             raise ValueError(f"loss_config: expected a LossConfig, got {type(loss_config).__name__}")
         loss = loss_config if loss_config is not None else LossConfig()
@@ -321,7 +330,7 @@ class FasterVoxelPose(nn.Module):
                     "cube_spacing_mm": None if joints is None else joints.spacing_mm}
 
         if targets is not None and matched is not None:  # matched is set whenever targets are
-            losses.update(self._joint_losses(loss, joints, matched, jln, targets, frames, builder, resolved))
+            losses.update(self._joint_losses(loss, joints, matched, jln, targets, frames, builder, resolved, teacher))
         return PoseOutput(poses=poses, scores=scores, valid=valid, roots=roots, boxes=boxes_mm,
                           plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
                           bev_heatmap=det.heatmap.float(), height_heatmaps=height_maps, matched=matched,
@@ -392,7 +401,7 @@ class FasterVoxelPose(nn.Module):
         plane_origin = torch.stack([origins_t[:, list(pair)] for pair in PLANE_AXES], dim=1)  # (P, 3, 2)
         coords = plane_origin[:, :, None, :] + index * spacing
         return _Joints(fuse_planes(coords, weights), coords, weights, peak.reshape(p, 3 * j).mean(-1), planes_t,
-                       origins_t, spacing)
+                       origins_t, maps, spacing)
 
     def _detection_losses(self, loss: LossConfig, det: Any, height_maps: torch.Tensor, matched: torch.Tensor, gt_roots: torch.Tensor,
                           gt_boxes: torch.Tensor, mask: torch.Tensor, frames: Sequence[PreparedHeatmaps],
@@ -428,7 +437,8 @@ class FasterVoxelPose(nn.Module):
         return losses
 
     def _joint_losses(self, loss: LossConfig, joints: _Joints | None, matched: torch.Tensor, valid: torch.Tensor, targets: PoseTargets,
-                      frames: Sequence[PreparedHeatmaps], builder: VolumeBuilder, layout: ResolvedLayout) -> dict[str, torch.Tensor]:
+                      frames: Sequence[PreparedHeatmaps], builder: VolumeBuilder, layout: ResolvedLayout,
+                      teacher: nn.Module | None = None) -> dict[str, torch.Tensor]:
         cfg, w = self.config, loss.loss_weights
         if loss.train_proposals == "ground_truth":
             mask = targets.joint_people
@@ -444,9 +454,14 @@ class FasterVoxelPose(nn.Module):
         if joints is None:
             # graph-connected zeros, so that backward() works on batches without a match
             zero = torch.stack([p.sum() for p in [*self.plane_net.parameters(), *self.weight_net.parameters()]]).sum() * 0.0
-            return {"plane": zero, "fused": zero}
+            return {"plane": zero, "fused": zero, **({"distill": zero} if teacher is not None else {})}
         plane, fused = joint_losses(joints.planes, joints.fused, truth, vis)
-        return {"plane": w.plane * plane, "fused": w.fused * fused}
+        out = {"plane": w.plane * plane, "fused": w.fused * fused}
+        if teacher is not None:
+            with torch.no_grad():
+                taught = teacher(joints.inputs.flatten(0, 1).float())
+            out["distill"] = w.distill * plane_distillation(joints.maps, taught, cfg.beta)
+        return out
 
     # --- helpers ----------------------------------------------------------------------------
     def _run(self, net: nn.Module, x: torch.Tensor) -> Any:

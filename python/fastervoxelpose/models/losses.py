@@ -24,7 +24,7 @@ from ..core.space import Space
 from .ops import PLANE_AXES
 
 __all__ = ["LossConfig", "LossWeights", "TrainProposals", "PoseTargets", "box_targets", "bev_target", "height_target", "match_proposals",
-           "substitute_boxes", "gather_cells", "masked_l1", "joint_losses"]
+           "substitute_boxes", "gather_cells", "masked_l1", "joint_losses", "plane_distillation"]
 
 
 TrainProposals = Literal["matched", "ground_truth"]
@@ -41,6 +41,9 @@ class LossWeights:
     offset: float = 0.1
     plane: float = 1.0
     fused: float = 5.0
+    # ours: the plane-heatmap distillation from a teacher's joint network (``model.teacher``);
+    # 0 without a teacher
+    distill: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -241,3 +244,18 @@ def joint_losses(plane_coords: torch.Tensor, fused: torch.Tensor, truth: torch.T
     for p, pair in enumerate(PLANE_AXES):
         plane = plane + ((plane_coords[:, p] - truth[..., list(pair)]) * vis).abs().mean()
     return plane, ((fused - truth) * vis).abs().mean()
+
+
+def plane_distillation(student_maps: torch.Tensor, teacher_maps: torch.Tensor, beta: float) -> torch.Tensor:
+    """KL(teacher || student) of the soft-argmax distributions, ``softmax(beta x map)`` over the
+    N x N cells of each plane heatmap, in nats, a mean over the maps. The soft-argmax reads a
+    joint as the mean of that distribution, so matching it passes on where the teacher is
+    unsure, which the ground-truth coordinates alone do not.
+
+    Args:
+        student_maps, teacher_maps: ``(..., N, N)`` plane heatmaps (the teacher's detached).
+        beta: the soft-argmax sharpness (``ModelConfig.beta``).
+    """
+    log_s = torch.log_softmax(beta * student_maps.flatten(-2).float(), dim=-1)
+    log_t = torch.log_softmax(beta * teacher_maps.flatten(-2).float(), dim=-1)
+    return (log_t.exp() * (log_t - log_s)).sum(-1).mean()

@@ -44,11 +44,15 @@ class ModelSection:
     these weights, a shipped model name (``shelf``...) or a checkpoint path (the networks must
     have the same shapes; the optimizer starts fresh). The loss keys that older configs set here
     (``sigma_mm``, ``match_radius_mm``, ``box_tolerance``, ``train_proposals``, ``loss_weights``)
-    still work: they are read into the ``loss`` section (:func:`build_loss_config`)."""
+    still work: they are read into the ``loss`` section (:func:`build_loss_config`). ``teacher``:
+    a shipped model name or checkpoint path whose plane network teaches this one's (the
+    ``distill`` loss, weighted by ``loss.loss_weights.distill``, which must then be > 0): a
+    narrow model learns from a wide one on the same planes."""
 
     preset: str = "shelf"
     overrides: dict[str, Any] = field(default_factory=dict)
     init: Optional[str] = None
+    teacher: Optional[str] = None
 
 
 @dataclass
@@ -313,7 +317,7 @@ class TrainingConfig:
 
 _SECTIONS = {"model": ModelSection, "data": DataSection, "optim": OptimSection, "run": RunSection,
              "loss": LossConfig}
-_PATH_KEYS = {"model": ("init",), "data": ("rig", "mocap", "pose_file"), "run": ("output_dir",)}
+_PATH_KEYS = {"model": ("init", "teacher"), "data": ("rig", "mocap", "pose_file"), "run": ("output_dir",)}
 
 
 def _floats(cls: type, value: dict[str, Any], name: str, where: str) -> dict[str, Any]:

@@ -55,7 +55,7 @@ __all__ = ["Trainer", "TrainResult", "Distributed", "distributed_from_env", "ran
 log = logging.getLogger(__name__)
 
 HDN_LOSSES = ("heatmap_2d", "box", "offset", "heatmap_1d")
-JLN_LOSSES = ("plane", "fused")
+JLN_LOSSES = ("plane", "fused", "distill")
 #: ``elapsed_s``: the loop's wall clock (validation excluded); ``cpu_s``: this process's CPU seconds over
 #: the same steps (all its threads; loader workers not included): the compute spent, which on a shared
 #: machine is what a core-hour means.
@@ -243,8 +243,29 @@ class Trainer:
         self.loss_config = build_loss_config(cfg)
         self._losses = {mode: dataclasses.replace(self.loss_config, train_proposals=mode)
                         for mode in ("matched", "ground_truth")}
+        self.teacher = self._load_teacher(cfg.model.teacher) if cfg.model.teacher else None
+        if (self.teacher is None) != (self.loss_config.loss_weights.distill == 0):
+            raise ValueError(f"loss.loss_weights.distill: expected > 0 with model.teacher and 0 without, got "
+                             f"{self.loss_config.loss_weights.distill} with model.teacher {cfg.model.teacher!r}")
         self.out = cfg.output_dir
         self._cpu_s = 0.0  # CPU seconds of the training steps (TRAIN_COLUMNS)
+
+    def _load_teacher(self, source: str) -> torch.nn.Module:
+        """``model.teacher``: the plane network of a shipped model or checkpoint, frozen."""
+        from ..io.checkpoints import load_checkpoint
+        from ..runtime.zoo import MODELS, load_model
+
+        teacher = load_model(source) if source in MODELS else load_checkpoint(source)
+        mine, theirs = self.model_config, teacher.config
+        for name in ("num_joints", "cube_voxels", "cube_size_mm", "beta"):
+            if getattr(theirs, name) != getattr(mine, name):
+                raise ValueError(f"model.teacher: {source} has {name} {getattr(theirs, name)}, this model "
+                                 f"{getattr(mine, name)} (a teacher must see the same planes)")
+        plane_net = teacher.plane_net.to(self.device).eval()
+        plane_net.requires_grad_(False)
+        log.info("model.teacher: the plane network of %s (width %d) teaches this one's (width %d)", source,
+                 theirs.joint_width, mine.joint_width)
+        return plane_net
 
     def _init_weights(self, source: str) -> None:
         """``model.init``: a shipped model name or a checkpoint path; the shapes must match, except
@@ -341,7 +362,7 @@ class Trainer:
                 self.model.clear_builders()  # the builder cache is keyed by rig, not by space
                 self._setup_key = setup.key
         out = self.net(batch["heatmaps"].to(self.device), rig, self._targets(batch, subset=True),
-                       loss_config=self._losses[self._mode(step)])
+                       loss_config=self._losses[self._mode(step)], teacher=self.teacher)
         zero = torch.zeros((), device=self.device)
         hdn = sum((out.losses.get(k, zero) for k in HDN_LOSSES), zero)
         jln = sum((out.losses.get(k, zero) for k in JLN_LOSSES), zero)
