@@ -20,6 +20,12 @@ Runners, on the same rendered heatmaps of 1-10 standing COCO-17 people on the Sh
   verification and refinement (``refine="full"``, :mod:`fastervoxelpose.refine`), tracking off.
   The runners above are the network alone, which runs the joint network on every proposal,
   ghosts included; the reference method runs it on exactly the true people.
+* **CPU family, default output, frame workers** (with ``--threads`` >= 2): the same output from
+  one worker process of one thread per core with frames in flight
+  (:mod:`fastervoxelpose.runtime.frame_workers`, what ``infer`` runs on long runs): its ms is the
+  run's time per frame over ``--repeats`` frames per worker (1 / frames/s, throughput, after the
+  workers have started and run their first frames), not one frame's latency, so it is timed after
+  the interleaved runners, alone.
 
 Each runner's people are also scored against the scene's true poses (mean joint error of each
 true person's nearest output, MPJPE over the people found within 500 mm).
@@ -44,10 +50,12 @@ from ..core.allocator import keep_freed_memory
 from ..core.cameras import CameraRig
 from ..core.heatmap_render import render_heatmaps
 from ..core.kernels import num_threads
+from ..io.sources import FrameInput
 from ..models import FasterVoxelPose
 from ..rigs.formats import load_rig
 from ..runtime.backend import BackendChoice, cached_onnx_export, choose_backend
 from ..runtime.loading import load_model
+from ..runtime.frame_workers import run_in_workers
 from ..runtime.onnx import OnnxModel
 from ..runtime.pipeline import Pipeline
 from .common import check_run_arguments, machine_summary, nearest_poses, standing_people, write_json
@@ -84,24 +92,46 @@ def _backend_runner(name: str, model: FasterVoxelPose, rig: CameraRig, choice: B
     return _frame_runner(name, model, rig, None, bf16=choice.bf16)
 
 
-def _pipeline_runner(name: str, model: FasterVoxelPose, rig: CameraRig, choice: BackendChoice,
-                     threads: int) -> _Runner:
-    """``model`` on the backend ``choice`` names, through :class:`Pipeline` with its default
-    refinement (the proposal gate, verification and refinement), tracking off."""
-    runnable: FasterVoxelPose | OnnxModel = model
+def _on_backend(model: FasterVoxelPose, choice: BackendChoice, threads: int) -> FasterVoxelPose | OnnxModel:
+    """``model`` on the backend ``choice`` names."""
     if choice.backend == "onnx":
         folder, _ = cached_onnx_export(model)
         runnable = OnnxModel(folder, threads=threads)
         runnable.config = model.config
-    elif choice.bf16:
-        runnable = copy.deepcopy(model).optimize_for_inference(bf16=True)
-    pipeline = Pipeline(runnable, rig, track=False, overlap=False, warm_up=False)
+        return runnable
+    return copy.deepcopy(model).optimize_for_inference(bf16=True) if choice.bf16 else model
+
+
+def _pipeline_runner(name: str, model: FasterVoxelPose, rig: CameraRig, choice: BackendChoice,
+                     threads: int) -> _Runner:
+    """``model`` on the backend ``choice`` names, through :class:`Pipeline` with its default
+    refinement (the proposal gate, verification and refinement), tracking off."""
+    pipeline = Pipeline(_on_backend(model, choice, threads), rig, track=False, overlap=False, warm_up=False)
 
     def call(heatmaps: np.ndarray) -> np.ndarray:
         people = pipeline.process(heatmaps).people
         j = model.config.num_joints
         return np.stack([p.joints for p in people]) if people else np.zeros((0, j, 3), np.float32)
     return _Runner(name, call)
+
+
+def _worker_throughput(model: FasterVoxelPose, rig: CameraRig, choice: BackendChoice, heatmaps: np.ndarray,
+                       workers: int, repeats: int) -> tuple[float, np.ndarray]:
+    """ms per frame (throughput) of the default output in ``workers`` frame workers over
+    ``repeats`` frames per worker, timed from the result of the warm-up frames (2 per worker: the
+    workers' start, tables and sessions) to the last; and the last frame's poses."""
+    warm, frames = 2 * workers, 2 * workers + repeats * workers
+    marks: list[float] = []
+    last: list[np.ndarray] = []
+
+    def on_result(result: Any, frame: Any) -> None:
+        marks.append(time.perf_counter())
+        j = model.config.num_joints
+        last[:] = [np.stack([p.joints for p in result.people]) if result.people else np.zeros((0, j, 3))]
+
+    run_in_workers(_on_backend(model, choice, 1), rig, (FrameInput(i, heatmaps) for i in range(frames)), workers,
+                   on_result)
+    return 1e3 * (marks[-1] - marks[warm - 1]) / (frames - warm), last[0]
 
 
 def _truth_error_mm(found: np.ndarray, truth: np.ndarray, limit_mm: float = 500.0) -> tuple[float, int]:
@@ -162,6 +192,11 @@ def family_benchmark(model: str = "universal_cpu", reference: str = "universal",
                 error, hits = _truth_error_mm(poses[r.name], truth)
                 row[r.name] = {"ms": 1e3 * statistics.median(times[r.name]), "people_found": int(len(poses[r.name])),
                                "true_people_found": hits, "mpjpe_mm": error}
+            if threads >= 2:
+                name = f"CPU family ({choice.backend}), default output, {threads} frame workers (throughput)"
+                ms, found = _worker_throughput(family.eval(), rig, choice, heatmaps, threads, repeats)
+                error, hits = _truth_error_mm(found, truth)
+                row[name] = {"ms": ms, "people_found": int(len(found)), "true_people_found": hits, "mpjpe_mm": error}
             fast, slow = runners[2].name, runners[3].name
             row["family_fast_vs_slow_mm"] = _nearest_difference_mm(poses[fast], poses[slow])
             rows.append(row)

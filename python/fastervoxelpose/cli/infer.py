@@ -42,6 +42,7 @@ from ..rigs.formats import RIG_FORMATS, load_rig
 from ..runtime.inference import STREAM_TRACKING, run_inference
 from ..models import FasterVoxelPose
 from ..runtime.backend import BackendChoice, cached_onnx_export, choose_backend
+from ..runtime.frame_workers import FrameWorkers
 from ..runtime.loading import InferenceModel, adapt_model, load_model, load_onnx_model, onnx_providers, rig_geometry
 from . import infer_outputs
 
@@ -127,6 +128,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="missed frames that end a track (default: %(default)s)")
     parser.add_argument("--threads", type=int, help="cores for the whole run: the networks' threads (torch, or "
                         "onnxruntime with --backend onnx) and the Rust core's (default: every core)")
+    parser.add_argument("--parallel", choices=PARALLEL_MODES, default="auto",
+                        help="how the --threads cores share the work: frames (one worker process of one thread per "
+                        "core, frames in flight: the most frames/s), threads (one process, every core in each "
+                        "frame: the lowest latency), auto (default: frames on a CPU for runs of at least "
+                        f"{MIN_WORKER_FRAMES} frames without --pictures, else threads)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda); with --backend onnx the "
                         "onnxruntime provider (cuda needs onnxruntime-gpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -221,6 +227,39 @@ def load_backend(args: argparse.Namespace) -> tuple[InferenceModel, str]:
     model, _ = load_onnx_model(folder, None, args.device, threads)
     print(f"onnx: {'the cached export' if cached else 'exported'} {folder} ({time.perf_counter() - t0:.1f} s)")
     return model, f"{origin} in onnxruntime ({args.device})"
+
+
+#: ``--parallel``; and the shortest run for which ``auto`` starts frame workers: starting them
+#: (a fresh interpreter each, the model copied in) takes ~2-3 s on the 2-core AMD EPYC, which a
+#: run of this many frames wins back (docs/PERFORMANCE.md)
+PARALLEL_MODES = ("auto", "frames", "threads")
+MIN_WORKER_FRAMES = 200
+
+
+def frame_workers(args: argparse.Namespace, count: int, pictures: bool) -> tuple[int, str]:
+    """How many frame worker processes ``--parallel`` and ``--threads`` give this run (0: none,
+    the frames run here), and why."""
+    import os
+
+    cores = args.threads or len(os.sched_getaffinity(0))
+    if args.parallel == "threads":
+        return 0, "--parallel threads"
+    if args.device != "cpu":
+        if args.parallel == "frames":
+            raise ValueError(f"--parallel frames: runs on the CPU, got --device {args.device}")
+        return 0, f"--device {args.device}"
+    if pictures:
+        if args.parallel == "frames":
+            raise ValueError("--parallel frames: --pictures needs the network outputs, which stay in the workers; "
+                             "use --parallel threads")
+        return 0, "--pictures"
+    if args.parallel == "frames":
+        return cores, "--parallel frames"
+    if cores < 2:
+        return 0, "one core"
+    if count < MIN_WORKER_FRAMES:
+        return 0, f"{count} frames (auto starts workers from {MIN_WORKER_FRAMES})"
+    return cores, f"auto: {cores} cores, {count} frames"
 
 
 #: Exit codes of ``infer``: done, an error in the inputs or options (printed as one line),
@@ -362,9 +401,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import signal
-
-    from .validation import PendingFile, check_device, check_infer_options
+    from .validation import check_device, check_infer_options
 
     if not _DEFAULTS:
         probe = argparse.ArgumentParser()
@@ -376,6 +413,24 @@ def _run(args: argparse.Namespace) -> int:
     if args.backend in ("auto", "torch"):
         check_device(args.device)
     check_outputs(args)
+    # Frame workers start now, before this process loads anything: they take ~2 s to start (a
+    # fresh interpreter each), beside this process's own loading, and wait for the model
+    # (runtime/frame_workers.py).
+    planned = frame_workers(args, MIN_WORKER_FRAMES, bool(args.pictures))[0]
+    pool = FrameWorkers(planned) if planned else None
+    try:
+        return _infer(args, pool)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _infer(args: argparse.Namespace, pool: FrameWorkers | None) -> int:
+    """The rest of :func:`_run`, with the frame workers it started (None: none)."""
+    import signal
+
+    from .validation import PendingFile
+
     keep_freed_memory()  # every frame allocates the same large arrays again (core/allocator.py)
     if args.threads:  # one budget: the networks (torch/OpenMP) and the Rust core take turns on the same cores
         torch.set_num_threads(args.threads)
@@ -416,7 +471,9 @@ def _run(args: argparse.Namespace) -> int:
         count, frames, video_fps = infer_outputs.open_video_frames(args, rig, model, geometry, window)
     else:
         geometry = rig_geometry(model, rig)
-        opts = dict(geometry=geometry, sigma=args.sigma, **window)
+        # frame workers render the keypoints themselves, beside their networks
+        defer = frame_workers(args, MIN_WORKER_FRAMES, bool(args.pictures))[0] > 0
+        opts = dict(geometry=geometry, sigma=args.sigma, defer_rendering=defer, **window)
         if args.keypoints:
             count, frames = openpose_frames(args.keypoints, rig, model, args.skeleton,
                                             min_score=args.keypoint_min_score, frame_pattern=args.frame_pattern,
@@ -449,6 +506,14 @@ def _run(args: argparse.Namespace) -> int:
         except ImportError:
             raise ValueError("--pictures: needs matplotlib (pip install matplotlib)") from None
     written: list[Path] = []
+
+    workers, why = frame_workers(args, count, pictures is not None)
+    if workers and pool is not None:
+        print(f"parallel: {workers} frame worker processes of one thread each ({why})")
+        torch.set_num_threads(1)  # this process reads and tracks; the workers have the cores
+        set_core_threads(1)
+    elif pool is not None:
+        pool.close()  # not needed after all (a short run): the cores are this process's
 
     def picture_wanted(i: int) -> bool:
         return pictures is not None and (i == 0 if args.picture_every <= 0 else i % args.picture_every == 0)
@@ -493,9 +558,12 @@ def _run(args: argparse.Namespace) -> int:
                 result.output = None
 
             try:
-                stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress,
-                                      tracker_config=tracking, tracker=tracker, refine=args.refine,
-                                      keep_planes=pictures is not None)
+                if workers and pool is not None:
+                    stats = pool.run(model, rig, frames, on_result, tracker, progress, args.refine)
+                else:
+                    stats = run_inference(model, rig, frames, on_result, track=not args.no_track, progress=progress,
+                                          tracker_config=tracking, tracker=tracker, refine=args.refine,
+                                          keep_planes=pictures is not None)
             except KeyboardInterrupt as exc:
                 interrupted = exc
         if interrupted is not None and arrays is not None:

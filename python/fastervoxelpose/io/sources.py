@@ -15,7 +15,10 @@ reading files on demand.
 * :func:`image_frames` -- image folders through a 2D backbone.
 
 Keypoints are rendered to the model's heatmaps (:func:`fastervoxelpose.io.keypoints.heatmaps_from_keypoints`)
-in the model's skeleton. A source needs only the model's configuration (``model.config``).
+in the model's skeleton. A source needs only the model's configuration (``model.config``). With
+``defer_rendering`` the keypoint sources yield frames whose heatmaps are rendered later
+(:meth:`FrameInput.rendered`), where the frame runs: in a frame worker process, the rendering
+is spread over the cores with the networks (:mod:`fastervoxelpose.runtime.frame_workers`).
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import logging
 import re
 import zipfile
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Iterator, Protocol, Sequence
 
@@ -52,16 +55,42 @@ log = logging.getLogger(__name__)
 KEYPOINT_SKELETONS = ("body25", "body25b", "coco17", "halpe26", "wholebody23")
 
 
+@dataclass(frozen=True)
+class KeypointRenderer:
+    """Renders one frame's per-view detections ``(P_v, J_src, 3)`` in ``source`` skeleton to
+    heatmaps ``(V, H, W, J)`` float32 in the model's ``skeleton`` and heatmap ``geometry``
+    (:func:`~fastervoxelpose.io.keypoints.heatmaps_from_keypoints`); picklable."""
+
+    geometry: HeatmapGeometry
+    source: str
+    skeleton: str
+    sigma: float
+    min_score: float
+
+    def __call__(self, views: list[np.ndarray]) -> np.ndarray:
+        return heatmaps_from_keypoints(views, [self.geometry] * len(views), self.source, self.skeleton,
+                                       sigma=self.sigma, min_score=self.min_score).astype(np.float32, copy=False)
+
+
 @dataclass
 class FrameInput:
     """One frame of evidence: ``heatmaps`` ``(V, H, W, J)`` float32 (channel-last) in the model's
-    skeleton, and, for keypoint sources, the per-view detections ``(P_v, J_src, 3)`` (pictures)."""
+    skeleton, and, for keypoint sources, the per-view detections ``(P_v, J_src, 3)`` (pictures).
+    A frame of a source with ``defer_rendering`` has ``heatmaps`` None and its ``render``:
+    :meth:`rendered` gives the frame with them."""
 
     frame: int
-    heatmaps: np.ndarray
+    heatmaps: np.ndarray | None
     detections: list[np.ndarray] | None = None
     source_skeleton: str | None = None
     images: list[np.ndarray] | None = None
+    render: KeypointRenderer | None = None
+
+    def rendered(self) -> "FrameInput":
+        """This frame with its heatmaps (itself when it has them)."""
+        if self.heatmaps is not None or self.render is None or self.detections is None:
+            return self
+        return replace(self, heatmaps=self.render(self.detections), render=None)
 
 
 # --- sources ---------------------------------------------------------------------------------------
@@ -124,10 +153,10 @@ def _select(frames: Sequence[int], first: int | None, last: int | None, limit: i
     return out[:limit] if limit is not None else out
 
 
-def _render(model: ModelWithConfig, views: list[np.ndarray], geometry: HeatmapGeometry, source: str,
-            sigma: float, min_score: float) -> np.ndarray:
-    return heatmaps_from_keypoints(views, [geometry] * len(views), source, model.config.skeleton,
-                                   sigma=sigma, min_score=min_score).astype(np.float32, copy=False)
+def _frame(frame: int, views: list[np.ndarray], render: KeypointRenderer, defer: bool) -> FrameInput:
+    if defer:
+        return FrameInput(frame, None, views, render.source, render=render)
+    return FrameInput(frame, render(views), views, render.source)
 
 
 #: Frames read before inference to check that the keypoints are in the ``--skeleton`` given.
@@ -137,7 +166,7 @@ SKELETON_CHECK_FRAMES = 5
 def openpose_frames(root: str | Path, rig: CameraRig, model: ModelWithConfig, skeleton: str = "body25",
                     geometry: HeatmapGeometry | None = None, sigma: float = 3.0, min_score: float = 0.1,
                     first: int | None = None, last: int | None = None, limit: int | None = None,
-                    frame_pattern: str | None = None) -> tuple[int, Iterator[FrameInput]]:
+                    frame_pattern: str | None = None, defer_rendering: bool = False) -> tuple[int, Iterator[FrameInput]]:
     """(frame count, iterator of frames) from OpenPose JSON folders under ``root``; frame numbers
     by :func:`fastervoxelpose.io.keypoints.frame_numbers` (``frame_pattern`` overrides the rule). The
     first :data:`SKELETON_CHECK_FRAMES` frames are read at once to check that the detections are
@@ -151,10 +180,11 @@ def openpose_frames(root: str | Path, rig: CameraRig, model: ModelWithConfig, sk
     check_keypoint_skeleton(sample, sk.name, KEYPOINT_SKELETONS)
     check_keypoints_in_images(sample, rig, where="root")
 
+    render = KeypointRenderer(geo, sk.name, model.config.skeleton, sigma, min_score)
+
     def gen() -> Iterator[FrameInput]:
         for f in frames:
-            views = folders.read(f)
-            yield FrameInput(f, _render(model, views, geo, sk.name, sigma, min_score), views, sk.name)
+            yield _frame(f, folders.read(f), render, defer_rendering)
     return len(frames), gen()
 
 
@@ -207,7 +237,7 @@ def _coco_camera_frame(image: dict[str, Any], names: list[str], path: Path) -> t
 def coco_frames(path: str | Path, rig: CameraRig, model: ModelWithConfig, skeleton: str = "coco17",
                 geometry: HeatmapGeometry | None = None, sigma: float = 3.0, min_score: float = 0.1,
                 first: int | None = None, last: int | None = None, limit: int | None = None,
-                frame_pattern: str | None = None) -> tuple[int, Iterator[FrameInput]]:
+                frame_pattern: str | None = None, defer_rendering: bool = False) -> tuple[int, Iterator[FrameInput]]:
     """Frames from a COCO keypoint file with ``images`` naming camera and frame (see module doc).
     Frames from file names follow :func:`~fastervoxelpose.io.keypoints.frame_numbers` per camera
     (``frame_pattern`` overrides the rule); two images of one camera and frame are an error."""
@@ -237,34 +267,37 @@ def coco_frames(path: str | Path, rig: CameraRig, model: ModelWithConfig, skelet
                              f"{rig.names[cam] or cam} frame {number}")
         seen[(cam, number)] = image.get("id")
         table.setdefault(number, {})[cam] = by_id.get(image["id"], np.zeros((0, sk.num_joints, 3)))
-    return _table_frames(table, rig, model, sk.name, geometry, sigma, min_score, first, last, limit)
+    return _table_frames(table, rig, model, sk.name, geometry, sigma, min_score, first, last, limit, defer_rendering)
 
 
 def voxelpose_frames(path: str | Path, rig: CameraRig, model: ModelWithConfig, geometry: HeatmapGeometry | None = None,
                      sigma: float = 3.0, min_score: float = 0.0, first: int | None = None, last: int | None = None,
-                     limit: int | None = None) -> tuple[int, Iterator[FrameInput]]:
+                     limit: int | None = None, defer_rendering: bool = False) -> tuple[int, Iterator[FrameInput]]:
     """Frames from a VoxelPose / mmpose 2D prediction pickle (COCO-17, camera = rig index)."""
     table: dict[int, dict[int, np.ndarray]] = {}
     for (cam, frame), people in read_voxelpose_predictions(path).items():
         if not 0 <= cam < len(rig):
             raise ValueError(f"{path}: camera {cam} outside the rig's {len(rig)} cameras")
         table.setdefault(frame, {})[cam] = people
-    return _table_frames(table, rig, model, "coco17", geometry, sigma, min_score, first, last, limit)
+    return _table_frames(table, rig, model, "coco17", geometry, sigma, min_score, first, last, limit,
+                         defer_rendering)
 
 
 def _table_frames(table: dict[int, dict[int, np.ndarray]], rig: CameraRig, model: ModelWithConfig, source: str,
                   geometry: HeatmapGeometry | None, sigma: float, min_score: float, first: int | None,
-                  last: int | None, limit: int | None) -> tuple[int, Iterator[FrameInput]]:
+                  last: int | None, limit: int | None, defer_rendering: bool = False
+                  ) -> tuple[int, Iterator[FrameInput]]:
     J = get_skeleton(source).num_joints
     frames = _select(sorted(table), first, last, limit)
     geo = geometry or model.config.heatmap_geometry
     check_keypoints_in_images([table[f].get(v, np.zeros((0, J, 3))) for f in frames[:SKELETON_CHECK_FRAMES]
                                for v in range(len(rig))], rig, where="2D detections")
 
+    render = KeypointRenderer(geo, source, model.config.skeleton, sigma, min_score)
+
     def gen() -> Iterator[FrameInput]:
         for f in frames:
-            views = [table[f].get(v, np.zeros((0, J, 3))) for v in range(len(rig))]
-            yield FrameInput(f, _render(model, views, geo, source, sigma, min_score), views, source)
+            yield _frame(f, [table[f].get(v, np.zeros((0, J, 3))) for v in range(len(rig))], render, defer_rendering)
     return len(frames), gen()
 
 

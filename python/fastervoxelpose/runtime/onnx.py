@@ -100,6 +100,7 @@ class OnnxModel:
         import onnxruntime as ort  # type: ignore[import-untyped]
 
         self.folder = Path(folder)
+        self.providers = list(providers or ["CPUExecutionProvider"])
         cfg_path = self.folder / "config.json"
         if not cfg_path.exists():
             raise FileNotFoundError(f"folder: {cfg_path} does not exist (write it with 'fastervoxelpose export onnx')")
@@ -125,7 +126,7 @@ class OnnxModel:
                 raise FileNotFoundError(f"folder: {path} does not exist (write it with 'fastervoxelpose export onnx')")
             try:
                 self.sessions[name] = ort.InferenceSession(str(path), single if name == "height" else options,
-                                                           providers=list(providers or ["CPUExecutionProvider"]))
+                                                           providers=self.providers)
             except Exception as exc:  # onnxruntime's own types (InvalidProtobuf, Fail, ...), not a public base
                 first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                 raise ValueError(f"folder: {path}: not a readable ONNX model ({type(exc).__name__}: {first[:200]}); "

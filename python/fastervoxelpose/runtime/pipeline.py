@@ -29,7 +29,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
@@ -47,7 +47,8 @@ from .loading import InferenceModel
 from .onnx import OnnxModel
 
 __all__ = ["Pipeline", "PipelineResult", "FrameFeed", "run_inference", "InferenceStats",
-           "STREAM_TRACKING", "output_array", "frame_evidence_of", "frame_people"]
+           "STREAM_TRACKING", "output_array", "frame_evidence_of", "frame_people", "untracked_people",
+           "track_people"]
 
 
 #: The tracker settings of inference and :class:`~fastervoxelpose.runtime.pipeline.Pipeline`: the tracker's
@@ -141,12 +142,12 @@ def frame_evidence_of(model: InferenceModel, item: Any) -> Evidence | None:
     return frame_evidence(model.config.skeleton, model.config.heatmap_geometry, heatmaps, detections, source)
 
 
-def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | None,
-                 frame: int | None = None, refiner: Refiner | None = None, evidence: Evidence | None = None,
-                 refine: str = "full") -> list[Person]:
-    """The valid people of a batch-of-one output, best first, with the tracker's ids; with a
-    ``refiner`` and the frame's ``evidence``, verified and refined first (``refine``: ``"full"``,
-    ``"verify"`` or ``"none"``, :mod:`fastervoxelpose.refine`)."""
+def untracked_people(model: InferenceModel, out: Any, refiner: Refiner | None = None, evidence: Evidence | None = None,
+                     refine: str = "full") -> tuple[list[Person], np.ndarray]:
+    """The valid people of a batch-of-one output, best first, without ids, and their proposal
+    roots ``(P, 3)`` (what a tracker matches on); with a ``refiner`` and the frame's ``evidence``,
+    verified and refined first (``refine``: ``"full"``, ``"verify"`` or ``"none"``,
+    :mod:`fastervoxelpose.refine`)."""
     valid = output_array(out.valid[0])
     scores = output_array(out.scores[0])
     poses = output_array(out.poses[0])
@@ -162,14 +163,28 @@ def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | None,
         poses[keep] = result.poses[by_score]
         confidence = [np.stack([result.views[i], result.residual_px[i]], axis=1) if result.refined else None
                       for i in by_score]
-    ids: list[int | None]
+    people = [Person(None, float(scores[k]), model.config.skeleton, poses[k], confidence[i])
+              for i, k in enumerate(keep)]
+    return people, roots[keep].reshape(len(keep), 3)
+
+
+def track_people(tracker: PoseTracker, people: list[Person], roots: np.ndarray, num_joints: int,
+                 frame: int | None = None) -> list[Person]:
+    """``people`` (of :func:`untracked_people`) with the ids that ``tracker`` gives them in this frame."""
+    poses = np.stack([p.joints for p in people]) if people else np.zeros((0, num_joints, 3))
+    scores = np.array([p.score for p in people], dtype=np.float64)
+    ids = tracker.update(poses.reshape(len(people), num_joints, 3), roots, scores, frame=frame)
+    return [replace(p, id=i) for p, i in zip(people, ids)]
+
+
+def frame_people(model: InferenceModel, out: Any, tracker: PoseTracker | None,
+                 frame: int | None = None, refiner: Refiner | None = None, evidence: Evidence | None = None,
+                 refine: str = "full") -> list[Person]:
+    """:func:`untracked_people`, with the ids of ``tracker`` when it is a :class:`PoseTracker`."""
+    people, roots = untracked_people(model, out, refiner, evidence, refine)
     if isinstance(tracker, PoseTracker):
-        ids = tracker.update(poses[keep].reshape(len(keep), poses.shape[-2], 3),
-                             roots[keep].reshape(len(keep), 3), scores[keep], frame=frame)
-    else:
-        ids = [None] * len(keep)
-    return [Person(ids[i], float(scores[k]), model.config.skeleton, poses[k], confidence[i])
-            for i, k in enumerate(keep)]
+        people = track_people(tracker, people, roots, model.config.num_joints, frame)
+    return people
 
 
 #: The result of one frame (:class:`~fastervoxelpose.io.results.FrameResult`, under its older name).
@@ -267,7 +282,7 @@ class Pipeline:
             (``person_planes``, for :func:`fastervoxelpose.video.pictures.frame_pictures`).
     """
 
-    def __init__(self, model: FasterVoxelPose, rig: CameraRig, *, track: bool = True,
+    def __init__(self, model: FasterVoxelPose | OnnxModel, rig: CameraRig, *, track: bool = True,
                  tracker_config: TrackerConfig | None = None, overlap: bool = True, queue_size: int = 2,
                  warm_up: bool = True, stop_timeout_s: float = 5.0, smoother: OnlineSmoother | None = None,
                  refine: str = "full", refine_config: RefineConfig | None = None, keep_planes: bool = False):
@@ -306,6 +321,8 @@ class Pipeline:
         if self._run is not None:
             raise RuntimeError("Pipeline.process: a run of this pipeline is in progress (its tracker is in use)")
         arrival = time.perf_counter()
+        if isinstance(frame, FrameInput):
+            frame = frame.rendered()
         number = self._frame_number(frame, index)
         prepared = self._prepare(frame)
         t1 = time.perf_counter()
@@ -382,7 +399,7 @@ class Pipeline:
     def _take(self, state: _Run, index: int) -> Any:
         """The next frame of the source, prepared: a :class:`_Prepared`, a :class:`_Failure` or _END."""
         try:
-            frame = next(state.source)
+            frame = state.source.next_rendered()
         except StopIteration:
             return _END
         except Exception as exc:
@@ -505,7 +522,8 @@ def run_inference(model: InferenceModel, rig: CameraRig, frames: Iterable[FrameI
     ``refine_config``, :mod:`fastervoxelpose.refine`). ``track`` gives ids with a
     :class:`~fastervoxelpose.tracking.tracker.PoseTracker` (``tracker_config``, default
     :data:`STREAM_TRACKING`), or ``tracker`` when given (e.g. one that has seen earlier frames);
-    frame numbers must then increase. Returns the timing statistics."""
+    frame numbers must then increase. Returns the timing statistics. (The same frames in
+    several worker processes: :mod:`fastervoxelpose.runtime.frame_workers`.)"""
     pipeline = Pipeline(model, rig, track=track and tracker is None, tracker_config=tracker_config, overlap=False,
                         warm_up=False, refine=refine, refine_config=refine_config, keep_planes=keep_planes)
     if track and tracker is not None:
@@ -540,3 +558,12 @@ class _Timed:
         finally:
             self.seconds += time.perf_counter() - t0
         return self.last
+
+    def next_rendered(self) -> Any:
+        """The next frame, its heatmaps rendered when a source deferred them (timed as input)."""
+        frame = next(self)
+        if isinstance(frame, FrameInput) and frame.heatmaps is None:
+            t0 = time.perf_counter()
+            frame = frame.rendered()
+            self.seconds += time.perf_counter() - t0
+        return frame
