@@ -19,22 +19,8 @@ from fastervoxelpose.runtime.frame_workers import WorkerDied, run_in_workers
 from fastervoxelpose.runtime.pipeline import run_inference
 from fastervoxelpose.tracking.tracker import PoseTracker, model_skeleton
 
-from test_models_support import batch, panoptic_rig, small_config
-
-
-@pytest.fixture(scope="module")
-def rig():
-    return panoptic_rig()
-
-
-@pytest.fixture(scope="module")
-def model():
-    torch.manual_seed(0)
-    m = FasterVoxelPose(small_config(min_score=-1.0))
-    for mod in m.modules():  # distinct outputs per frame (the reference init is nearly constant)
-        if hasattr(mod, "reset_parameters") and not isinstance(mod, torch.nn.BatchNorm2d | torch.nn.BatchNorm1d):
-            mod.reset_parameters()
-    return m.eval()
+from test_models_support import batch, small_config
+from runtime_support import model, rig  # noqa: F401 (fixtures)
 
 
 @pytest.fixture(scope="module")

@@ -13,22 +13,8 @@ from fastervoxelpose import FasterVoxelPose, Pipeline, TrackerConfig
 from fastervoxelpose.io.sources import FrameInput
 from fastervoxelpose.runtime.pipeline import FrameFeed, InferenceStats, PipelineStats, run_inference
 
-from test_models_support import batch, panoptic_rig, small_config
-
-
-@pytest.fixture(scope="module")
-def rig():
-    return panoptic_rig()
-
-
-@pytest.fixture(scope="module")
-def model():
-    torch.manual_seed(0)
-    m = FasterVoxelPose(small_config(min_score=-1.0))
-    for mod in m.modules():  # distinct outputs per frame (the reference init is nearly constant)
-        if hasattr(mod, "reset_parameters") and not isinstance(mod, torch.nn.BatchNorm2d | torch.nn.BatchNorm1d):
-            mod.reset_parameters()
-    return m.eval()
+from test_models_support import batch, panoptic_rig
+from runtime_support import model, rig  # noqa: F401 (fixtures)
 
 
 @pytest.fixture(scope="module")
