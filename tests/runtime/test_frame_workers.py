@@ -142,6 +142,8 @@ def test_infer_chooses_frame_workers_for_long_cpu_runs():
     assert frame_workers(_args(parallel="threads"), 1000, False)[0] == 0
     assert frame_workers(_args(parallel="frames", threads=1), 5, False)[0] == 1
     assert frame_workers(_args(device="cuda"), 1000, False)[0] == 0
+    assert frame_workers(_args(images="imgs"), 1000, False) == (0, "--images: the 2D network runs in this process")
+    assert frame_workers(_args(videos=["a.mp4"]), 1000, False)[0] == 0
     with pytest.raises(ValueError, match="--parallel frames: --pictures"):
         frame_workers(_args(parallel="frames"), 1000, True)
     with pytest.raises(ValueError, match="--parallel frames: runs on the CPU"):

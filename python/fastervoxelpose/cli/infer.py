@@ -132,7 +132,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="how the --threads cores share the work: frames (one worker process of one thread per "
                         "core, frames in flight: the most frames/s), threads (one process, every core in each "
                         "frame: the lowest latency), auto (default: frames on a CPU for runs of at least "
-                        f"{MIN_WORKER_FRAMES} frames without --pictures, else threads)")
+                        f"{MIN_WORKER_FRAMES} frames of keypoints or heatmaps without --pictures, else threads)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda); with --backend onnx the "
                         "onnxruntime provider (cuda needs onnxruntime-gpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -255,6 +255,9 @@ def frame_workers(args: argparse.Namespace, count: int, pictures: bool) -> tuple
         return 0, "--pictures"
     if args.parallel == "frames":
         return cores, "--parallel frames"
+    source = next((f"--{name}" for name in ("images", "videos") if getattr(args, name, None)), None)
+    if source is not None:  # the 2D network runs in this process: it needs the cores, not the workers
+        return 0, f"{source}: the 2D network runs in this process"
     if cores < 2:
         return 0, "one core"
     if count < MIN_WORKER_FRAMES:
