@@ -159,3 +159,68 @@ def test_keypoint_renderer_pickles():
     back = pickle.loads(pickle.dumps(render))
     np.testing.assert_array_equal(back(views), render(views))
     assert render(views).max() > 0.9
+
+
+def test_sigterm_with_frame_workers_keeps_the_frames_done_and_resume_completes_the_run(tmp_path):
+    """``infer --parallel frames`` in a child process, SIGTERM once 2 frames are written: exit 143,
+    whole lines, no worker left behind; ``--resume`` then writes what an uninterrupted run writes."""
+    import subprocess
+    import sys
+    import time
+    import uuid
+    from pathlib import Path
+
+    from fastervoxelpose.cli import main
+
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run([sys.executable, str(root / "scripts" / "make_shelf_keypoints.py"), str(tmp_path / "kp"),
+                           "--frames", "40", "--people", "2"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = tmp_path / "poses.jsonl"
+    common = ["infer", "--rig", "builtin:shelf", "--keypoints", str(tmp_path / "kp"), "--skeleton", "coco17",
+              "--model", "universal_cpu", "--no-progress"]
+    argv = [*common, "--threads", "2", "--parallel", "frames", "--out", str(out)]
+    mark = uuid.uuid4().hex
+    env = {**os.environ, "PYTHONPATH": str(root / "python"), "FVP_TEST_RUN": mark}
+    proc = subprocess.Popen([sys.executable, "-m", "fastervoxelpose", *argv], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    try:
+        while True:
+            parts = list(tmp_path.glob(".poses.jsonl.partial-*"))
+            if parts and parts[0].read_bytes().count(b"\n") >= 2:
+                break
+            assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.stderr else ""
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    assert "interrupted after" in err and out.read_text().endswith("\n")
+    kept = len(out.read_text().splitlines())
+    assert 2 <= kept < 40
+
+    def ours() -> list[str]:  # processes that inherited the run's mark: its workers, if any are left
+        found = []
+        for environ in Path("/proc").glob("[0-9]*/environ"):
+            try:
+                if f"FVP_TEST_RUN={mark}".encode() in environ.read_bytes():
+                    found.append(environ.parent.name)
+            except OSError:
+                continue
+        return found
+
+    deadline = time.time() + 10
+    while ours() and time.time() < deadline:
+        time.sleep(0.1)
+    assert not ours()
+    threads = torch.get_num_threads()
+    try:
+        assert main([*argv, "--resume"]) == 0
+        full = tmp_path / "full.jsonl"
+        assert main([*common, "--threads", "1", "--parallel", "threads", "--out", str(full)]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    assert out.read_text() == full.read_text()
