@@ -97,3 +97,32 @@ def onnx_export_cache(tmp_path_factory):
         os.environ.pop("FASTERVOXELPOSE_CACHE", None)
     else:
         os.environ["FASTERVOXELPOSE_CACHE"] = previous
+
+
+def infer_until_lines_then_sigterm(argv: list[str], out: Path, lines: int = 2,
+                                   env: dict[str, str] | None = None) -> tuple[int, str]:
+    """``fastervoxelpose`` ``argv`` in a child process, SIGTERM once ``lines`` frames are in the
+    temporary output of ``out`` (``.<name>.partial-*``); its exit code and stderr."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "python"), **(env or {})}
+    proc = subprocess.Popen([sys.executable, "-m", "fastervoxelpose", *argv], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    try:
+        while True:
+            parts = list(out.parent.glob(f".{out.name}.partial-*"))
+            if parts and parts[0].read_bytes().count(b"\n") >= lines:
+                break
+            assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.stderr else ""
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return proc.returncode, err

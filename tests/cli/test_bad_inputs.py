@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import data_path
+from conftest import data_path, infer_until_lines_then_sigterm
 from fastervoxelpose.core.cameras import Camera, CameraRig
 from fastervoxelpose.io.checkpoints import save_checkpoint
 from fastervoxelpose.cli import main
@@ -382,32 +382,11 @@ CASES: list[Case] = [
 
 def _real_sigterm(e: Env) -> None:
     """``infer`` in a child process, SIGTERM once 2 frames are in its temporary output."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
     out = e.path("out/term.jsonl")
     argv = e.infer("--npz", str(e.path("out/term.npz")), "--max-frames", "40", out=str(out),
                    kp=data_path(*P2S_POSE))
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2] / "python")}
-    proc = subprocess.Popen([sys.executable, "-m", "fastervoxelpose", *argv], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    try:
-        while True:
-            parts = list(out.parent.glob(".term.jsonl.partial-*"))
-            if parts and parts[0].read_bytes().count(b"\n") >= 2:
-                break
-            assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.stderr else ""
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 143, err
+    returncode, err = infer_until_lines_then_sigterm(argv, out)
+    assert returncode == 143, err
     lines = [line for line in err.splitlines() if line.strip() and "rig check" not in line]
     assert len(lines) == 1 and "interrupted after" in lines[0] and "--resume" in lines[0], err
     frames = frames_of(out)

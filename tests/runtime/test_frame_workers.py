@@ -19,6 +19,7 @@ from fastervoxelpose.runtime.frame_workers import WorkerDied, run_in_workers
 from fastervoxelpose.runtime.pipeline import run_inference
 from fastervoxelpose.tracking.tracker import PoseTracker, model_skeleton
 
+from conftest import infer_until_lines_then_sigterm
 from test_models_support import batch, small_config
 from runtime_support import model, rig  # noqa: F401 (fixtures)
 
@@ -181,23 +182,8 @@ def test_sigterm_with_frame_workers_keeps_the_frames_done_and_resume_completes_t
               "--model", "universal_cpu", "--no-progress"]
     argv = [*common, "--threads", "2", "--parallel", "frames", "--out", str(out)]
     mark = uuid.uuid4().hex
-    env = {**os.environ, "PYTHONPATH": str(root / "python"), "FVP_TEST_RUN": mark}
-    proc = subprocess.Popen([sys.executable, "-m", "fastervoxelpose", *argv], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    try:
-        while True:
-            parts = list(tmp_path.glob(".poses.jsonl.partial-*"))
-            if parts and parts[0].read_bytes().count(b"\n") >= 2:
-                break
-            assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.stderr else ""
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 143, err
+    returncode, err = infer_until_lines_then_sigterm(argv, out, env={"FVP_TEST_RUN": mark})
+    assert returncode == 143, err
     assert "interrupted after" in err and out.read_text().endswith("\n")
     kept = len(out.read_text().splitlines())
     assert 2 <= kept < 40
