@@ -81,9 +81,7 @@ def _backend_runner(name: str, model: FasterVoxelPose, rig: CameraRig, choice: B
                     threads: int) -> _Runner:
     """``model`` on the backend ``choice`` names, as ``infer`` runs it."""
     if choice.backend == "onnx":
-        folder, _ = cached_onnx_export(model)
-        onnx_model = OnnxModel(folder, threads=threads)
-        onnx_model.config = model.config
+        onnx_model = _on_backend(model, choice, threads)
 
         def call(heatmaps: np.ndarray) -> np.ndarray:
             out = onnx_model(heatmaps[None], rig)

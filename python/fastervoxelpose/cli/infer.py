@@ -475,8 +475,7 @@ def _infer(args: argparse.Namespace, pool: FrameWorkers | None) -> int:
     else:
         geometry = rig_geometry(model, rig)
         # frame workers render the keypoints themselves, beside their networks
-        defer = frame_workers(args, MIN_WORKER_FRAMES, bool(args.pictures))[0] > 0
-        opts = dict(geometry=geometry, sigma=args.sigma, defer_rendering=defer, **window)
+        opts = dict(geometry=geometry, sigma=args.sigma, defer_rendering=pool is not None, **window)
         if args.keypoints:
             count, frames = openpose_frames(args.keypoints, rig, model, args.skeleton,
                                             min_score=args.keypoint_min_score, frame_pattern=args.frame_pattern,

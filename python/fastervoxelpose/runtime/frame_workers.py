@@ -235,6 +235,7 @@ class FrameWorkers:
         if self._used:
             raise RuntimeError("FrameWorkers.run: these workers have run (start new ones)")
         self._used = True
+        slots = _Slots(2 * self.workers)
         try:
             if not isinstance(model, (FasterVoxelPose, OnnxModel)):
                 raise ValueError(f"model: expected a FasterVoxelPose or an OnnxModel, got {type(model).__name__}")
@@ -243,12 +244,13 @@ class FrameWorkers:
             setup = _Setup(_portable(model), rig, check_mode(refine), refine_config)
             for q in self._setups:
                 q.put(setup)
-            return self._run(model, frames, on_result, tracker, progress)
+            return self._run(model, frames, on_result, tracker, progress, slots)
         finally:
-            self.close()
+            self.close()  # the workers first: none may read a block after it is gone
+            slots.close()
 
     def _run(self, model: Any, frames: Iterable[FrameInput], on_result: Callable[[FrameResult, FrameInput], None] | None,
-             tracker: PoseTracker | None, progress: Any) -> InferenceStats:
+             tracker: PoseTracker | None, progress: Any, slots: _Slots) -> InferenceStats:
         stats = InferenceStats()
         start = time.perf_counter()
         workers, tasks = self.workers, self._tasks
@@ -256,7 +258,6 @@ class FrameWorkers:
         done: dict[int, tuple[Any, ...]] = {}  # results that came before an earlier frame's
         source, sent, handed = iter(frames), 0, 0
         exhausted = False
-        slots = _Slots(2 * workers)
         try:
             while not exhausted or handed < sent:
                 while not exhausted and sent - handed < 2 * workers:
@@ -298,8 +299,6 @@ class FrameWorkers:
                     handed += 1
         finally:
             stats.total_s = time.perf_counter() - start
-            self.close()  # the workers first: none may read a block after it is gone
-            slots.close()
         return stats
 
     def close(self) -> None:

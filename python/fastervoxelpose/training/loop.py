@@ -252,10 +252,9 @@ class Trainer:
 
     def _load_teacher(self, source: str) -> torch.nn.Module:
         """``model.teacher``: the plane network of a shipped model or checkpoint, frozen."""
-        from ..io.checkpoints import load_checkpoint
-        from ..runtime.zoo import MODELS, load_model
+        from ..runtime.loading import load_model
 
-        teacher = load_model(source) if source in MODELS else load_checkpoint(source)
+        teacher, _ = load_model(source)
         mine, theirs = self.model_config, teacher.config
         for name in ("num_joints", "cube_voxels", "cube_size_mm", "beta"):
             if getattr(theirs, name) != getattr(mine, name):
