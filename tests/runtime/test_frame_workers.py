@@ -210,3 +210,37 @@ def test_sigterm_with_frame_workers_keeps_the_frames_done_and_resume_completes_t
     finally:
         torch.set_num_threads(threads)
     assert out.read_text() == full.read_text()
+
+
+_START_AND_WAIT = """
+import time
+from fastervoxelpose.runtime.frame_workers import FrameWorkers
+if __name__ == "__main__":
+    print("starting", flush=True)
+    try:
+        with FrameWorkers(2):
+            time.sleep(60)
+    except KeyboardInterrupt:
+        print("interrupted", flush=True)
+"""
+
+
+@pytest.mark.parametrize("delay_s", [0.3, 1.5])
+def test_ctrl_c_while_workers_start_stops_them_without_their_tracebacks(tmp_path, delay_s):
+    """Ctrl-C reaches the whole process group, the workers too, while they are still importing
+    torch: the parent alone handles it."""
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "start.py"
+    script.write_text(_START_AND_WAIT)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, env=env)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "starting"
+    time.sleep(delay_s)
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
+    out, err = proc.communicate(timeout=60)
+    assert out.strip() == "interrupted" and proc.returncode == 0
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err

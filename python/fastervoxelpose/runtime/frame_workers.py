@@ -90,6 +90,8 @@ def _serve(setups: Any, tasks: Any, results: Any, parent: int) -> None:
     from ..core.kernels import set_num_threads as set_core_threads
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked at the start (FrameWorkers)
     torch.set_num_threads(1)
     set_core_threads(1)
     keep_freed_memory()
@@ -219,8 +221,18 @@ class FrameWorkers:
         self._tasks, self._results = context.Queue(), context.Queue()
         self._procs = [context.Process(target=_serve, args=(q, self._tasks, self._results, os.getpid()), daemon=True,
                                        name=f"fastervoxelpose-frames-{i}") for i, q in enumerate(self._setups)]
-        for p in self._procs:
-            p.start()
+        # Ctrl-C reaches the whole process group, the workers too, which would print the traceback
+        # of their half-done imports: they start with SIGINT blocked (a spawned child inherits the
+        # signal mask through fork and exec) and ignore it once they run; the parent, unblocked
+        # again, gets any Ctrl-C of the meantime then, and stops the workers.
+        masks = hasattr(signal, "pthread_sigmask")  # POSIX; Windows has no process groups to signal
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if masks else None
+        try:
+            for p in self._procs:
+                p.start()
+        finally:
+            if blocked is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         self._used = self._closed = False
 
     def run(self, model: Any, rig: CameraRig, frames: Iterable[FrameInput],
