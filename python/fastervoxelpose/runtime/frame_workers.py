@@ -41,7 +41,8 @@ from ..models import FasterVoxelPose
 from ..refine import RefineConfig, Refiner, check_mode
 from ..tracking.tracker import PoseTracker
 from .onnx import OnnxModel
-from .pipeline import InferenceStats, _Failure, _raise, frame_evidence_of, track_people, untracked_people
+from .pipeline import (InferenceStats, _Failure, _raise, frame_evidence_of, gated_model_output, track_people,
+                       untracked_people)
 
 __all__ = ["FrameWorkers", "run_in_workers", "WorkerDied"]
 
@@ -134,9 +135,7 @@ def _process(model: Any, refiner: Refiner | None, setup: _Setup, frame: FrameInp
         raise ValueError(f"frame {frame.frame}: no heatmaps and nothing to render them from")
     t0 = time.perf_counter()
     evidence = frame_evidence_of(model, frame) if refiner is not None else None
-    with torch.no_grad():
-        gate = refiner.proposal_gate(evidence, setup.refine) if refiner is not None else None
-        out = model(frame.heatmaps[None], setup.rig, proposal_gates=[gate])
+    out = gated_model_output(model, frame.heatmaps[None], setup.rig, refiner, evidence, setup.refine)
     t1 = time.perf_counter()
     people, roots = untracked_people(model, out, refiner, evidence, setup.refine)
     return people, roots, t0 - t_in, t1 - t0, time.perf_counter() - t1

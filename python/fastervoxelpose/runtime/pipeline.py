@@ -142,6 +142,16 @@ def frame_evidence_of(model: InferenceModel, item: Any) -> Evidence | None:
     return frame_evidence(model.config.skeleton, model.config.heatmap_geometry, heatmaps, detections, source)
 
 
+def gated_model_output(model: InferenceModel, heatmaps: Any, rig: CameraRig, refiner: Refiner | None,
+                       evidence: Evidence | None, refine: str = "full", keep_planes: bool = False) -> Any:
+    """The model's output for one frame (``heatmaps``: its input, or its prepared input), with
+    the refiner's proposal gate (:meth:`~fastervoxelpose.refine.Refiner.proposal_gate`) before
+    the joint network, which then skips the proposals the refinement would drop as ghosts."""
+    with torch.no_grad():
+        gate = refiner.proposal_gate(evidence, refine) if refiner is not None else None
+        return model(heatmaps, rig, proposal_gates=[gate], keep_planes=keep_planes)
+
+
 def untracked_people(model: InferenceModel, out: Any, refiner: Refiner | None = None, evidence: Evidence | None = None,
                      refine: str = "full") -> tuple[list[Person], np.ndarray]:
     """The valid people of a batch-of-one output, best first, without ids, and their proposal
@@ -155,7 +165,7 @@ def untracked_people(model: InferenceModel, out: Any, refiner: Refiner | None = 
     keep = [k for k in np.argsort(-scores) if valid[k]]
     confidence: list[np.ndarray | None] = [None] * len(keep)
     if refiner is not None and evidence is not None and refine != "none" and keep:
-        # no roots: the model already ran the refiner's proposal gate (Pipeline._finish)
+        # no roots: the model already ran the refiner's proposal gate (gated_model_output)
         result = refiner(poses[keep], scores[keep], evidence, refine)
         by_score = sorted(range(len(result)), key=lambda i: -float(result.scores[i]))  # people sorted by score
         keep = [keep[int(result.index[i])] for i in by_score]
@@ -467,9 +477,8 @@ class Pipeline:
 
     def _finish(self, item: _Prepared) -> PipelineResult:
         t0 = time.perf_counter()
-        with torch.no_grad():
-            gate = self.refiner.proposal_gate(item.evidence, self.refine) if self.refiner is not None else None
-            out = self.model(item.prepared, self.rig, proposal_gates=[gate], keep_planes=self.keep_planes)
+        out = gated_model_output(self.model, item.prepared, self.rig, self.refiner, item.evidence, self.refine,
+                                 self.keep_planes)
         t1 = time.perf_counter()
         people = frame_people(self.model, out, self.tracker, item.frame, self.refiner, item.evidence, self.refine)
         if self.smoother is not None:
