@@ -1,4 +1,4 @@
-"""core/array_ops.py: the four model operations, written once, give the same numbers on numpy
+"""core/array_ops.py: the model operations, written once, give the same numbers on numpy
 (the ONNX path) and on torch (the model), and the module runs without torch."""
 
 from __future__ import annotations
@@ -51,6 +51,34 @@ def test_height_from_heatmap_on_numpy_and_torch(refine):
     np.testing.assert_allclose(bins, bins_t, rtol=0, atol=1e-6)
     assert bins.dtype == np.float32 and bins[0] == 0.0 and bins[1] == (5.5 if refine else 5.0)
     assert np.all(np.abs(bins - maps.argmax(1)) <= 0.5)
+
+
+def test_peak_refinement_2d_on_numpy_and_torch():
+    """:func:`refine_peak_2d` and :func:`proposal_xy`: the same on both libraries; a sampled
+    Gaussian's centre recovered within a few hundredths of a cell; border cells and flat
+    neighbourhoods left at the cell centre; the three refinements and their errors."""
+    nx, ny = 12, 9
+    gx, gy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    centres = np.array([[3.3, 4.8], [8.45, 2.0], [6.0, 6.6]])
+    heat = np.zeros((2, nx, ny), np.float32)
+    for cx, cy in centres:
+        heat[0] = np.maximum(heat[0], np.exp(-((gx - cx) ** 2 + (gy - cy) ** 2) / (2 * 1.5 ** 2)))
+    heat[1, 0, 4] = 1.0                                        # a peak on the border: not refined along x
+    heat[1, 0, 3] = heat[1, 0, 5] = 0.5                        # ... but along y (symmetric: 0)
+    heat[1, 6, 6] = heat[1, 7, 6] = 1.0                        # a flat top: half-way along x
+    cells = np.array([np.round(centres).astype(np.int64), [[0, 4], [6, 6], [6, 6]]])
+    xy, xy_t = both(array_ops.refine_peak_2d, heat, cells)
+    np.testing.assert_allclose(xy, xy_t, rtol=0, atol=1e-6)
+    assert xy.dtype == np.float32 and np.abs(xy[0] - centres).max() < 0.05
+    np.testing.assert_array_equal(xy[1], [[0.0, 4.0], [6.5, 6.0], [6.5, 6.0]])
+    offset = np.full((2, 3, 2), 0.8, np.float32)
+    assert np.array_equal(array_ops.proposal_xy(heat, cells, offset, "offset"), cells + np.float32(0.5))
+    assert np.array_equal(array_ops.proposal_xy(heat, cells, None, "none"), cells.astype(np.float32))
+    assert np.array_equal(array_ops.proposal_xy(heat, cells, offset, "peak"), xy)
+    with pytest.raises(ValueError, match="offset head"):
+        array_ops.proposal_xy(heat, cells, None, "offset")
+    with pytest.raises(ValueError, match="root_refinement: expected one of"):
+        array_ops.proposal_xy(heat, cells, None, "gauss")
 
 
 def test_soft_argmax_and_fusion_on_numpy_and_torch():

@@ -4,10 +4,14 @@ they did when their metadata config held the training-only fields (``sigma_mm``,
 
 ``shipped_poses.json`` holds, per weights file (keyed by its SHA-256), the output of one frame as
 the code computed it before the fields moved out of ``ModelConfig``; regenerate an entry with
-``frame_output`` when a file's weights change on purpose."""
+``frame_output`` when a file's weights change on purpose. The references were made before the
+proposals' roots moved to the bird's-eye peak (``ModelConfig.root_refinement``), so the outputs
+are compared with the offset head's roots, as then; the default roots stay within half a cell of
+them."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from pathlib import Path
@@ -32,12 +36,13 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def frame_output(path: Path) -> dict[str, list]:
+def frame_output(path: Path, root_refinement: str = "offset") -> dict[str, list]:
     """One frame of three people (seeded) through the checkpoint at ``path``, with every peak
     a proposal (``min_score`` 0), so that the joint network runs on all of them; on one torch
     thread, as the reference was made."""
     model = load_checkpoint(path).eval()
     model.adapt(min_score=0.0)
+    model.config = dataclasses.replace(model.config, root_refinement=root_refinement)
     cfg = model.config
     rig = load_rig(RIGS.get(path.stem, "builtin:shelf"))
     rng = np.random.default_rng(7)
@@ -77,3 +82,8 @@ def test_shipped_weights_load_and_run_as_before(path: Path) -> None:
     np.testing.assert_allclose(got["roots"], reference["roots"], atol=1e-5)
     np.testing.assert_allclose(got["poses"], reference["poses"], atol=1e-5)
     assert np.abs(np.asarray(got["poses"])).max() > 0, "no proposal ran the joint network"
+    peak = frame_output(path, "peak")
+    np.testing.assert_allclose(np.asarray(peak["scores"])[valid], np.asarray(reference["scores"])[valid], atol=1e-5)
+    moved = np.abs(np.asarray(peak["roots"]) - reference["roots"])[valid]
+    spacing = np.asarray(load_checkpoint(path).config.space.spacing_mm)
+    assert (moved[:, :2] <= 0.5 * spacing[:2] + 1e-3).all() and np.allclose(moved[:, 2], 0.0, atol=1e-3)

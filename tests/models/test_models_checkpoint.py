@@ -26,6 +26,14 @@ def test_config_round_trips_through_a_dict():
     assert again == cfg and again.heatmap_geometry.image_to_heatmap.tolist() == d["heatmap_geometry"]["image_to_heatmap"]
     with pytest.raises(ValueError, match="unknown keys"):
         ModelConfig.from_dict({**d, "bogus": 1})
+    # a checkpoint written before root_refinement existed gets the default
+    del d["root_refinement"]
+    assert ModelConfig.from_dict(d).root_refinement == "peak"
+    assert small_config(root_refinement="offset").root_refinement == "offset"
+    with pytest.raises(ValueError, match="root_refinement: 'offset' needs the offset branch"):
+        small_config(root_refinement="offset", offset_head=False)
+    with pytest.raises(ValueError, match="root_refinement: expected one of"):
+        small_config(root_refinement="gauss")
 
 
 def test_checkpoint_round_trip_reproduces_outputs_exactly(tmp_path):

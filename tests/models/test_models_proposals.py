@@ -1,6 +1,8 @@
 """Proposals: NMS + top-K on non-square grids, sub-voxel x-y, sub-bin height, world positions."""
 
 import numpy as np
+import dataclasses
+
 import pytest
 import torch
 from torch import nn
@@ -78,7 +80,7 @@ class FixedBirdsEye(nn.Module):
 
 
 def test_model_proposals_sit_at_hand_built_peaks_with_offsets():
-    cfg = small_config(max_people=3)                      # 32 x 24 cells: non-square
+    cfg = small_config(max_people=3, root_refinement="offset")   # 32 x 24 cells: non-square
     nx, ny, _ = cfg.space.voxels
     model = FasterVoxelPose(cfg).eval()
     peaks = {(3, 20): 0.9, (28, 2): 0.8, (15, 11): 0.7}
@@ -116,3 +118,33 @@ def test_sub_bin_height_refinement_gain_on_target_shaped_maps():
         errors[refine] = float((z0 + bins * dz - z).abs().mean())
     assert 24 < errors[False] < 30
     assert errors[True] < 0.4 * errors[False]
+
+
+def test_model_roots_sit_at_the_peaks_of_gaussian_root_maps():
+    """The default ``root_refinement="peak"``: a Gaussian root map (the detector's target shape)
+    centred off the cell centres gives the model's roots at the Gaussians' centres, to a few
+    hundredths of a cell, where the cell centres (``"none"``) are up to half a cell off; and
+    the (untrained, ~0) offset map is not used."""
+    cfg = small_config(max_people=3)
+    assert cfg.root_refinement == "peak"
+    nx, ny, _ = cfg.space.voxels
+    centres = np.array([[4.3, 18.8], [27.6, 3.45], [15.0, 11.2]])
+    gx, gy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    heatmap = torch.zeros(1, nx, ny)
+    for (cx, cy), value in zip(centres, (0.9, 0.8, 0.7)):
+        g = value * np.exp(-((gx - cx) ** 2 + (gy - cy) ** 2) / (2 * 1.2 ** 2))
+        heatmap = torch.maximum(heatmap, torch.as_tensor(g, dtype=torch.float32)[None])
+    offset = torch.full((1, 2, nx, ny), 0.4)
+    rig = panoptic_rig()
+    hm, _, _ = batch(rig, cfg, [1])
+    space = cfg.space
+    want = space.origin_mm[:2] + centres * space.spacing_mm[:2]
+    errors = {}
+    for mode in ("peak", "none"):
+        model = FasterVoxelPose(dataclasses.replace(cfg, root_refinement=mode)).eval()
+        model.birds_eye = FixedBirdsEye(heatmap, torch.zeros(1, 2, nx, ny), offset)
+        with torch.no_grad():
+            roots = model(hm, rig).roots[0, :, :2].numpy()
+        errors[mode] = np.abs(roots - want) / space.spacing_mm[:2]
+    assert errors["peak"].max() < 0.06
+    assert errors["none"].max() > 0.4

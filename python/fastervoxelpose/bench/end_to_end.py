@@ -37,7 +37,7 @@ from ..core.threading_defaults import long_spin_note, spin_setting
 from ..models import FasterVoxelPose
 from ..models.losses import gather_cells
 from ..models.ops import PLANE_AXES, fuse_planes, soft_argmax_2d
-from ..models.proposals import height_from_heatmap, top_k_peaks
+from ..models.proposals import height_from_heatmap, proposal_xy, top_k_peaks
 from ..volume import VolumeBuilder
 from .common import (check_run_arguments, flushes_denormals, hardware, load_average, nearest_poses, panoptic_rig,
                      scene_heatmaps, scene_poses, write_json)
@@ -184,9 +184,8 @@ class FrameRunner:
             height_maps = model._run(model.height, columns).float()
             z_bin, z_peak = height_from_heatmap(height_maps, cfg.height_refinement)
         with sec("proposals"):
-            xy_bin = peaks.cells.to(torch.float32)
-            if det.offset is not None:
-                xy_bin = xy_bin + gather_cells(det.offset.float(), peaks.cells).clamp(-0.5, 0.5)
+            offset = None if det.offset is None else gather_cells(det.offset.float(), peaks.cells)
+            xy_bin = proposal_xy(det.heatmap.float(), peaks.cells, offset, cfg.root_refinement)
             roots = self._origin + torch.cat([xy_bin[0], z_bin[:, None]], dim=-1) * self._spacing  # (K, 3)
             peak_value = torch.where(peaks.is_peak[0], peaks.values[0], torch.zeros_like(peaks.values[0]))
             scores = torch.where(peaks.is_peak[0], peak_value * z_peak, torch.full_like(z_peak, float("-inf")))

@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .array_ops import ROOT_REFINEMENTS
 from .coverage import COVERAGE_CHANNELS
 from .geometry import HeatmapGeometry
 from .space import Space, regrid_space
@@ -49,6 +50,12 @@ class ModelConfig:
         min_score: a proposal is valid when 2D peak x 1D peak exceeds this.
         beta: soft-argmax inverse temperature (100).
         offset_head: the paper's sub-voxel x-y offset branch (the released reference removed it).
+        root_refinement: where in its bird's-eye cell a proposal's root is
+            (:func:`~fastervoxelpose.core.array_ops.proposal_xy`): ``"peak"``, the vertex of a
+            parabola through the root heatmap's peak and its neighbours, per axis (the default);
+            ``"offset"``, the offset branch's output (needs ``offset_head``); ``"none"``, the
+            cell centre (the reference). The shipped models' offset branches learned offsets
+            of ~0 (docs/MODEL_ZOO.md), so ``"peak"`` serves them too.
         height_refinement: sub-bin height from a parabola through the 1D peak and its neighbours
             (the reference takes the integer bin).
         aggregation: view aggregation of the back-projection (``"mean"`` as the reference).
@@ -78,6 +85,7 @@ class ModelConfig:
     min_score: float = 0.3
     beta: float = 100.0
     offset_head: bool = True
+    root_refinement: Literal["peak", "offset", "none"] = "peak"
     height_refinement: bool = True
     aggregation: Literal["mean", "visible"] = "mean"
     coverage_input: bool = False
@@ -113,6 +121,10 @@ class ModelConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: expected a finite value > 0, got {value!r}")
+        if self.root_refinement not in ROOT_REFINEMENTS:
+            raise ValueError(f"root_refinement: expected one of {list(ROOT_REFINEMENTS)}, got {self.root_refinement!r}")
+        if self.root_refinement == "offset" and not self.offset_head:
+            raise ValueError("root_refinement: 'offset' needs the offset branch (offset_head: true)")
         if self.aggregation not in ("mean", "visible"):
             raise ValueError(f"aggregation: expected 'mean' or 'visible', got {self.aggregation!r}")
         if not isinstance(self.coverage_input, bool):

@@ -45,7 +45,7 @@ from .losses import (LossConfig, PoseTargets, bev_target, box_targets, gather_ce
                      match_proposals, plane_distillation, substitute_boxes)
 from .networks import BirdsEyeNet, BirdsEyeOutput, HeightNet, PlaneNet, WeightNet
 from .ops import PLANE_AXES, fuse_planes, soft_argmax_2d
-from .proposals import height_from_heatmap, top_k_peaks
+from .proposals import height_from_heatmap, proposal_xy, top_k_peaks
 
 __all__ = ["FasterVoxelPose", "PoseOutput", "PreparedInput"]
 
@@ -269,9 +269,8 @@ class FasterVoxelPose(nn.Module):
                                for b in range(batch)]).to(device)  # (B, K, J, Z)
         height_maps = self._run(self.height, columns.flatten(0, 1)).float().reshape(batch, k, -1)
         z_bin, z_peak = height_from_heatmap(height_maps.detach().flatten(0, 1), cfg.height_refinement)
-        xy_bin = peaks.cells.to(torch.float32)
-        if det.offset is not None:
-            xy_bin = xy_bin + gather_cells(det.offset.detach().float(), peaks.cells).clamp(-0.5, 0.5)
+        offset = None if det.offset is None else gather_cells(det.offset.detach().float(), peaks.cells)
+        xy_bin = proposal_xy(det.heatmap.detach().float(), peaks.cells, offset, cfg.root_refinement)
         roots = self._index_to_world(torch.cat([xy_bin, z_bin.reshape(batch, k, 1)], dim=-1))
         peak_value = torch.where(peaks.is_peak, peaks.values, torch.zeros_like(peaks.values))
         scores = torch.where(peaks.is_peak, peak_value * z_peak.reshape(batch, k),

@@ -29,6 +29,9 @@ class TorchOps:
     def take_last(self, values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
         return values.gather(-1, index[..., None])[..., 0]
 
+    def take_along_last(self, values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        return values.gather(-1, index)
+
     def softmax_last(self, values: torch.Tensor, scale: float) -> torch.Tensor:
         return torch.softmax(scale * values.float(), dim=-1)
 

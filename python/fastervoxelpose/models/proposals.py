@@ -14,7 +14,7 @@ import torch
 from ..core import array_ops
 from .ops import TORCH
 
-__all__ = ["Peaks", "top_k_peaks", "refine_peak_1d", "height_from_heatmap"]
+__all__ = ["Peaks", "top_k_peaks", "refine_peak_1d", "proposal_xy", "height_from_heatmap"]
 
 
 class Peaks(NamedTuple):
@@ -35,6 +35,12 @@ def top_k_peaks(heatmap: torch.Tensor, k: int) -> Peaks:
 def refine_peak_1d(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """:func:`fastervoxelpose.core.array_ops.refine_peak_1d` on torch tensors."""
     return array_ops.refine_peak_1d(values, index, TORCH)
+
+
+def proposal_xy(heatmap: torch.Tensor, cells: torch.Tensor, offset: torch.Tensor | None,
+                refinement: str) -> torch.Tensor:
+    """:func:`fastervoxelpose.core.array_ops.proposal_xy` on torch tensors."""
+    return array_ops.proposal_xy(heatmap, cells, offset, refinement, TORCH)
 
 
 def height_from_heatmap(heatmaps: torch.Tensor, refine: bool) -> tuple[torch.Tensor, torch.Tensor]:

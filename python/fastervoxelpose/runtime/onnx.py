@@ -33,7 +33,8 @@ import numpy as np
 
 from ..core import kernels
 from ..core.cameras import CameraRig
-from ..core.array_ops import PLANE_AXES, fuse_planes, height_from_heatmap, soft_argmax_2d, top_k_peaks
+from ..core.array_ops import (PLANE_AXES, fuse_planes, height_from_heatmap, proposal_xy, soft_argmax_2d,
+                              top_k_peaks)
 from ..core.config import ModelConfig
 from ..core.coverage import coverage_maps, image_masks
 from ..core.geometry import HeatmapGeometry
@@ -214,9 +215,8 @@ class OnnxModel:
         columns = np.stack([table.columns(frames[b], np.ascontiguousarray(cells[b])) for b in range(batch)])
         height_maps = self._run("height", columns.reshape(batch * k, j, -1))[0].reshape(batch, k, -1)
         z_bin, z_peak = height_from_heatmap(height_maps.reshape(batch * k, -1), cfg.height_refinement)
-        xy_bin = cells.astype(np.float32)
-        if cfg.offset_head:
-            xy_bin = xy_bin + np.clip(_gather_cells(offset, cells), -0.5, 0.5)
+        xy_bin = proposal_xy(heat, cells, _gather_cells(offset, cells) if cfg.offset_head else None,
+                             cfg.root_refinement)
         index = np.concatenate([xy_bin, z_bin.reshape(batch, k, 1)], axis=-1)
         roots = origin + index * spacing
         peak_value = np.where(is_peak, values, np.float32(0.0))
