@@ -213,9 +213,12 @@ def test_sigterm_with_frame_workers_keeps_the_frames_done_and_resume_completes_t
 
 
 _START_AND_WAIT = """
+import signal
 import time
 from fastervoxelpose.runtime.frame_workers import FrameWorkers
 if __name__ == "__main__":
+    # as in a terminal: a test runner started in the background inherits SIGINT ignored
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     print("starting", flush=True)
     try:
         with FrameWorkers(2):
