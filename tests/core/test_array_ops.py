@@ -71,8 +71,13 @@ def test_peak_refinement_2d_on_numpy_and_torch():
     np.testing.assert_allclose(xy, xy_t, rtol=0, atol=1e-6)
     assert xy.dtype == np.float32 and np.abs(xy[0] - centres).max() < 0.05
     np.testing.assert_array_equal(xy[1], [[0.0, 4.0], [6.5, 6.0], [6.5, 6.0]])
-    offset = np.full((2, 3, 2), 0.8, np.float32)
-    assert np.array_equal(array_ops.proposal_xy(heat, cells, offset, "offset"), cells + np.float32(0.5))
+    offset = np.full((2, 2, nx, ny), 0.8, np.float32)
+    offset[0, :, 3, 5] = [0.25, -0.1]                          # at the first proposal's cell
+    want = cells + np.float32(0.5)
+    want[0, 0] = cells[0, 0] + [0.25, -0.1]
+    got, got_t = both(array_ops.proposal_xy, heat, cells, offset, refinement="offset")
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(got, got_t)
     assert np.array_equal(array_ops.proposal_xy(heat, cells, None, "none"), cells.astype(np.float32))
     assert np.array_equal(array_ops.proposal_xy(heat, cells, offset, "peak"), xy)
     with pytest.raises(ValueError, match="offset head"):

@@ -184,8 +184,8 @@ class FrameRunner:
             height_maps = model._run(model.height, columns).float()
             z_bin, z_peak = height_from_heatmap(height_maps, cfg.height_refinement)
         with sec("proposals"):
-            offset = None if det.offset is None else gather_cells(det.offset.float(), peaks.cells)
-            xy_bin = proposal_xy(det.heatmap.float(), peaks.cells, offset, cfg.root_refinement)
+            offset_map = None if det.offset is None else det.offset.float()
+            xy_bin = proposal_xy(det.heatmap.float(), peaks.cells, offset_map, cfg.root_refinement)
             roots = self._origin + torch.cat([xy_bin[0], z_bin[:, None]], dim=-1) * self._spacing  # (K, 3)
             peak_value = torch.where(peaks.is_peak[0], peaks.values[0], torch.zeros_like(peaks.values[0]))
             scores = torch.where(peaks.is_peak[0], peak_value * z_peak, torch.full_like(z_peak, float("-inf")))

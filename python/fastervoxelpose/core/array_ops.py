@@ -196,21 +196,25 @@ def refine_peak_2d(heatmap: Array, cells: Array, xp: ArrayOps = NUMPY) -> Array:
     return xp.stack([xp.as_float(ix, heatmap) + dx, xp.as_float(iy, heatmap) + dy], -1)
 
 
-def proposal_xy(heatmap: Array, cells: Array, offset: Array | None, refinement: str, xp: ArrayOps = NUMPY) -> Array:
+def proposal_xy(heatmap: Array, cells: Array, offset_map: Array | None, refinement: str,
+                xp: ArrayOps = NUMPY) -> Array:
     """The fractional bird's-eye position ``(B, K, 2)`` of the proposals at ``cells``
     ``(B, K, 2)`` of the root ``heatmap`` ``(B, X, Y)``, by ``refinement`` (one of
     :data:`ROOT_REFINEMENTS`): ``"peak"``, :func:`refine_peak_2d`; ``"offset"``, the cells
-    plus the offset head's output at them (``offset`` ``(B, K, 2)``, clamped to +-0.5 cell);
-    ``"none"``, the cell centres.
+    plus the offset head's map ``offset_map`` ``(B, 2, X, Y)`` at them, clamped to +-0.5 cell;
+    ``"none"``, the cell centres. Only ``"offset"`` reads ``offset_map``.
 
     Raises:
-        ValueError: an unknown ``refinement``, or ``"offset"`` without ``offset``.
+        ValueError: an unknown ``refinement``, or ``"offset"`` without ``offset_map``.
     """
     if refinement == "peak":
         return refine_peak_2d(heatmap, cells, xp)
     if refinement == "offset":
-        if offset is None:
+        if offset_map is None:
             raise ValueError("root_refinement: 'offset' needs the offset head (offset_head: true)")
+        b, _, nx, ny = offset_map.shape
+        flat = cells[..., 0] * ny + cells[..., 1]
+        offset = xp.stack([xp.take_along_last(offset_map[:, c].reshape(b, nx * ny), flat) for c in range(2)], -1)
         return xp.as_float(cells, heatmap) + xp.clip(offset, -0.5, 0.5)
     if refinement == "none":
         return xp.as_float(cells, heatmap)

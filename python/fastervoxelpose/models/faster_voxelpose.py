@@ -269,8 +269,8 @@ class FasterVoxelPose(nn.Module):
                                for b in range(batch)]).to(device)  # (B, K, J, Z)
         height_maps = self._run(self.height, columns.flatten(0, 1)).float().reshape(batch, k, -1)
         z_bin, z_peak = height_from_heatmap(height_maps.detach().flatten(0, 1), cfg.height_refinement)
-        offset = None if det.offset is None else gather_cells(det.offset.detach().float(), peaks.cells)
-        xy_bin = proposal_xy(det.heatmap.detach().float(), peaks.cells, offset, cfg.root_refinement)
+        offset_map = None if det.offset is None else det.offset.detach().float()
+        xy_bin = proposal_xy(det.heatmap.detach().float(), peaks.cells, offset_map, cfg.root_refinement)
         roots = self._index_to_world(torch.cat([xy_bin, z_bin.reshape(batch, k, 1)], dim=-1))
         peak_value = torch.where(peaks.is_peak, peaks.values, torch.zeros_like(peaks.values))
         scores = torch.where(peaks.is_peak, peak_value * z_peak.reshape(batch, k),

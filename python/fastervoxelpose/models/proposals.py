@@ -37,10 +37,10 @@ def refine_peak_1d(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return array_ops.refine_peak_1d(values, index, TORCH)
 
 
-def proposal_xy(heatmap: torch.Tensor, cells: torch.Tensor, offset: torch.Tensor | None,
+def proposal_xy(heatmap: torch.Tensor, cells: torch.Tensor, offset_map: torch.Tensor | None,
                 refinement: str) -> torch.Tensor:
     """:func:`fastervoxelpose.core.array_ops.proposal_xy` on torch tensors."""
-    return array_ops.proposal_xy(heatmap, cells, offset, refinement, TORCH)
+    return array_ops.proposal_xy(heatmap, cells, offset_map, refinement, TORCH)
 
 
 def height_from_heatmap(heatmaps: torch.Tensor, refine: bool) -> tuple[torch.Tensor, torch.Tensor]:

@@ -50,6 +50,9 @@ __all__ = ["FrameWorkers", "run_in_workers", "WorkerDied"]
 #: parent does
 _POLL_S = 0.5
 
+#: signal masks are POSIX (Windows has no process groups to signal)
+_SIGNAL_MASKS = hasattr(signal, "pthread_sigmask")
+
 
 class WorkerDied(RuntimeError):
     """A frame worker process ended without being asked to (killed, out of memory)."""
@@ -91,7 +94,7 @@ def _serve(setups: Any, tasks: Any, results: Any, parent: int) -> None:
     from ..core.kernels import set_num_threads as set_core_threads
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides
-    if hasattr(signal, "pthread_sigmask"):
+    if _SIGNAL_MASKS:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked at the start (FrameWorkers)
     torch.set_num_threads(1)
     set_core_threads(1)
@@ -224,8 +227,7 @@ class FrameWorkers:
         # of their half-done imports: they start with SIGINT blocked (a spawned child inherits the
         # signal mask through fork and exec) and ignore it once they run; the parent, unblocked
         # again, gets any Ctrl-C of the meantime then, and stops the workers.
-        masks = hasattr(signal, "pthread_sigmask")  # POSIX; Windows has no process groups to signal
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if masks else None
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if _SIGNAL_MASKS else None
         try:
             for p in self._procs:
                 p.start()

@@ -215,8 +215,7 @@ class OnnxModel:
         columns = np.stack([table.columns(frames[b], np.ascontiguousarray(cells[b])) for b in range(batch)])
         height_maps = self._run("height", columns.reshape(batch * k, j, -1))[0].reshape(batch, k, -1)
         z_bin, z_peak = height_from_heatmap(height_maps.reshape(batch * k, -1), cfg.height_refinement)
-        xy_bin = proposal_xy(heat, cells, _gather_cells(offset, cells) if cfg.offset_head else None,
-                             cfg.root_refinement)
+        xy_bin = proposal_xy(heat, cells, offset if cfg.offset_head else None, cfg.root_refinement)
         index = np.concatenate([xy_bin, z_bin.reshape(batch, k, 1)], axis=-1)
         roots = origin + index * spacing
         peak_value = np.where(is_peak, values, np.float32(0.0))
