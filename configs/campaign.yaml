@@ -63,3 +63,17 @@ models:
     overrides: {model.overrides.coverage_input: true, model.overrides.detector_width: 16,
                 model.overrides.joint_width: 16, model.overrides.weight_width: 16, optim.lr: 2.0e-4,
                 optim.joint_people: 2, run.val_every: 200, run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
+  # The reference's 64^3 person cubes (31 mm voxels against 62.5 mm at 32^3), warm-started from the
+  # 32^3 `universal` (every network is convolutional, so the weights carry over; the plane network
+  # sees each person at twice the scale). A probe of 10 steps: validation joint L1 55.4 -> 37.2 mm
+  # (the parent at 32^3: ~21 mm), 1.8 s a step on one AMD EPYC core with the joint network on 2
+  # people of each scene (docs/MODEL_ZOO.md, "64^3 cubes from the 32^3 weights").
+  universal64:
+    config: universal.yaml
+    init: universal
+    stage_steps: 800
+    seed: 41
+    plateau: {metric: val_joint_l1_mm, min_delta: 0.01}
+    overrides: {model.overrides.coverage_input: true, model.overrides.cube_voxels: 64, optim.lr: 2.5e-4,
+                optim.joint_people: 2, run.val_every: 400, run.checkpoint_every: 25, run.threads: 1,
+                run.progress: "off"}

@@ -111,3 +111,15 @@ def test_the_shared_ops_need_no_torch():
     done = subprocess.run([sys.executable, "-c", code], env={"PYTHONPATH": str(PACKAGE_ROOT), "PATH": "/usr/bin:/bin"},
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
+
+
+def test_proposal_scores_on_numpy_and_torch():
+    """:func:`proposal_scores`: the peak value times the height peak, -inf where a slot holds no
+    peak (whose value is -inf: no NaN from -inf x 0), float32 on both libraries."""
+    values = np.array([[0.9, 0.4, -np.inf]], np.float32)
+    is_peak = np.array([[True, True, False]])
+    height = np.array([[0.5, 0.0, 0.7]], np.float32)
+    got, got_t = both(array_ops.proposal_scores, values, is_peak, height)
+    np.testing.assert_array_equal(got, np.array([[0.9 * 0.5, 0.0, -np.inf]], np.float32))
+    np.testing.assert_array_equal(got, got_t)
+    assert got.dtype == np.float32

@@ -37,7 +37,7 @@ from ..core.threading_defaults import long_spin_note, spin_setting
 from ..models import FasterVoxelPose
 from ..models.losses import gather_cells
 from ..models.ops import PLANE_AXES, fuse_planes, soft_argmax_2d
-from ..models.proposals import height_from_heatmap, proposal_xy, top_k_peaks
+from ..models.proposals import height_from_heatmap, proposal_scores, proposal_xy, top_k_peaks
 from ..volume import VolumeBuilder
 from .common import (check_run_arguments, flushes_denormals, hardware, load_average, nearest_poses, panoptic_rig,
                      scene_heatmaps, scene_poses, write_json)
@@ -187,8 +187,7 @@ class FrameRunner:
             offset_map = None if det.offset is None else det.offset.float()
             xy_bin = proposal_xy(det.heatmap.float(), peaks.cells, offset_map, cfg.root_refinement)
             roots = self._origin + torch.cat([xy_bin[0], z_bin[:, None]], dim=-1) * self._spacing  # (K, 3)
-            peak_value = torch.where(peaks.is_peak[0], peaks.values[0], torch.zeros_like(peaks.values[0]))
-            scores = torch.where(peaks.is_peak[0], peak_value * z_peak, torch.full_like(z_peak, float("-inf")))
+            scores = proposal_scores(peaks.values[0], peaks.is_peak[0], z_peak)
             boxes_mm = gather_cells(det.size.float(), peaks.cells)[0].clamp(min=0.0) * cfg.cube_size_mm
             if self.people is None:
                 idx = torch.nonzero(peaks.is_peak[0] & (scores > cfg.min_score)).flatten()

@@ -18,7 +18,7 @@ from typing import Any, Protocol
 import numpy as np
 
 __all__ = ["ArrayOps", "NumpyOps", "NUMPY", "PLANE_AXES", "ROOT_REFINEMENTS", "top_k_peaks", "refine_peak_1d",
-           "refine_peak_2d", "proposal_xy", "height_from_heatmap", "soft_argmax_2d", "fuse_planes"]
+           "refine_peak_2d", "proposal_xy", "proposal_scores", "height_from_heatmap", "soft_argmax_2d", "fuse_planes"]
 
 #: How a proposal's x-y position is refined within its bird's-eye cell (``ModelConfig.root_refinement``).
 ROOT_REFINEMENTS = ("peak", "offset", "none")
@@ -219,6 +219,14 @@ def proposal_xy(heatmap: Array, cells: Array, offset_map: Array | None, refineme
     if refinement == "none":
         return xp.as_float(cells, heatmap)
     raise ValueError(f"root_refinement: expected one of {list(ROOT_REFINEMENTS)}, got {refinement!r}")
+
+
+def proposal_scores(values: Array, is_peak: Array, height_peak: Array, xp: ArrayOps = NUMPY) -> Array:
+    """The proposals' scores: the bird's-eye peak ``values`` times the height maps' peaks
+    ``height_peak`` (same shape), and -inf for the slots that hold no peak (``is_peak`` False:
+    their value is -inf, :func:`top_k_peaks`)."""
+    peak_value = xp.where(is_peak, values, 0.0)
+    return xp.where(is_peak, peak_value * height_peak, float("-inf"))
 
 
 def height_from_heatmap(heatmaps: Array, refine: bool, xp: ArrayOps = NUMPY) -> tuple[Array, Array]:

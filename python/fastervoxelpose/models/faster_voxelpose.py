@@ -45,7 +45,7 @@ from .losses import (LossConfig, PoseTargets, bev_target, box_targets, gather_ce
                      match_proposals, plane_distillation, substitute_boxes)
 from .networks import BirdsEyeNet, BirdsEyeOutput, HeightNet, PlaneNet, WeightNet
 from .ops import PLANE_AXES, fuse_planes, soft_argmax_2d
-from .proposals import height_from_heatmap, proposal_xy, top_k_peaks
+from .proposals import height_from_heatmap, proposal_scores, proposal_xy, top_k_peaks
 
 __all__ = ["FasterVoxelPose", "PoseOutput", "PreparedInput"]
 
@@ -272,9 +272,7 @@ class FasterVoxelPose(nn.Module):
         offset_map = None if det.offset is None else det.offset.detach().float()
         xy_bin = proposal_xy(det.heatmap.detach().float(), peaks.cells, offset_map, cfg.root_refinement)
         roots = self._index_to_world(torch.cat([xy_bin, z_bin.reshape(batch, k, 1)], dim=-1))
-        peak_value = torch.where(peaks.is_peak, peaks.values, torch.zeros_like(peaks.values))
-        scores = torch.where(peaks.is_peak, peak_value * z_peak.reshape(batch, k),
-                             torch.full_like(peaks.values, float("-inf")))
+        scores = proposal_scores(peaks.values, peaks.is_peak, z_peak.reshape(batch, k))
         boxes = gather_cells(det.size.detach().float(), peaks.cells).clamp(min=0.0)  # / cube size
         valid = peaks.is_peak & (scores > cfg.min_score)
         if proposal_gates is not None:

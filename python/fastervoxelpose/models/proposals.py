@@ -14,7 +14,7 @@ import torch
 from ..core import array_ops
 from .ops import TORCH
 
-__all__ = ["Peaks", "top_k_peaks", "refine_peak_1d", "proposal_xy", "height_from_heatmap"]
+__all__ = ["Peaks", "top_k_peaks", "refine_peak_1d", "proposal_xy", "proposal_scores", "height_from_heatmap"]
 
 
 class Peaks(NamedTuple):
@@ -41,6 +41,11 @@ def proposal_xy(heatmap: torch.Tensor, cells: torch.Tensor, offset_map: torch.Te
                 refinement: str) -> torch.Tensor:
     """:func:`fastervoxelpose.core.array_ops.proposal_xy` on torch tensors."""
     return array_ops.proposal_xy(heatmap, cells, offset_map, refinement, TORCH)
+
+
+def proposal_scores(values: torch.Tensor, is_peak: torch.Tensor, height_peak: torch.Tensor) -> torch.Tensor:
+    """:func:`fastervoxelpose.core.array_ops.proposal_scores` on torch tensors."""
+    return array_ops.proposal_scores(values, is_peak, height_peak, TORCH)
 
 
 def height_from_heatmap(heatmaps: torch.Tensor, refine: bool) -> tuple[torch.Tensor, torch.Tensor]:

@@ -33,8 +33,8 @@ import numpy as np
 
 from ..core import kernels
 from ..core.cameras import CameraRig
-from ..core.array_ops import (PLANE_AXES, fuse_planes, height_from_heatmap, proposal_xy, soft_argmax_2d,
-                              top_k_peaks)
+from ..core.array_ops import (PLANE_AXES, fuse_planes, height_from_heatmap, proposal_scores, proposal_xy,
+                              soft_argmax_2d, top_k_peaks)
 from ..core.config import ModelConfig
 from ..core.coverage import coverage_maps, image_masks
 from ..core.geometry import HeatmapGeometry
@@ -218,8 +218,7 @@ class OnnxModel:
         xy_bin = proposal_xy(heat, cells, offset if cfg.offset_head else None, cfg.root_refinement)
         index = np.concatenate([xy_bin, z_bin.reshape(batch, k, 1)], axis=-1)
         roots = origin + index * spacing
-        peak_value = np.where(is_peak, values, np.float32(0.0))
-        scores = np.where(is_peak, peak_value * z_peak.reshape(batch, k), np.float32(-np.inf)).astype(np.float32)
+        scores = proposal_scores(values, is_peak, z_peak.reshape(batch, k)).astype(np.float32)
         boxes = np.clip(_gather_cells(size, cells), 0.0, None)
         valid = is_peak & (scores > cfg.min_score)
         if proposal_gates is not None:
