@@ -5,6 +5,7 @@ perfect 2D input recovered to < 1 mm; lens distortion (the Pose2Sim and Panoptic
 
 from __future__ import annotations
 
+import dataclasses
 from importlib import resources
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from fastervoxelpose.core.heatmap_render import render_heatmaps
 from fastervoxelpose.refine import (HeatmapEvidence, KeypointEvidence, RefineConfig, Refiner, check_mode,
                                     refine_poses)
 from fastervoxelpose.refine.association import flip_pairs
-from fastervoxelpose.refine.gate import gate_proposals, root_support
+from fastervoxelpose.refine.gate import gate_proposals, root_support, views_imaging
 from fastervoxelpose.refine.triangulation import RigArrays, triangulate, undistort_pixels
 from fastervoxelpose.rigs.formats import load_rig
 from fastervoxelpose.core.skeletons import get_skeleton
@@ -298,6 +299,34 @@ def test_the_classic_ghost_passes_the_gate_for_the_verification_to_remove() -> N
     ghost_root = triangulate(arrays, px, np.ones((1, 2)), 1e9).points
     roots = np.concatenate([ghost_root, [hip_root(a), hip_root(b)]])
     assert gate_proposals(arrays, roots, evidence(views), (11, 12), 300.0, 2).all()
+
+
+def test_the_gate_asks_only_the_views_whose_images_hold_the_root(shelf_scene, rng: np.random.Generator) -> None:
+    """A person whose root one view images (the others' images, made small here, do not hold it)
+    and that view shows, passes with ``image_sizes`` and fails without; a root that three images
+    hold and none shows fails, and so does one that no image holds (one supporting view is the
+    least); the Refiner passes its rig's image sizes."""
+    rig, people = shelf_scene
+    cams = RigArrays.from_rig(rig)
+    person = people[0]
+    views = detections(rig, [person])
+    for v in range(1, len(rig)):
+        views[v] = np.zeros((0, 17, 3))                      # only view 0 shows the person
+    ev = evidence(views)
+    far = [1800.0, -1500.0, 950.0]
+    roots = np.stack([hip_root(person) + rng.normal(0, 40, 3), far])
+    full = rig.image_sizes
+    small = [full[0]] + [(8, 8)] * (len(rig) - 1)           # views 1-4 image neither root, view 0 the person's
+    assert views_imaging(cams, roots, full).sum(axis=1).tolist() == [5, 3]
+    assert views_imaging(cams, roots, small).sum(axis=1).tolist() == [1, 0]
+    assert views_imaging(cams, roots, [None] * len(rig)).all(), "a view of unknown size: in front is enough"
+    assert gate_proposals(cams, roots, ev, (11, 12), 300.0, 2).tolist() == [False, False]
+    assert gate_proposals(cams, roots, ev, (11, 12), 300.0, 2, image_sizes=full).tolist() == [False, False]
+    assert gate_proposals(cams, roots, ev, (11, 12), 300.0, 2, image_sizes=small).tolist() == [True, False]
+    with pytest.raises(ValueError, match="image_sizes: expected one"):
+        gate_proposals(cams, roots, ev, (11, 12), 300.0, 2, image_sizes=full[:2])
+    small_rig = CameraRig([dataclasses.replace(c, image_size=wh) for c, wh in zip(rig, small)])
+    assert Refiner(small_rig, "coco17", root_joints=(11, 12)).proposal_gate(ev)(roots).tolist() == [True, False]
 
 
 # --- heatmaps --------------------------------------------------------------------------------------

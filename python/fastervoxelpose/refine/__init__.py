@@ -203,7 +203,8 @@ class Refiner:
         root_joints = self.root_joints
 
         def gate(roots: np.ndarray) -> np.ndarray:
-            return gate_proposals(self.cams, roots, evidence, root_joints, cfg.gate_mm, cfg.min_views, cfg.min_peak)
+            return gate_proposals(self.cams, roots, evidence, root_joints, cfg.gate_mm, cfg.min_views, cfg.min_peak,
+                                  image_sizes=self.rig.image_sizes)
         return gate
 
     def __call__(self, poses: np.ndarray, scores: np.ndarray, evidence: Evidence | None,

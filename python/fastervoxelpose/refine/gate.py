@@ -5,9 +5,11 @@ A person stands where their 2D root (the mid-hip) is in every view that sees the
 whose root lies, within ``gate_mm`` at its depth, on no 2D person's root in at least
 ``min_views`` views is a ghost of the bird's-eye map: the verification (:mod:`.verification`)
 needs ``min_views`` views agreeing with a pose, and no view can agree with a person who is not
-there. Gating the proposals first spares the joint network (the costliest stage, per person)
-the ghosts of an undertrained detector: on the Pose2Sim trial it ran on 146 proposals in 30
-frames, of which the verification kept 60, and all 60 and 6 ghosts passed the gate.
+there. A view whose image does not hold the root is not asked to show it (``image_sizes`` of
+:func:`gate_proposals`). Gating the proposals first spares the joint network (the costliest
+stage, per person) the ghosts of an undertrained detector: on the Pose2Sim trial it ran on 146
+proposals in 30 frames, of which the verification kept 60, and all 60 and 6 ghosts passed the
+gate.
 
 Keypoint evidence: a view supports a proposal when some 2D person's root (the mean of the root
 joints it has) is within ``gate_mm`` of the projected root, measured at the root's depth (pixels
@@ -27,7 +29,7 @@ from ..core.proposal_gates import ProposalGate
 from .association import HeatmapEvidence, KeypointEvidence, heatmap_observations
 from .triangulation import RigArrays, project_pixels
 
-__all__ = ["ProposalGate", "root_support", "gate_proposals"]
+__all__ = ["ProposalGate", "root_support", "views_imaging", "gate_proposals"]
 
 
 def _keypoint_support(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence,
@@ -104,9 +106,35 @@ def root_support(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence 
     return _heatmap_support(cams, roots, evidence, root_joints, gate_mm, min_peak)
 
 
+def views_imaging(cams: RigArrays, points: np.ndarray, image_sizes: Sequence[tuple[int, int] | None]) -> np.ndarray:
+    """``(K, V)`` bool: which views' images hold each point ``(K, 3)`` (in front of the camera,
+    its projection inside ``[0, W-1] x [0, H-1]``; a view of unknown size, None, only in front)."""
+    pixels, depth = project_pixels(cams, np.asarray(points, dtype=np.float64))   # (K, V, 2), (K, V)
+    known = np.array([wh is not None for wh in image_sizes])
+    size = np.array([(1, 1) if wh is None else wh for wh in image_sizes], dtype=np.float64)  # (V, 2)
+    with np.errstate(invalid="ignore"):
+        inside = np.all((pixels >= 0) & (pixels <= size[None] - 1), axis=-1)
+    return (depth > 0) & (inside | ~known[None])
+
+
 def gate_proposals(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence | HeatmapEvidence,
-                   root_joints: Sequence[int], gate_mm: float, min_views: int, min_peak: float = 0.15) -> np.ndarray:
+                   root_joints: Sequence[int], gate_mm: float, min_views: int, min_peak: float = 0.15,
+                   image_sizes: Sequence[tuple[int, int] | None] | None = None) -> np.ndarray:
     """``(K,)`` bool: the proposals whose root at least ``min_views`` views see
-    (:func:`root_support`)."""
-    return root_support(cams, roots, evidence, root_joints, gate_mm, min_peak).sum(axis=1) >= min_views
+    (:func:`root_support`).
+
+    With ``image_sizes`` (the views' ``(W, H)``), a view whose image does not hold the projected
+    root cannot show it and is not asked to: a proposal needs ``min_views`` supporting views, or
+    as many as image its root, but at least one. A person whose hips only one view images while
+    another shows the upper body passes, and the verification decides (it needs ``min_views``
+    views of ``min_joints`` joints, any joints); without the rule the gate dropped such people
+    before the joint network ran (docs/MODEL_ZOO.md, "The proposal gate and the views that image
+    the root")."""
+    support = root_support(cams, roots, evidence, root_joints, gate_mm, min_peak).sum(axis=1)
+    if image_sizes is None or not len(support):
+        return support >= min_views
+    if len(image_sizes) != cams.num_views:
+        raise ValueError(f"image_sizes: expected one (W, H) per view ({cams.num_views}), got {len(image_sizes)}")
+    need = np.clip(views_imaging(cams, roots, image_sizes).sum(axis=1), 1, min_views)
+    return support >= need
 
