@@ -67,7 +67,9 @@ models:
   # 32^3 `universal` (every network is convolutional, so the weights carry over; the plane network
   # sees each person at twice the scale). A probe of 10 steps: validation joint L1 55.4 -> 37.2 mm
   # (the parent at 32^3: ~21 mm), 1.8 s a step on one AMD EPYC core with the joint network on 2
-  # people of each scene (docs/MODEL_ZOO.md, "64^3 cubes from the 32^3 weights").
+  # people of each scene. Stages 1-2 trained the detector too, and it lost 2 points of recall on
+  # the test scenes (docs/MODEL_ZOO.md, "64^3 cubes from the 32^3 weights"); from stage 3 the
+  # detector is universal's, kept as it is (model.detector_init, optim.train_detector: false).
   universal64:
     config: universal.yaml
     init: universal
@@ -75,5 +77,5 @@ models:
     seed: 41
     plateau: {metric: val_joint_l1_mm, min_delta: 0.01}
     overrides: {model.overrides.coverage_input: true, model.overrides.cube_voxels: 64, optim.lr: 2.5e-4,
-                optim.joint_people: 2, run.val_every: 400, run.checkpoint_every: 25, run.threads: 1,
-                run.progress: "off"}
+                optim.joint_people: 2, model.detector_init: universal, optim.train_detector: false,
+                run.val_every: 400, run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}

@@ -8,12 +8,13 @@ import csv
 import pytest
 import torch
 
+from fastervoxelpose.io.checkpoints import read_checkpoint_metadata
 from fastervoxelpose.models import FasterVoxelPose, LossConfig, PoseTargets
 from fastervoxelpose.training import Trainer, load_config
 from fastervoxelpose.training.loop import joint_subset
 
 from test_models_support import batch, panoptic_rig, small_config
-from test_training import write_config
+from test_training import weights, write_config
 
 
 @pytest.fixture(scope="module")
@@ -89,3 +90,38 @@ def test_the_log_records_cpu_seconds_and_a_resume_continues_them(tmp_path):
     with open(tmp_path / "run" / "train.csv", newline="") as f:
         cpu = [float(row["cpu_s"]) for row in csv.DictReader(f)]
     assert len(cpu) == 4 and all(c > 0 for c in cpu) and cpu == sorted(cpu)
+
+
+def test_a_kept_detector_trains_only_the_joint_network(tmp_path):
+    """``optim.train_detector: false``: the detection networks leave the run exactly as they
+    started (weights and BatchNorm statistics), the joint network trains; with
+    ``model.detector_init`` they start as another run's detector (the joint network as
+    ``model.init``'s), and the record names both; either option's errors name it."""
+    for name, seed in (("start", 0), ("donor", 5)):
+        path = write_config(tmp_path, f"{name}.yaml", seed=seed, run={"output_dir": str(tmp_path / name), "steps": 2})
+        Trainer(load_config(path)).train()
+    init, donor = tmp_path / "start" / "final.safetensors", tmp_path / "donor" / "final.safetensors"
+    is_detector = lambda k: k.split(".")[0] in ("birds_eye", "height")  # noqa: E731
+    for run, model in (("kept", {"init": str(init)}), ("spliced", {"init": str(init), "detector_init": str(donor)})):
+        path = write_config(tmp_path, f"{run}.yaml", model=model, optim={"train_detector": False},
+                            run={"output_dir": str(tmp_path / run), "steps": 4})
+        assert Trainer(load_config(path)).train().steps == 4
+        before, after = weights(init), weights(tmp_path / run / "final.safetensors")
+        detector_from = weights(donor) if "detector_init" in model else before
+        detector = [k for k in before if is_detector(k)]
+        assert detector and any(k.endswith("running_mean") for k in detector)
+        for k in detector:
+            assert torch.equal(detector_from[k], after[k]), (run, k)
+        joint = [k for k in before if not is_detector(k) and before[k].is_floating_point()]
+        assert all(k.split(".")[0] in ("plane_net", "weight_net") for k in joint)
+        assert any(not torch.equal(before[k], after[k]) for k in joint), run
+    record = read_checkpoint_metadata(tmp_path / "spliced" / "final.safetensors")["extra"]
+    assert record["training_config"]["model"]["detector_init"] == str(donor) and "detector_init" in record
+    bad = write_config(tmp_path, "bad.yaml", optim={"train_detector": False})
+    with pytest.raises(ValueError, match="optim.train_detector"):
+        load_config(bad)
+    other = write_config(tmp_path, "other.yaml", model={"detector_init": str(donor),
+                                                         "overrides": {"detector_width": 16}},
+                         run={"output_dir": str(tmp_path / "other")})
+    with pytest.raises(ValueError, match="model.detector_init"):
+        Trainer(load_config(other))

@@ -47,12 +47,16 @@ class ModelSection:
     still work: they are read into the ``loss`` section (:func:`build_loss_config`). ``teacher``:
     a shipped model name or checkpoint path whose plane network teaches this one's (the
     ``distill`` loss, weighted by ``loss.loss_weights.distill``, which must then be > 0): a
-    narrow model learns from a wide one on the same planes."""
+    narrow model learns from a wide one on the same planes. ``detector_init``: after ``init``,
+    the detection networks (bird's-eye and height) from these weights instead, a shipped model
+    name or a checkpoint path of the same detector shapes: a joint network trained on with
+    another model's detector (with ``optim.train_detector: false``, the detector kept as it is)."""
 
     preset: str = "shelf"
     overrides: dict[str, Any] = field(default_factory=dict)
     init: Optional[str] = None
     teacher: Optional[str] = None
+    detector_init: Optional[str] = None
 
 
 @dataclass
@@ -179,6 +183,10 @@ class OptimSection:
         joint_people: the joint network trains on at most this many people of each scene, drawn
             at random per sample (0: all). Its cost grows with the people it sees (1-10 per
             scene); the detection networks always train on everyone.
+        train_detector: False keeps the detection networks (bird's-eye and height) as
+            ``model.init`` gave them, weights and BatchNorm statistics: only the joint network
+            trains, on their proposals (a new joint-network recipe, e.g. 64^3 cubes, on a trained
+            detector; it also spares the detector's backward pass). Needs ``model.init``.
         freeze_batchnorm: BatchNorm layers use (and keep) their running statistics while their
             affine weights train: for fine-tuning with small batches; it also makes a
             distributed run compute exactly what one process computes (otherwise each rank
@@ -193,6 +201,7 @@ class OptimSection:
     hdn_accumulation: int = 1
     grad_clip: float = 0.0
     joint_people: int = 0
+    train_detector: bool = True
     freeze_batchnorm: bool = False
 
 
@@ -267,6 +276,8 @@ class TrainingConfig:
             (o.hdn_accumulation in (1, 4), "optim.hdn_accumulation", "1 or 4", o.hdn_accumulation),
             (isinstance(o.joint_people, int) and o.joint_people >= 0, "optim.joint_people", "an integer >= 0 "
              "(0: every person)", o.joint_people),
+            (o.train_detector or bool(self.model.init or self.model.detector_init), "optim.train_detector",
+             "true, or false with model.init or model.detector_init (a detector to keep)", o.train_detector),
             (r.steps >= 1, "run.steps", ">= 1", r.steps),
             (r.batch_size >= 1, "run.batch_size", ">= 1", r.batch_size),
             (r.device in ("auto", "cpu", "cuda"), "run.device", "'auto', 'cpu' or 'cuda'", r.device),

@@ -84,6 +84,25 @@ class Distributed:
     world_size: int
     local_rank: int
 
+    def _init_detector(self, source: str) -> None:
+        """``model.detector_init``: the bird's-eye and height networks from ``source`` (a shipped
+        name or a checkpoint path), whose detector must have this model's shapes."""
+        from ..io.checkpoints import load_checkpoint, with_coverage_input
+        from ..runtime.zoo import MODELS, lineage, load_model
+
+        donor = load_model(source) if source in MODELS else load_checkpoint(source)
+        self._detector_record = lineage(source)
+        theirs = donor.state_dict()
+        if self.model_config.coverage_input and not donor.config.coverage_input:
+            theirs = with_coverage_input(theirs, self.model_config)
+        mine = {k: v for k, v in self.model.state_dict().items() if k.split(".")[0] in ("birds_eye", "height")}
+        bad = sorted(k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape)
+        if bad:
+            raise ValueError(f"model.detector_init: {source} has another detector than this model "
+                             f"(first differing keys: {bad[:3]})")
+        self.model.load_state_dict({k: theirs[k].to(self.device) for k in mine}, strict=False)
+        log.info("model.detector_init: the detection networks from %s", source)
+
     @property
     def is_main(self) -> bool:
         return self.rank == 0
@@ -225,8 +244,11 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.model = FasterVoxelPose(self.model_config).to(self.device)
         self._init_record: dict[str, Any] | None = None
+        self._detector_record: dict[str, Any] | None = None
         if cfg.model.init:
             self._init_weights(cfg.model.init)
+        if cfg.model.detector_init:
+            self._init_detector(cfg.model.detector_init)
         self._setup_key: tuple[int, int] | None = None
         if self.bf16:
             enable_bf16_training(self.model)
@@ -236,6 +258,9 @@ class Trainer:
             self.net = torch.nn.parallel.DistributedDataParallel(
                 self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
         m = self.model
+        if not cfg.optim.train_detector:
+            for p in (p for mod in (m.birds_eye, m.height) for p in mod.parameters()):
+                p.requires_grad_(False)
         hdn = [p for mod in (m.birds_eye, m.height) for p in mod.parameters()]
         jln = [p for mod in (m.plane_net, m.weight_net) for p in mod.parameters()]
         self.optimizers = {"hdn": torch.optim.Adam(hdn, lr=cfg.optim.lr), "jln": torch.optim.Adam(jln, lr=cfg.optim.lr)}
@@ -293,6 +318,25 @@ class Trainer:
         self.model.load_state_dict({k: v.to(self.device) for k, v in theirs.items()})
         log.info("model.init: weights from %s", source)
 
+    def _init_detector(self, source: str) -> None:
+        """``model.detector_init``: the bird's-eye and height networks from ``source`` (a shipped
+        name or a checkpoint path), whose detector must have this model's shapes."""
+        from ..io.checkpoints import load_checkpoint, with_coverage_input
+        from ..runtime.zoo import MODELS, lineage, load_model
+
+        donor = load_model(source) if source in MODELS else load_checkpoint(source)
+        self._detector_record = lineage(source)
+        theirs = donor.state_dict()
+        if self.model_config.coverage_input and not donor.config.coverage_input:
+            theirs = with_coverage_input(theirs, self.model_config)
+        mine = {k: v for k, v in self.model.state_dict().items() if k.split(".")[0] in ("birds_eye", "height")}
+        bad = sorted(k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape)
+        if bad:
+            raise ValueError(f"model.detector_init: {source} has another detector than this model "
+                             f"(first differing keys: {bad[:3]})")
+        self.model.load_state_dict({k: theirs[k].to(self.device) for k in mine}, strict=False)
+        log.info("model.detector_init: the detection networks from %s", source)
+
     @property
     def is_main(self) -> bool:
         """True in one-process runs and on rank 0 (the one that writes)."""
@@ -300,6 +344,9 @@ class Trainer:
 
     def _train_mode(self) -> None:
         self.model.train()
+        if not self.cfg.optim.train_detector:  # a kept detector keeps its BatchNorm statistics too
+            self.model.birds_eye.eval()
+            self.model.height.eval()
         if self.cfg.optim.freeze_batchnorm:
             for module in self.model.modules():
                 if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
@@ -366,7 +413,7 @@ class Trainer:
         hdn = sum((out.losses.get(k, zero) for k in HDN_LOSSES), zero)
         jln = sum((out.losses.get(k, zero) for k in JLN_LOSSES), zero)
         acc = cfg.optim.hdn_accumulation
-        step_hdn = acc == 1 or (step + 1) % acc == 0
+        step_hdn = cfg.optim.train_detector and (acc == 1 or (step + 1) % acc == 0)
         if acc == 1:
             total = hdn + jln
         else:  # the reference: (L_hdn / 4) accumulated; the 4th iteration's own HDN loss is dropped
@@ -374,7 +421,8 @@ class Trainer:
         if acc == 1:
             self.optimizers["hdn"].zero_grad(set_to_none=True)
         self.optimizers["jln"].zero_grad(set_to_none=True)
-        total.backward()
+        if total.requires_grad:  # a kept detector and no proposal for the joint network: nothing to learn
+            total.backward()
         if cfg.optim.grad_clip > 0:
             for opt in self.optimizers.values():
                 torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], cfg.optim.grad_clip)
@@ -432,6 +480,8 @@ class Trainer:
                 "device": str(self.device), "bf16": self.bf16, "threads": torch.get_num_threads()}
         if self._init_record:
             meta["init"] = self._init_record
+        if self._detector_record:
+            meta["detector_init"] = self._detector_record
         return meta
 
     def train(self, resume: bool = False) -> TrainResult:
