@@ -84,25 +84,6 @@ class Distributed:
     world_size: int
     local_rank: int
 
-    def _init_detector(self, source: str) -> None:
-        """``model.detector_init``: the bird's-eye and height networks from ``source`` (a shipped
-        name or a checkpoint path), whose detector must have this model's shapes."""
-        from ..io.checkpoints import load_checkpoint, with_coverage_input
-        from ..runtime.zoo import MODELS, lineage, load_model
-
-        donor = load_model(source) if source in MODELS else load_checkpoint(source)
-        self._detector_record = lineage(source)
-        theirs = donor.state_dict()
-        if self.model_config.coverage_input and not donor.config.coverage_input:
-            theirs = with_coverage_input(theirs, self.model_config)
-        mine = {k: v for k, v in self.model.state_dict().items() if k.split(".")[0] in ("birds_eye", "height")}
-        bad = sorted(k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape)
-        if bad:
-            raise ValueError(f"model.detector_init: {source} has another detector than this model "
-                             f"(first differing keys: {bad[:3]})")
-        self.model.load_state_dict({k: theirs[k].to(self.device) for k in mine}, strict=False)
-        log.info("model.detector_init: the detection networks from %s", source)
-
     @property
     def is_main(self) -> bool:
         return self.rank == 0
