@@ -69,7 +69,8 @@ models:
   # (the parent at 32^3: ~21 mm), 1.8 s a step on one AMD EPYC core with the joint network on 2
   # people of each scene. Stages 1-2 trained the detector too, and it lost 2 points of recall on
   # the test scenes (docs/MODEL_ZOO.md, "64^3 cubes from the 32^3 weights"); from stage 3 the
-  # detector is universal's, kept as it is (model.detector_init, optim.train_detector: false).
+  # detector is universal's, kept as it is (model.detector_init, optim.train_detector: false). Flat by
+  # the rule after stage 5 (validation joint L1 21.1-21.7 mm, its parent's level).
   universal64:
     config: universal.yaml
     init: universal
