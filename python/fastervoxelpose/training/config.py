@@ -183,10 +183,11 @@ class OptimSection:
         joint_people: the joint network trains on at most this many people of each scene, drawn
             at random per sample (0: all). Its cost grows with the people it sees (1-10 per
             scene); the detection networks always train on everyone.
-        train_detector: False keeps the detection networks (bird's-eye and height) as
-            ``model.init`` gave them, weights and BatchNorm statistics: only the joint network
-            trains, on their proposals (a new joint-network recipe, e.g. 64^3 cubes, on a trained
-            detector; it also spares the detector's backward pass). Needs ``model.init``.
+        train_detector: False keeps the detection networks (bird's-eye and height) as they
+            start (``model.init``, ``model.detector_init``), weights and BatchNorm statistics:
+            only the joint network trains, on their proposals (a new joint-network recipe, e.g.
+            64^3 cubes, on a trained detector; it also spares the detector's backward pass).
+            Needs ``model.init`` or ``model.detector_init``.
         freeze_batchnorm: BatchNorm layers use (and keep) their running statistics while their
             affine weights train: for fine-tuning with small batches; it also makes a
             distributed run compute exactly what one process computes (otherwise each rank
