@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 
 from fastervoxelpose.io.checkpoints import load_checkpoint, save_checkpoint
 from fastervoxelpose.cli import main
 from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose
+from fastervoxelpose.runtime.export import export_torchscript, torchscript_available
 
 
+@pytest.mark.skipif(not torchscript_available(), reason="this torch has no TorchScript tracer (removed in 2.16)")
 def test_export_safetensors_and_torchscript(tmp_path, capsys):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -43,6 +46,19 @@ def test_export_safetensors_and_torchscript(tmp_path, capsys):
                                        model.weight_net(planes))
     finally:
         torch.set_num_threads(threads)
+
+
+@pytest.mark.skipif(torchscript_available(), reason="this torch has the TorchScript tracer")
+def test_export_torchscript_without_the_tracer_is_a_clear_error_and_writes_nothing(tmp_path, capsys):
+    model = FasterVoxelPose(ModelConfig.shelf(cube_voxels=16, max_people=4)).eval()
+    save_checkpoint(model, tmp_path / "m.safetensors")
+    assert main(["export", str(tmp_path / "m.safetensors"), "--out", str(tmp_path / "out" / "small.safetensors"),
+                 "--torchscript", str(tmp_path / "ts")]) == 2
+    err = capsys.readouterr().err
+    assert "--torchscript" in err and "export onnx" in err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "ts").exists()
+    with pytest.raises(RuntimeError, match="TorchScript tracer"):
+        export_torchscript(model, tmp_path / "ts")
 
 
 def test_export_needs_an_output(tmp_path, capsys):

@@ -79,8 +79,12 @@ def test_shipped_weights_load_and_run_as_before(path: Path) -> None:
     valid = np.isfinite(reference["scores"])
     assert valid.sum() >= 1
     np.testing.assert_allclose(np.asarray(got["scores"])[valid], np.asarray(reference["scores"])[valid], atol=1e-5)
-    np.testing.assert_allclose(got["roots"], reference["roots"], atol=1e-5)
-    np.testing.assert_allclose(got["poses"], reference["poses"], atol=1e-5)
+    # Not bit equality: float32 values of ~1,000 mm hold ~6e-5 mm per last bit, and another torch's
+    # kernels sum in another order (torch 2.16 against the reference's: roots 1.2e-4 mm, 1.9e-7
+    # relative; the joints, through four CNNs and a soft-argmax, 7.3e-4 mm). A micrometre is far
+    # below anything a pose means and far above float32 round-off.
+    np.testing.assert_allclose(got["roots"], reference["roots"], rtol=1e-6, atol=1e-5)
+    np.testing.assert_allclose(got["poses"], reference["poses"], rtol=0, atol=1e-3)
     assert np.abs(np.asarray(got["poses"])).max() > 0, "no proposal ran the joint network"
     peak = frame_output(path, "peak")
     np.testing.assert_allclose(np.asarray(peak["scores"])[valid], np.asarray(reference["scores"])[valid], atol=1e-5)

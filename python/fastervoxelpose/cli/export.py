@@ -22,7 +22,7 @@ import argparse
 from pathlib import Path
 
 from ..core.validation import argument_names
-from ..runtime.export import export_onnx, export_torchscript
+from ..runtime.export import export_onnx, export_torchscript, torchscript_available, torchscript_unavailable_message
 from ..runtime.loading import load_model
 
 
@@ -33,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", help="write the model as fp16 safetensors (+ .json metadata) to this file; "
                                       "with 'onnx': the output folder")
     parser.add_argument("--fp32", action="store_true", help="keep float32 weights in --out")
-    parser.add_argument("--torchscript", metavar="DIR", help="write the four CNNs as TorchScript to this folder")
+    parser.add_argument("--torchscript", metavar="DIR", help="write the four CNNs as TorchScript to this folder "
+                                                              "(torch < 2.16, which removed the TorchScript tracer)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--model: only used with 'export onnx', got a checkpoint {args.checkpoint!r} as well")
     if not (args.out or args.torchscript):
         raise ValueError("--out / --torchscript: give at least one")
+    if args.torchscript and not torchscript_available():  # before anything is written
+        raise ValueError(torchscript_unavailable_message())
     with argument_names({"spec": "CHECKPOINT"}):
         model, origin = load_model(args.checkpoint)
     print(f"model: {origin}, skeleton {model.config.skeleton}, {sum(p.numel() for p in model.parameters()):,} parameters")

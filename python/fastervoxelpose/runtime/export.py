@@ -15,9 +15,26 @@ from ..models import FasterVoxelPose
 ONNX_GRAPH_REVISION = 2
 
 
+def torchscript_available() -> bool:
+    """Whether this torch still has the TorchScript tracer (torch 2.16 removed ``torch.jit.trace``)."""
+    return hasattr(torch.jit, "trace")
+
+
+def torchscript_unavailable_message() -> str:
+    return (f"--torchscript: this torch ({torch.__version__}) has no TorchScript tracer (torch.jit.trace "
+            "is gone since torch 2.16); export the networks as ONNX instead: fastervoxelpose export onnx "
+            "--model CHECKPOINT --out DIR")
+
+
 def export_torchscript(model: FasterVoxelPose, out_dir: str | Path) -> list[Path]:
     """Traces ``birds_eye``, ``height``, ``plane_net`` and ``weight_net`` (eval mode) at the
-    model's config shapes; writes ``<name>.pt`` and ``config.json``. Returns the paths."""
+    model's config shapes; writes ``<name>.pt`` and ``config.json``. Returns the paths.
+
+    Raises:
+        RuntimeError: this torch has no TorchScript tracer (:func:`torchscript_available`).
+    """
+    if not torchscript_available():
+        raise RuntimeError(torchscript_unavailable_message())
     cfg = model.config
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
