@@ -1,5 +1,5 @@
 """How many of the true people any multi-view method can find on the synthetic protocol
-(docs/MODEL_ZOO.md, "The recall that the heatmaps allow").
+(docs/MODEL_ZOO.md, "The recall the heatmaps allow").
 
 For each true person of the held-out scenes it counts the views that *support* it in the sense of
 the verification (``RefineConfig.min_joints`` joints with a heatmap peak of at least ``min_peak``

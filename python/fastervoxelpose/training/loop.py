@@ -272,20 +272,29 @@ class Trainer:
                  theirs.joint_width, mine.joint_width)
         return plane_net
 
+    def _source_weights(self, source: str, option: str) -> tuple[FasterVoxelPose, dict[str, torch.Tensor],
+                                                                 dict[str, Any] | None]:
+        """The model at ``source`` (a shipped name or a checkpoint path), its state dict (with zero
+        coverage channels added where this model has that input and it has not) and the record of
+        these weights as they are now (a shipped name may later name other weights)."""
+        from ..io.checkpoints import load_checkpoint, with_coverage_input
+        from ..runtime.zoo import MODELS, lineage, load_model
+
+        model = load_model(source) if source in MODELS else load_checkpoint(source)
+        state = model.state_dict()
+        if self.model_config.coverage_input and not model.config.coverage_input:
+            state = with_coverage_input(state, self.model_config)
+            log.info("%s: the coverage channels of %s start at zero weight", option, source)
+        return model, state, lineage(source)
+
     def _init_weights(self, source: str) -> None:
         """``model.init``: a shipped model name or a checkpoint path; the shapes must match, except
         that weights without coverage input start a model with it (:func:`with_coverage_input`) and
         weights of wider networks start narrower ones (:func:`narrowed_state_dict`)."""
-        from ..io.checkpoints import load_checkpoint, narrowed_state_dict, with_coverage_input
-        from ..runtime.zoo import MODELS, lineage, load_model
+        from ..io.checkpoints import narrowed_state_dict
 
-        init = load_model(source) if source in MODELS else load_checkpoint(source)
-        # the record of these weights as they are now: a shipped name may later name other weights
-        self._init_record = lineage(source)
-        mine, theirs = self.model.state_dict(), init.state_dict()
-        if self.model_config.coverage_input and not init.config.coverage_input:
-            theirs = with_coverage_input(theirs, self.model_config)
-            log.info("model.init: the coverage channels of %s start at zero weight", source)
+        init, theirs, self._init_record = self._source_weights(source, "model.init")
+        mine = self.model.state_dict()
         widths = ("detector_width", "joint_width", "weight_width")
         if any(getattr(init.config, w) > getattr(self.model_config, w) for w in widths) and \
                 all(getattr(init.config, w) >= getattr(self.model_config, w) for w in widths):
@@ -302,14 +311,7 @@ class Trainer:
     def _init_detector(self, source: str) -> None:
         """``model.detector_init``: the bird's-eye and height networks from ``source`` (a shipped
         name or a checkpoint path), whose detector must have this model's shapes."""
-        from ..io.checkpoints import load_checkpoint, with_coverage_input
-        from ..runtime.zoo import MODELS, lineage, load_model
-
-        donor = load_model(source) if source in MODELS else load_checkpoint(source)
-        self._detector_record = lineage(source)
-        theirs = donor.state_dict()
-        if self.model_config.coverage_input and not donor.config.coverage_input:
-            theirs = with_coverage_input(theirs, self.model_config)
+        _, theirs, self._detector_record = self._source_weights(source, "model.detector_init")
         mine = {k: v for k, v in self.model.state_dict().items() if k.split(".")[0] in ("birds_eye", "height")}
         bad = sorted(k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape)
         if bad:
