@@ -20,7 +20,7 @@ from fastervoxelpose.core.heatmap_render import render_heatmaps
 from fastervoxelpose.refine import (HeatmapEvidence, KeypointEvidence, RefineConfig, Refiner, check_mode,
                                     refine_poses)
 from fastervoxelpose.refine.association import flip_pairs
-from fastervoxelpose.refine.gate import gate_proposals, root_support, views_imaging
+from fastervoxelpose.refine.gate import gate_proposals, root_support, torso_joints, views_imaging
 from fastervoxelpose.refine.triangulation import RigArrays, triangulate, undistort_pixels
 from fastervoxelpose.rigs.formats import load_rig
 from fastervoxelpose.core.skeletons import get_skeleton
@@ -290,6 +290,32 @@ def test_the_gate_keeps_people_and_drops_roots_no_two_views_see(shelf_scene, rng
     pixels = [np.stack([cam.project(p)[0] for p in people]) for cam in rig]
     hm = HeatmapEvidence(render_heatmaps(pixels, [geometry] * len(rig), sigma=2.0, subpixel=True), geometry)
     np.testing.assert_array_equal(gate_proposals(cams, roots, hm, (11, 12), 300.0, 2), [True, True, True, False])
+
+
+def test_the_heatmap_gate_sees_a_person_without_hips_by_the_shoulders_and_knees(shelf_scene,
+                                                                                rng: np.random.Generator) -> None:
+    """Heatmaps whose hips only one view shows (noise or an occluder took them from the others,
+    and heatmaps have no person's box to fall back on): the hips alone pass no proposal; with the
+    skeleton's shoulders and knees where a person standing on the root has them, the people pass
+    and a root 1 m from everyone still fails; so does a person's root lifted 1.2 m (its shoulders'
+    and knees' places are then empty); the Refiner's gate uses them."""
+    rig, people = shelf_scene
+    cams = RigArrays.from_rig(rig)
+    geometry = HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))
+    pixels = [np.stack([cam.project(p)[0] for p in people]) for cam in rig]
+    heatmaps = render_heatmaps(pixels, [geometry] * len(rig), sigma=2.0, subpixel=True)
+    heatmaps[1:, ..., [11, 12]] = 0.0                                        # hips in view 0 only
+    hm = HeatmapEvidence(heatmaps, geometry)
+    roots = np.stack([hip_root(p) + rng.normal(0, 40, 3) for p in people]
+                     + [[1800.0, -1500.0, 950.0], hip_root(people[0]) + [0.0, 0.0, 1200.0]])
+    torso = torso_joints("coco17")
+    assert [COCO.joints[j] for j, _ in torso] == ["l_shoulder", "r_shoulder", "l_knee", "r_knee"]
+    assert torso_joints("toy4") == (), "a skeleton without known joint names: the hips alone"
+    assert not gate_proposals(cams, roots, hm, (11, 12), 300.0, 2).any()
+    assert gate_proposals(cams, roots, hm, (11, 12), 300.0, 2, torso=torso).tolist() == [True] * 3 + [False] * 2
+    assert Refiner(rig, "coco17", root_joints=(11, 12)).proposal_gate(hm)(roots).tolist() == [True] * 3 + [False] * 2
+    with pytest.raises(ValueError, match="torso: expected joint indices"):
+        root_support(cams, roots, hm, (11, 12), 300.0, torso=((17, 500.0),))
 
 
 def test_the_classic_ghost_passes_the_gate_for_the_verification_to_remove() -> None:

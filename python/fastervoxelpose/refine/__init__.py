@@ -34,7 +34,7 @@ from ..core.geometry import HeatmapGeometry
 from .association import (HeatmapEvidence, KeypointEvidence, Observations, flip_pairs, heatmap_observations,
                           keypoint_costs, keypoint_observations, pose_pixels, pose_sizes)
 from .single_view import onto_rays
-from .gate import ProposalGate, gate_proposals
+from .gate import ProposalGate, gate_proposals, torso_joints
 from .triangulation import RigArrays, Triangulation, triangulate
 from .verification import Selection, select_poses
 
@@ -191,6 +191,7 @@ class Refiner:
         self.pairs = flip_pairs(skeleton)
         self.config = config or RefineConfig()
         self.root_joints = None if root_joints is None else tuple(int(j) for j in root_joints)
+        self.torso = torso_joints(skeleton)
 
     def proposal_gate(self, evidence: Evidence | None, mode: str = "full") -> ProposalGate | None:
         """The frame's proposal gate for the model (``model(..., proposal_gates=[gate])``): the
@@ -204,7 +205,7 @@ class Refiner:
 
         def gate(roots: np.ndarray) -> np.ndarray:
             return gate_proposals(self.cams, roots, evidence, root_joints, cfg.gate_mm, cfg.min_views, cfg.min_peak,
-                                  image_sizes=self.rig.image_sizes)
+                                  image_sizes=self.rig.image_sizes, torso=self.torso)
         return gate
 
     def __call__(self, poses: np.ndarray, scores: np.ndarray, evidence: Evidence | None,

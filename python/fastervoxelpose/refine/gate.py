@@ -15,7 +15,10 @@ Keypoint evidence: a view supports a proposal when some 2D person's root (the me
 joints it has) is within ``gate_mm`` of the projected root, measured at the root's depth (pixels
 x depth / focal length); a 2D person without root joints supports it when the projected root is
 inside its keypoints' box grown by ``gate_mm``. Heatmap evidence: when a root joint's heatmap has
-a peak of at least ``min_peak`` within ``gate_mm`` of the projected root.
+a peak of at least ``min_peak`` within ``gate_mm`` of the projected root, or a shoulder's or a
+knee's heatmap has one that close to where that joint of a person standing on the root would be
+(:data:`TORSO_HEIGHTS_MM`, given by ``torso`` of :func:`gate_proposals`): heatmaps have no
+"2D person" whose box could stand in for hips that the noise or an occluder took from one view.
 """
 
 from __future__ import annotations
@@ -26,10 +29,11 @@ from typing import Sequence
 import numpy as np
 
 from ..core.proposal_gates import ProposalGate
+from ..core.skeletons import SKELETONS, get_skeleton
 from .association import HeatmapEvidence, KeypointEvidence, heatmap_observations
 from .triangulation import RigArrays, project_pixels
 
-__all__ = ["ProposalGate", "root_support", "views_imaging", "gate_proposals"]
+__all__ = ["ProposalGate", "TORSO_HEIGHTS_MM", "torso_joints", "root_support", "views_imaging", "gate_proposals"]
 
 
 def _keypoint_support(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence,
@@ -56,16 +60,36 @@ def _keypoint_support(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvid
 #: otherwise ask for a window the size of the image).
 MAX_GATE_WINDOW = 32
 
+#: Where a standing adult's shoulders and knees are, mm above (below) the mid-hip root, world z
+#: up (shoulders about 1.45 m and hips 0.95 m above the floor, knees 0.5 m): a heatmap gate that
+#: finds no hip peak near a proposal's root in a view looks for these joints' peaks there, within
+#: the same ``gate_mm`` (which also covers a stoop or a bent knee).
+TORSO_HEIGHTS_MM = {"l_shoulder": 500.0, "r_shoulder": 500.0, "l_knee": -450.0, "r_knee": -450.0}
+
+
+def torso_joints(skeleton: str) -> tuple[tuple[int, float], ...]:
+    """``((joint index, height above the root, mm), ...)`` of the :data:`TORSO_HEIGHTS_MM` joints
+    that ``skeleton`` has (the heatmap gate's ``torso``); none for a skeleton that is not one of
+    :data:`fastervoxelpose.core.skeletons.SKELETONS` (its joints have no known names)."""
+    if skeleton not in SKELETONS:
+        return ()
+    names = get_skeleton(skeleton).joints
+    return tuple((names.index(name), height) for name, height in TORSO_HEIGHTS_MM.items() if name in names)
+
 
 def _heatmap_support(cams: RigArrays, roots: np.ndarray, evidence: HeatmapEvidence,
-                     root_joints: Sequence[int], gate_mm: float, min_peak: float) -> np.ndarray:
-    joints = list(root_joints)
+                     root_joints: Sequence[int], gate_mm: float, min_peak: float,
+                     torso: Sequence[tuple[int, float]] = ()) -> np.ndarray:
+    # each searched joint with the height above the root where it is looked for
+    searched = [(int(j), 0.0) for j in root_joints] + [(int(j), float(h)) for j, h in torso]
+    joints = [j for j, _ in searched]
     own = HeatmapEvidence(np.ascontiguousarray(np.asarray(evidence.heatmaps)[..., joints]), evidence.geometry,
                           evidence.peak_offset)
     K, R, V = len(roots), len(joints), cams.num_views
-    pixels, depth = project_pixels(cams, roots)                                  # (K, V, 2), (K, V)
-    proj = np.repeat(pixels[:, :, None, :], R, axis=2)                            # (K, V, R, 2)
-    depth = np.repeat(depth[:, :, None], R, axis=2)
+    points = roots[:, None, :] + np.array([[0.0, 0.0, h] for _, h in searched])[None]   # (K, R, 3)
+    pixels, depth = project_pixels(cams, points.reshape(K * R, 3))              # (K * R, V, 2), (K * R, V)
+    proj = pixels.reshape(K, R, V, 2).transpose(0, 2, 1, 3)                       # (K, V, R, 2)
+    depth = depth.reshape(K, R, V).transpose(0, 2, 1)
     front = depth > 0
     scale = np.array([abs(float(g.image_to_heatmap[0, 0])) for g in own.geometries()])
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -76,7 +100,8 @@ def _heatmap_support(cams: RigArrays, roots: np.ndarray, evidence: HeatmapEviden
 
 
 def root_support(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence | HeatmapEvidence,
-                 root_joints: Sequence[int], gate_mm: float, min_peak: float = 0.15) -> np.ndarray:
+                 root_joints: Sequence[int], gate_mm: float, min_peak: float = 0.15,
+                 torso: Sequence[tuple[int, float]] = ()) -> np.ndarray:
     """Which views see each proposal's root (see the module docstring).
 
     Args:
@@ -86,6 +111,8 @@ def root_support(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence 
         root_joints: the joints whose mean is the root (the model config's ``root_joints``).
         gate_mm: how far from a 2D root a proposal may be, mm at its depth.
         min_peak: heatmap evidence: the smallest peak that counts.
+        torso: heatmap evidence: ``(joint, mm above the root)`` pairs whose peaks also show the
+            proposal (:func:`torso_joints`); keypoint evidence has the person's box instead.
 
     Returns:
         ``(K, V)`` bool.
@@ -99,11 +126,13 @@ def root_support(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence 
     joints = evidence.pixels.shape[2] if isinstance(evidence, KeypointEvidence) else evidence.heatmaps.shape[-1]
     if not root_joints or any(not 0 <= j < joints for j in root_joints):
         raise ValueError(f"root_joints: expected indices in [0, {joints}), got {tuple(root_joints)}")
+    if any(not 0 <= j < joints for j, _ in torso):
+        raise ValueError(f"torso: expected joint indices in [0, {joints}), got {tuple(j for j, _ in torso)}")
     if len(roots) == 0:
         return np.zeros((0, cams.num_views), bool)
     if isinstance(evidence, KeypointEvidence):
         return _keypoint_support(cams, roots, evidence, root_joints, gate_mm)
-    return _heatmap_support(cams, roots, evidence, root_joints, gate_mm, min_peak)
+    return _heatmap_support(cams, roots, evidence, root_joints, gate_mm, min_peak, torso)
 
 
 def views_imaging(cams: RigArrays, points: np.ndarray, image_sizes: Sequence[tuple[int, int] | None]) -> np.ndarray:
@@ -119,9 +148,10 @@ def views_imaging(cams: RigArrays, points: np.ndarray, image_sizes: Sequence[tup
 
 def gate_proposals(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence | HeatmapEvidence,
                    root_joints: Sequence[int], gate_mm: float, min_views: int, min_peak: float = 0.15,
-                   image_sizes: Sequence[tuple[int, int] | None] | None = None) -> np.ndarray:
+                   image_sizes: Sequence[tuple[int, int] | None] | None = None,
+                   torso: Sequence[tuple[int, float]] = ()) -> np.ndarray:
     """``(K,)`` bool: the proposals whose root at least ``min_views`` views see
-    (:func:`root_support`).
+    (:func:`root_support`, with ``torso``).
 
     With ``image_sizes`` (the views' ``(W, H)``), a view whose image does not hold the projected
     root cannot show it and is not asked to: a proposal needs ``min_views`` supporting views, or
@@ -130,7 +160,7 @@ def gate_proposals(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidenc
     views of ``min_joints`` joints, any joints); without the rule the gate dropped such people
     before the joint network ran (docs/MODEL_ZOO.md, "The proposal gate and the views that image
     the root")."""
-    support = root_support(cams, roots, evidence, root_joints, gate_mm, min_peak).sum(axis=1)
+    support = root_support(cams, roots, evidence, root_joints, gate_mm, min_peak, torso).sum(axis=1)
     if image_sizes is None or not len(support):
         return support >= min_views
     if len(image_sizes) != cams.num_views:
