@@ -14,9 +14,10 @@ valid detections) and that frame's 2D evidence, and
    support another pose already explains, is a ghost and is dropped; duplicates are merged (3D
    non-maximum suppression on whole poses);
 3. **refines** each joint (:mod:`.triangulation`): re-triangulated from its supporting views
-   (confidence-weighted DLT, Gauss-Newton on the reprojection error, robust to one outlier view);
-   a joint that only one view observes is moved onto that view's ray (:mod:`.single_view`), and
-   one that no view observes keeps the network's position.
+   (confidence-weighted DLT, Gauss-Newton on the reprojection error, robust to one outlier view),
+   then weighed against the network's joint as a prior, by the views' measured noise
+   (:mod:`.prior`); a joint that only one view observes is moved onto that view's ray
+   (:mod:`.single_view`), and one that no view observes keeps the network's position.
 
 Modes (``refine=`` everywhere a model runs, ``--refine`` on the command line): ``"full"`` (the
 default: 1-3), ``"verify"`` (1-2, the network's joints) and ``"none"`` (the network alone).
@@ -35,7 +36,8 @@ from .association import (HeatmapEvidence, KeypointEvidence, Observations, flip_
                           keypoint_costs, keypoint_observations, pose_pixels, pose_sizes)
 from .single_view import onto_rays
 from .gate import ProposalGate, gate_proposals, torso_joints
-from .triangulation import RigArrays, Triangulation, triangulate
+from .prior import view_noise_px, with_prior
+from .triangulation import RigArrays, Triangulation, project_pixels, triangulate
 from .verification import Selection, select_poses
 
 __all__ = ["REFINE_MODES", "ProposalGate", "RefineConfig", "RefinedPoses", "KeypointEvidence", "HeatmapEvidence", "Refiner",
@@ -75,6 +77,9 @@ class RefineConfig:
         single_view_rays: a joint that no two views agree on but one view observes is moved
             onto that view's ray (the closest point to the network's joint, moved by the pose's
             mean error on its triangulated joints) instead of keeping the network's joint.
+        prior_mm: the network's joint (moved the same way) is a Gaussian prior of this standard
+            deviation per axis for every triangulated joint, weighed against the views' measured
+            noise (:mod:`.prior`); 0 triangulates from the views alone.
         gate_mm: the proposal gate (:mod:`.gate`): how far, mm at its depth, a proposal's root
             may be from a 2D root in a view that supports it; 0 turns the gate off.
     """
@@ -92,6 +97,7 @@ class RefineConfig:
     keypoint_min_score: float = 0.1
     gauss_newton_steps: int = 3
     single_view_rays: bool = True
+    prior_mm: float = 50.0
     gate_mm: float = 300.0
 
     def __post_init__(self) -> None:
@@ -104,6 +110,8 @@ class RefineConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a finite value > 0, got {value!r}")
+        if not np.isfinite(self.prior_mm) or self.prior_mm < 0:
+            raise ValueError(f"prior_mm: expected a finite value >= 0 (0: no prior), got {self.prior_mm!r}")
         if not np.isfinite(self.gate_mm) or self.gate_mm < 0:
             raise ValueError(f"gate_mm: expected a finite value >= 0 (0: no gate), got {self.gate_mm!r}")
 
@@ -295,17 +303,25 @@ class Refiner:
             out.support, out.ghosts, out.duplicates = support, sel.ghosts, sel.duplicates
             return out
         final = self._triangulate(sel.observations, agree_px[kept])
-        pts = final.points.reshape(len(kept), J, 3)
-        views, rms = final.views.reshape(len(kept), J), final.rms_px.reshape(len(kept), J)
+        N = len(kept)
+        pts = final.points.reshape(N, J, 3)
+        views, rms = final.views.reshape(N, J), final.rms_px.reshape(N, J)
         ok = np.isfinite(pts).all(axis=-1)
         refined = np.where(ok[..., None], pts, poses[kept])
         views, rms = np.where(ok, views, 0), np.where(ok, rms, np.nan)
+        # the network's joint, moved by the pose's mean error on its triangulated joints
+        prior = _shifted(poses[kept], refined, ok)
+        if cfg.prior_mm > 0 and ok.any():
+            noise = np.where(ok.reshape(-1), np.repeat(view_noise_px(views, rms), J), np.nan)  # triangulated only
+            fused = with_prior(self.cams, refined.reshape(N * J, 3), final.used, prior.reshape(N * J, 3), noise,
+                               cfg.prior_mm)
+            refined = fused.reshape(N, J, 3)
+            rms = np.where(ok, self._rms_px(sel.observations, final.used, fused).reshape(N, J), np.nan)
         if cfg.single_view_rays and not ok.all():
             # a joint no two views agree on but one observes: onto that view's ray, at the depth
-            # of the network's joint moved by the pose's mean error on its triangulated joints
+            # of the prior
             o = _own_observations(obs, kept, sel.observations)
             rest = ~ok
-            prior = _shifted(poses[kept], refined, ok)
             ray, _ = onto_rays(self.cams, o.pixels.transpose(0, 2, 1, 3)[rest], o.weights.transpose(0, 2, 1)[rest],
                                prior[rest])
             on_ray = np.zeros_like(ok)
@@ -314,6 +330,16 @@ class Refiner:
             views, rms = np.where(on_ray, 1, views), np.where(on_ray, 0.0, rms)
         return RefinedPoses(refined, scores[kept], kept, views, rms, support, sel.ghosts, sel.duplicates,
                             refined=True)
+
+    def _rms_px(self, obs: Observations, used: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """``(K * J,)`` the RMS reprojection error of ``points`` ``(K * J, 3)`` in their ``used``
+        views ``(K * J, V)`` against the observations ``(K, V, J)``, pixels (NaN: no view)."""
+        K, V, J = obs.weights.shape
+        seen = obs.pixels.transpose(0, 2, 1, 3).reshape(K * J, V, 2)
+        pixels, _ = project_pixels(self.cams, points)
+        err = np.where(used, np.linalg.norm(np.nan_to_num(pixels - seen), axis=-1), 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.sqrt((err ** 2).sum(axis=1) / used.sum(axis=1))
 
     def _triangulate(self, obs: Observations, agree_px: np.ndarray, steps: int | None = None) -> Triangulation:
         K, V, J = obs.weights.shape
