@@ -80,3 +80,15 @@ models:
     overrides: {model.overrides.coverage_input: true, model.overrides.cube_voxels: 64, optim.lr: 2.5e-4,
                 optim.joint_people: 2, model.detector_init: universal, optim.train_detector: false,
                 run.val_every: 400, run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
+  # universal64 continued with a changed recipe (eighth session): 4 people of each scene through the
+  # joint network (twice the joint-network samples a step) at lr 1e-4, from universal64's flat state.
+  # The question: is the 64^3 joint network's gap with detector noise a matter of samples?
+  universal64_p4:
+    config: universal.yaml
+    init: ../campaign/universal64.safetensors
+    stage_steps: 800
+    seed: 51
+    plateau: {metric: val_joint_l1_mm, min_delta: 0.01}
+    overrides: {model.overrides.coverage_input: true, model.overrides.cube_voxels: 64, optim.lr: 1.0e-4,
+                optim.joint_people: 4, model.detector_init: universal, optim.train_detector: false,
+                run.val_every: 400, run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
