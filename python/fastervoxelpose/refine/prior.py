@@ -57,13 +57,10 @@ def with_prior(cams: RigArrays, points: np.ndarray, used: np.ndarray, prior: np.
     x, p, u = points[fuse], prior[fuse], used[fuse].astype(np.float64)
     # the projection's Jacobian by central differences (1 mm: the lens model is smooth there)
     step = 1.0
-    jac = np.empty(x.shape[:1] + (cams.num_views, 2, 3))
-    for axis in range(3):
-        delta = np.zeros(3)
-        delta[axis] = step
-        ahead, _ = project_pixels(cams, x + delta)
-        behind, _ = project_pixels(cams, x - delta)
-        jac[..., axis] = (ahead - behind) / (2 * step)
+    deltas = np.concatenate([np.eye(3), -np.eye(3)]) * step                            # (6, 3)
+    moved, _ = project_pixels(cams, (x[None] + deltas[:, None]).reshape(-1, 3))      # one call: (6 M, V, 2)
+    moved = moved.reshape(6, len(x), cams.num_views, 2)
+    jac = np.moveaxis((moved[:3] - moved[3:]) / (2 * step), 0, -1)                    # (M, V, 2, 3)
     jac = np.where(u[..., None, None] > 0, jac, 0.0)  # an unused view may be behind its camera (NaN)
     info = np.einsum("mvia,mvib,mv->mab", jac, jac, u) / noise_px[fuse, None, None] ** 2
     precision = np.eye(3) / prior_mm ** 2
