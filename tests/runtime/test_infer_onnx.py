@@ -124,8 +124,12 @@ def test_auto_backend_says_what_it_chose_and_why(tmp_path, model_path, capsys, m
     assert main(infer(tmp_path / "a.jsonl", "--model", str(model_path), frames=1)) == 0
     choice = choose_backend("cpu")
     assert f"backend: {'onnxruntime' if choice.backend == 'onnx' else 'torch'}" in capsys.readouterr().out
-    assert choose_backend("cpu", {"avx2", "amx_bf16"}) == choose_backend("cpu", {"avx512_bf16"})
     assert choose_backend("cpu", {"avx2", "amx_bf16"}).backend == "torch" and choose_backend("cpu", {"amx_bf16"}).bf16
+    # AVX-512 BF16 without AMX (Zen 5): onnxruntime fp32 where installed, else torch bf16
+    zen5 = choose_backend("cpu", {"avx512_bf16"}, onnxruntime_installed=True)
+    assert (zen5.backend, zen5.bf16) == ("onnx", False) and "AVX-512 BF16 but no AMX" in zen5.reason
+    zen5 = choose_backend("cpu", {"avx512_bf16"}, onnxruntime_installed=False)
+    assert (zen5.backend, zen5.bf16) == ("torch", True)
     assert choose_backend("cpu", {"avx2"}, onnxruntime_installed=True).backend == "onnx"
     assert choose_backend("cpu", {"avx2"}, onnxruntime_installed=False).backend == "torch"
     assert not choose_backend("cuda:0").bf16 and choose_backend("cuda:0").backend == "torch"

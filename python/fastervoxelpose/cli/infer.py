@@ -93,7 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "--onnx: the export's model, checked against --model when given)")
     parser.add_argument("--backend", default="auto", choices=BACKENDS,
                         help="where the networks run; same JSONL. auto (default): chosen from this machine - torch "
-                             "with bf16 CNNs on a CPU with AMX / AVX-512 BF16, onnxruntime on other CPUs where it is "
+                             "with bf16 CNNs on a CPU with AMX, onnxruntime on other CPUs where it is "
                              "installed, torch on a GPU (the header says which and why). onnx without --onnx "
                              "exports --model once into the export cache ($FASTERVOXELPOSE_CACHE, else "
                              "~/.cache/fastervoxelpose; keyed by the weights, never stale)"),

@@ -1,5 +1,6 @@
 """What this CPU is and can do, read from ``/proc/cpuinfo`` at run time (machines differ: an
-Intel Xeon with AMX runs bf16 CNNs 2x faster than fp32, an AVX2-only AMD EPYC 6-7x slower)."""
+Intel Xeon with AMX runs bf16 CNNs 2x faster than fp32, an AMD EPYC with AVX-512 BF16 (Zen 5)
+1.2-1.5x faster, an AVX2-only AMD EPYC (Zen 3) 6-7x slower)."""
 
 from __future__ import annotations
 
@@ -36,6 +37,6 @@ def cpu_flags() -> set[str]:
 
 def has_native_bf16(flags: set[str] | None = None) -> bool:
     """True when the CPU has bf16 matrix instructions (AMX or AVX-512 BF16), the only CPUs where
-    bf16 CNNs beat fp32."""
+    torch's bf16 CNNs beat its fp32 (training: 1.4x on Zen 5's AVX-512 BF16)."""
     flags = cpu_flags() if flags is None else flags
     return "amx_bf16" in flags or "avx512_bf16" in flags

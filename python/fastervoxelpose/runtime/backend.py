@@ -2,10 +2,12 @@
 exports that the onnxruntime backend runs.
 
 Measured (docs/PERFORMANCE.md): on an Intel Xeon with AMX, torch with bf16 CNNs ran 2.0-2.4x its
-fp32; on an AVX2-only AMD EPYC, bf16 ran 6-7x *slower* than fp32, and onnxruntime ran the same fp32
-networks 1.2-2.0x faster than torch (`fastervoxelpose bench onnx`). So on a CPU with native bf16
-(AMX or AVX-512 BF16) the networks run in torch with bf16 autocast; on any other CPU in
-onnxruntime where it is installed, else in torch fp32; on a GPU in torch.
+fp32; on an AVX2-only AMD EPYC (Zen 3), bf16 ran 6-7x *slower* than fp32, and onnxruntime ran the
+same fp32 networks 1.2-2.0x faster than torch (`fastervoxelpose bench onnx`); on an AMD EPYC with
+AVX-512 BF16 but no AMX (Zen 5), torch's bf16 ran 1.2-1.5x its fp32 and onnxruntime's fp32 was
+faster still (`infer` on the Pose2Sim trial, one thread: 29 against 24-28 frames/s). So with AMX
+the networks run in torch with bf16 autocast; on any other CPU in onnxruntime where it is
+installed, else in torch, with bf16 autocast where the CPU has AVX-512 BF16; on a GPU in torch.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from .. import __version__
-from ..core.cpu import cpu_model, has_native_bf16
+from ..core.cpu import cpu_flags, cpu_model, has_native_bf16
 from ..models import FasterVoxelPose
 from .export import ONNX_GRAPH_REVISION, export_onnx
 
@@ -51,14 +53,21 @@ def choose_backend(device: str = "cpu", flags: set[str] | None = None,
     """
     if not str(device).startswith("cpu"):
         return BackendChoice("torch", False, f"device {device}: the networks in torch")
-    if has_native_bf16(flags):
-        return BackendChoice("torch", True, f"{cpu_model()} has native bf16 (AMX / AVX-512 BF16): torch with "
-                             "bf16 CNNs, 2.0-2.4x its fp32 on such a CPU")
+    flags = cpu_flags() if flags is None else flags
+    if "amx_bf16" in flags:
+        return BackendChoice("torch", True, f"{cpu_model()} has AMX: torch with bf16 CNNs, 2.0-2.4x its fp32 "
+                             "on such a CPU")
     if onnxruntime_installed is None:
         onnxruntime_installed = importlib.util.find_spec("onnxruntime") is not None
+    bf16 = has_native_bf16(flags)
     if onnxruntime_installed:
-        return BackendChoice("onnx", False, f"{cpu_model()} has no native bf16: onnxruntime fp32, 1.2-2.0x "
-                             "torch fp32 on an AVX2 CPU (--backend torch to compare)")
+        why = ("AVX-512 BF16 but no AMX: onnxruntime fp32, faster than torch's bf16 on such a CPU"
+               if bf16 else "no native bf16: onnxruntime fp32, 1.2-2.0x torch fp32 on an AVX2 CPU")
+        return BackendChoice("onnx", False, f"{cpu_model()} has {why} (--backend torch to compare)")
+    if bf16:
+        return BackendChoice("torch", True, f"{cpu_model()} has AVX-512 BF16 and onnxruntime is not installed: "
+                             "torch with bf16 CNNs, 1.2-1.5x its fp32 on such a CPU (pip install onnxruntime: "
+                             "faster still)")
     return BackendChoice("torch", False, f"{cpu_model()} has no native bf16 and onnxruntime is not installed: "
                          "torch fp32 (pip install onnxruntime: 1.2-2.0x on an AVX2 CPU)")
 
