@@ -92,3 +92,16 @@ models:
     overrides: {model.overrides.coverage_input: true, model.overrides.cube_voxels: 64, optim.lr: 1.0e-4,
                 optim.joint_people: 4, model.detector_init: universal, optim.train_detector: false,
                 run.val_every: 400, run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
+  # universal64_p4's recipe on the shipped 32^3 `universal` (ninth session, 2026-12-25): 4 people of
+  # each scene through the joint network at lr 1e-4, the detector kept as it is. At 64^3 the recipe
+  # took the validation joint L1 21.25 -> 20.82 mm in two stages and then went flat; the question is
+  # whether the shipped default gains the same.
+  universal_p4:
+    config: universal.yaml
+    init: universal
+    stage_steps: 800
+    seed: 61
+    plateau: {metric: val_joint_l1_mm, min_delta: 0.01}
+    overrides: {model.overrides.coverage_input: true, optim.lr: 1.0e-4, optim.joint_people: 4,
+                model.detector_init: universal, optim.train_detector: false,
+                run.val_every: 400, run.checkpoint_every: 25, run.threads: 1, run.progress: "off"}
