@@ -14,11 +14,16 @@ the error of
 * ``oracle, exact heatmaps``: the same with Gaussians centred on the exact projections instead
   of the reference's ``floor(coordinate)`` (clean only: what the rendering's quantisation costs).
 
+With ``--evidence keypoints`` the refinement reads the 2D people each scene's heatmaps were drawn
+from, as ``infer --keypoints`` reads a detector's (``eval --evidence keypoints``); the exact-heatmap
+oracle and the peaks' bias are then left out (the 2D people are already exact).
+
 Predictions are matched to the nearest true person (mean joint distance < 500 mm), as MPJPE@500.
 It also prints how many views see each true joint, and the mean signed 2D error of the oracle's
 sub-pixel peaks (image pixels; a bias of the peak convention would show here).
 
     python scripts/refine_accuracy_study.py --config configs/shelf.yaml --scenes 30 --clean
+    python scripts/refine_accuracy_study.py --config configs/shelf.yaml --scenes 60 --evidence keypoints
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import torch
 
 from fastervoxelpose.core.heatmap_render import image_visibility, render_heatmaps
 from fastervoxelpose.core.skeletons import get_skeleton
-from fastervoxelpose.refine import HeatmapEvidence, RefineConfig, Refiner
+from fastervoxelpose.refine import Evidence, HeatmapEvidence, KeypointEvidence, RefineConfig, Refiner
 from fastervoxelpose.refine.association import heatmap_observations, pose_pixels
 from fastervoxelpose.runtime.loading import load_model
 from fastervoxelpose.training.config import load_config
@@ -57,11 +62,14 @@ def main() -> int:
     parser.add_argument("--scenes", type=int, default=30)
     parser.add_argument("--seed", type=int, default=1_000_003, help="validation scenes (not the test seed)")
     parser.add_argument("--clean", action="store_true", help="heatmaps without detector noise")
+    parser.add_argument("--evidence", choices=("heatmaps", "keypoints"), default="heatmaps",
+                        help="what the refinement reads: the heatmaps, or the 2D people they were drawn from")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model, _ = load_model(args.model)
     tcfg = load_config(args.config)
-    rig, ds = heldout_scenes(model, tcfg, args.scenes, args.seed, clean=args.clean, adapt=True)
+    keypoints = args.evidence == "keypoints"
+    rig, ds = heldout_scenes(model, tcfg, args.scenes, args.seed, clean=args.clean, adapt=True, keypoints=keypoints)
     geometry, skeleton = model.config.heatmap_geometry, model.config.skeleton
     names = get_skeleton(skeleton).joints
     refiners = {"refine (network kept)": Refiner(rig, skeleton, RefineConfig(single_view_rays=False)),
@@ -74,7 +82,8 @@ def main() -> int:
         s = ds[i]
         n = int(s["num_people"])
         truth = np.asarray(s["poses"], np.float64)[:n]
-        evidence = HeatmapEvidence(np.asarray(s["heatmaps"]), geometry, 0.5)
+        evidence: Evidence = (KeypointEvidence(np.asarray(s["keypoint_pixels"]), np.asarray(s["keypoint_scores"]))
+                              if keypoints else HeatmapEvidence(np.asarray(s["heatmaps"]), geometry, 0.5))
         with torch.no_grad():
             out = model(torch.from_numpy(s["heatmaps"][None]), rig)
         valid = out.valid[0].numpy()
@@ -87,7 +96,7 @@ def main() -> int:
             rows[name].append(e)
             views[name].append(v)
         heatmap_sets = [("oracle", evidence)]
-        if args.clean:
+        if args.clean and not keypoints:
             pixels, visible = zip(*(cam.project(truth.reshape(-1, 3)) for cam in rig))
             exact = render_heatmaps([p.reshape(n, -1, 2) for p in pixels], [geometry] * len(rig),
                                     tcfg.data.heatmap_sigma, visible=[v.reshape(n, -1) for v in visible],
@@ -100,18 +109,20 @@ def main() -> int:
             views[name].append(v)
         proj, front, depth = pose_pixels(oracle.cams, truth)
         seen.append((np.stack([image_visibility(proj[:, v], geometry) for v in range(len(rig))], 1) & front).sum(1))
-        cfg = oracle.config
-        obs = heatmap_observations(proj, front, depth, oracle.cams, evidence, cfg.min_peak, cfg.window_mm,
-                                   cfg.max_window)
-        bias.append((obs.pixels - proj)[obs.weights > 0])
+        if isinstance(evidence, HeatmapEvidence):
+            cfg = oracle.config
+            obs = heatmap_observations(proj, front, depth, oracle.cams, evidence, cfg.min_peak, cfg.window_mm,
+                                       cfg.max_window)
+            bias.append((obs.pixels - proj)[obs.weights > 0])
     print(f"{args.model} on {args.config}, {args.scenes} validation scenes (seed {args.seed}), "
-          f"{'clean' if args.clean else 'detector noise'}")
+          f"{'clean' if args.clean else 'detector noise'}, {args.evidence}")
     seen_all = np.concatenate(seen).ravel()
     print("true joints seen by n views: " + ", ".join(f"{c}: {100 * np.mean(seen_all == c):.1f} %"
                                                        for c in range(len(rig) + 1)))
-    b = np.concatenate(bias)
-    print(f"oracle peaks' mean signed 2D error: x {b[:, 0].mean():+.2f} px, y {b[:, 1].mean():+.2f} px "
-          f"(mean distance {np.linalg.norm(b, axis=1).mean():.2f} px)")
+    if bias:
+        b = np.concatenate(bias)
+        print(f"oracle peaks' mean signed 2D error: x {b[:, 0].mean():+.2f} px, y {b[:, 1].mean():+.2f} px "
+              f"(mean distance {np.linalg.norm(b, axis=1).mean():.2f} px)")
     print("\n| joint | " + " | ".join(k for k in rows if rows[k]) + " |")
     print("|---|" + "---|" * sum(1 for k in rows if rows[k]))
     errors = {k: np.concatenate(v) for k, v in rows.items() if v}

@@ -156,6 +156,31 @@ def test_augmentation_and_detector_errors(prior: PosePrior) -> None:
     np.testing.assert_array_equal(full.render(s), full.render(s))
 
 
+def test_keypoints_are_the_people_the_heatmaps_were_drawn_from(prior: PosePrior) -> None:
+    rig = ring_rig()
+    geo = [HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))] * len(rig)
+    scenes = [s for s in SceneGenerator(prior, rig, SPACE, seed=5).stream(0, 12) if s.num_people >= 2][:3]
+    occluding = HeatmapAugmentation(occlusion_probability=1.0, occlusion_size=(0.5, 0.5))
+    full = HeatmapSynthesizer(rig, geo, augment=occluding, false_positive_poses=prior)
+    clean = HeatmapSynthesizer(rig, geo, augment=None, errors=None)
+    drawn = {"full": 0, "clean": 0}
+    for s in scenes:
+        for name, synth in (("full", full), ("clean", clean)):
+            heatmaps, people = synth.render_with_keypoints(s)
+            np.testing.assert_array_equal(heatmaps, synth.render(s))  # the same draws
+            assert len(people) == len(rig)
+            for v, (pixels, scores) in enumerate(people):
+                seen = np.isfinite(pixels).all(axis=-1)
+                np.testing.assert_array_equal(seen, scores > 0)
+                drawn[name] += int(seen.sum())
+                # every reported joint is drawn where it is, and not occluded
+                hm = geo[v].image_to_heatmap_points(pixels[seen])
+                p, j = np.nonzero(seen)
+                x, y = np.floor(hm).astype(int).T
+                assert (heatmaps[v, y, x, j] > 0).all()
+    assert 0 < drawn["full"] < drawn["clean"]  # misses and occlusions drop joints
+
+
 def test_training_stream_shards_and_pads() -> None:
     rig = ring_rig()
     geo = [HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))] * len(rig)

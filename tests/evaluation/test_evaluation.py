@@ -286,3 +286,41 @@ def test_three_stages_from_one_network_run():
     assert 0.0 < stages["full"]["mpjpe@500"] < 60.0  # re-triangulated from noisy synthetic heatmaps
     with pytest.raises(ValueError, match="refine: expected one of"):
         evaluate_stages(oracle, rig, batches(samples, 3), stages=("best",))
+
+
+class ShiftedOracle(Oracle):
+    """The ground truth moved 40 mm along x: a network that knows who is where, not exactly."""
+
+    def forward(self, heatmaps, rig):
+        out = super().forward(heatmaps, rig)
+        out.poses = out.poses + torch.tensor([40.0, 0.0, 0.0])
+        return out
+
+
+def test_refinement_reads_the_2d_people_with_keypoint_evidence():
+    from fastervoxelpose.evaluation.heldout import evaluate_stages
+
+    cfg = config_from_dict(TINY)
+    model_cfg = build_model_config(cfg.model)
+    rig = load_rig(cfg.data.rig)
+    sources = load_pose_sources(cfg.data, "coco17").train
+    errors = {}
+    for keypoints in (False, True):
+        ds = SceneDataset(sources, rig, model_cfg, cfg.data, seed=5, length=4, noise=False, keypoints=keypoints)
+        samples = [ds[i] for i in range(len(ds))]
+        if keypoints:
+            s = samples[0]
+            V, P, J = s["keypoint_scores"].shape
+            assert V == len(rig) and J == 17 and s["keypoint_pixels"].shape == (V, P, J, 2)
+            # clean: the 2D people are the true people's projections, where their images hold them
+            seen = s["keypoint_scores"] > 0
+            true = np.stack([rig[v].project(s["poses"][:s["num_people"]].reshape(-1, 3))[0] for v in range(V)])
+            true = true.reshape(V, s["num_people"], J, 2)
+            np.testing.assert_allclose(s["keypoint_pixels"][:, :s["num_people"]][seen[:, :s["num_people"]]],
+                                       true[seen[:, :s["num_people"]]], atol=1e-2)  # float32 poses
+        staged = evaluate_stages(ShiftedOracle(model_cfg, samples), rig, batches(samples, 2), ("none", "full"),
+                                 pcp_head=None)
+        assert staged["none"]["mpjpe@500"] == pytest.approx(40.0, abs=1e-3)
+        errors[keypoints] = staged["full"]["mpjpe@500"]
+    # exact 2D joints triangulate to the truth; the heatmaps' integer-pixel Gaussians do not
+    assert errors[True] < 0.5 * errors[False] and errors[True] < 10.0, errors

@@ -228,6 +228,35 @@ def test_distorted_rigs_refine_to_below_one_millimetre(name: str, rng: np.random
     assert_recovered(result, [person])
 
 
+def test_a_pose_beside_a_camera_takes_no_one_from_that_view(rng: np.random.Generator) -> None:
+    """A Panoptic HD lens model sends points far outside its image anywhere (here four joints of a
+    person near camera 00_12 land 1e4-1e9 px away): that person's size in the view was enormous,
+    its association cost to every 2D person there ~0, and it took the one 2D person the other
+    person had in that view. Joints beyond :data:`IMAGE_MARGIN` of the image are not in the view."""
+    from fastervoxelpose.refine.association import IMAGE_MARGIN, near_images, pose_pixels
+    rig = load_rig("builtin:panoptic")
+    near_camera, other = standing_person(-1041, 3401, 1.0, 4.39), standing_person(0, 0, 1.0, 0.5)
+    px, front, _ = pose_pixels(RigArrays.from_rig(rig), near_camera[None])
+    exploded = front[0, 2] & (np.abs(px[0, 2]).max(axis=-1) > 1e4)
+    assert 0 < exploded.sum() < 17  # the case: some joints in front of the camera, far off its image
+    assert not near_images(px, rig.image_sizes)[0, 2][exploded].any()
+    views = detections(rig, [near_camera, other])
+    views = [v if i in (0, 2) else v[:1] for i, v in enumerate(views)]  # `other` in views 0 and 2 only
+    seen = [[bool((v[k, :, 2] > 0).any()) if k < len(v) else False for v in views] for k in range(2)]
+    assert seen == [[False, True, False, False, True], [True, False, True, False, False]]
+    candidates = np.stack([perturbed(near_camera, rng, 30.0), perturbed(other, rng, 30.0)])
+    result = refine_poses(candidates, np.array([0.9, 0.9]), rig, evidence(views), "coco17")
+    assert_recovered(result, [near_camera, other], tol_mm=60.0)
+    # near_images: a margin of the image each side; a view of unknown size bounds nothing; NaN is out
+    pixels = np.array([[-0.4, 0.5], [1.4, 1.4], [-0.6, 0.5], [0.5, 1.6], [np.nan, 0.5]]) * [100, 50]
+    sizes = [(100, 50), None]
+    inside = near_images(np.stack([pixels, pixels])[None], sizes)
+    np.testing.assert_array_equal(inside, [[[True, True, False, False, False], [True] * 4 + [False]]])
+    assert IMAGE_MARGIN == 0.5
+    with pytest.raises(ValueError, match="image_sizes: expected 2"):
+        near_images(np.stack([pixels, pixels])[None], sizes[:1])
+
+
 def test_modes_and_errors(shelf_scene, rng: np.random.Generator) -> None:
     rig, people = shelf_scene
     candidates = np.stack([perturbed(p, rng) for p in people])

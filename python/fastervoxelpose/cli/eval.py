@@ -29,6 +29,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=2_000_003,
                         help="seed of the held-out scenes (training validation uses 1000003)")
     parser.add_argument("--clean", action="store_true", help="synthetic heatmaps without detector noise")
+    parser.add_argument("--evidence", choices=("heatmaps", "keypoints"), default="heatmaps",
+                        help="what the refinement reads of each synthetic scene: its heatmaps (default), or the 2D "
+                             "people they were drawn from, with the same errors, as infer --keypoints reads a 2D "
+                             "detector's (sub-pixel; the heatmaps centre each joint on an integer pixel)")
     parser.add_argument("--root", help="Panoptic sequence folder, or the Shelf/Campus folder")
     parser.add_argument("--actors-gt", help="Shelf/Campus actorsGT.mat")
     parser.add_argument("--calibration", help="Shelf/Campus calibration JSON")
@@ -88,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
             else:
                 raise ValueError(f"--config: {name} carries no training config; pass --config")
             rig, ds = heldout_scenes(model, tcfg, args.scenes, args.seed, clean=args.clean,
-                                     adapt=getattr(args, "adapt", False))
+                                     adapt=getattr(args, "adapt", False),
+                                     keypoints=getattr(args, "evidence", "heatmaps") == "keypoints")
             head = "campus" if tcfg.model.preset == "campus" else "shelf"
             staged = evaluate_stages(model, rig, batches(ds, args.batch_size), stages, pcp_head=head)
         elif args.data == "panoptic":
@@ -119,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(results, [k for k in TABLE_KEYS if any(k in m for m in results.values())]))
     if args.json_out:
         doc = {"data": args.data, "scenes": args.scenes, "seed": args.seed, "clean": bool(args.clean),
+               "evidence": getattr(args, "evidence", "heatmaps"),
                "refine": getattr(args, "refine", "full"), "results": results}
         Path(args.json_out).write_text(json.dumps(finite_or_none(doc), indent=1, allow_nan=False))
     return 0

@@ -243,6 +243,14 @@ class HeatmapSynthesizer:
 
     def render(self, scene: Scene, rng: np.random.Generator | None = None) -> np.ndarray:
         """``(V, H, W, J)`` float32; ``rng`` defaults to one seeded from the scene."""
+        return self.render_with_keypoints(scene, rng)[0]
+
+    def render_with_keypoints(self, scene: Scene, rng: np.random.Generator | None = None
+                              ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """:meth:`render`'s heatmaps and, per view, the 2D people they were drawn from: what a
+        keypoint detector with the same errors would report, ``(P_v, J, 2)`` original-image pixels
+        (NaN where a joint is not drawn: outside the image, missed or occluded) and ``(P_v, J)``
+        scores (the Gaussians' amplitudes; 0 where not drawn). False positives included."""
         if rng is None:
             rng = np.random.default_rng([scene.seed, scene.index, 1])
         sizes = {g.heatmap_size for g in self.geometries}
@@ -251,6 +259,7 @@ class HeatmapSynthesizer:
         w, h = sizes.pop()
         V, P = len(self.rig), scene.num_people
         out = np.zeros((V, h, w, self._J), dtype=np.float32)
+        keypoints: list[tuple[np.ndarray, np.ndarray]] = []
         e = self.errors
         flat = scene.poses_mm.reshape(-1, 3)
         for v, (cam, geo) in enumerate(zip(self.rig, self.geometries)):
@@ -273,9 +282,14 @@ class HeatmapSynthesizer:
             vis = vis & image_visibility(px, geo)
             hm_pts = geo.image_to_heatmap_points(px.reshape(-1, 2)).reshape(px.shape)
             render_view(hm_pts, (w, h), self.sigma, visible=vis, amplitude=amp, out=out[v])
+            drawn = vis.copy()
             if self.augment is not None:
-                self._occlude(out[v], hm_pts, vis, rng)
-        return out
+                for (x0, y0), (x1, y1) in self._occlude(out[v], hm_pts, vis, rng):
+                    inside = (hm_pts[..., 0] >= x0) & (hm_pts[..., 0] < x1) & (hm_pts[..., 1] >= y0) & \
+                        (hm_pts[..., 1] < y1)
+                    drawn &= ~inside
+            keypoints.append((np.where(drawn[..., None], px, np.nan), np.where(drawn, amp, 0.0)))
+        return out, keypoints
 
     def _jitter(self, px: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         e = self.errors
@@ -315,10 +329,14 @@ class HeatmapSynthesizer:
         px, ok = cam.project(local.reshape(-1, 3))
         return px.reshape(k, self._J, 2), ok.reshape(k, self._J)
 
-    def _occlude(self, hm: np.ndarray, pts: np.ndarray, vis: np.ndarray, rng: np.random.Generator) -> None:
+    def _occlude(self, hm: np.ndarray, pts: np.ndarray, vis: np.ndarray,
+                 rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Zeroes a rectangle of some people's heatmaps (every channel); returns the rectangles,
+        ``((x0, y0), (x1, y1))`` heatmap pixels, end exclusive."""
         a = self.augment
+        boxes: list[tuple[np.ndarray, np.ndarray]] = []
         if a is None:
-            return
+            return boxes
         h, w, _ = hm.shape
         for p in range(len(pts)):
             if not vis[p].any() or rng.random() >= a.occlusion_probability:
@@ -330,6 +348,8 @@ class HeatmapSynthesizer:
             x0, y0 = np.floor(centre - half).astype(int)
             x1, y1 = np.ceil(centre + half).astype(int) + 1
             hm[max(y0, 0):min(y1, h), max(x0, 0):min(x1, w), :] = 0.0
+            boxes.append((np.array([x0, y0]), np.array([x1, y1])))
+        return boxes
 
 
 @dataclass

@@ -24,7 +24,7 @@ from ..core.cameras import CameraRig
 from ..core.skeletons import coco17_to_shelf14, pose_root
 from ..models import FasterVoxelPose
 from ..models.losses import box_targets
-from ..refine import REFINE_MODES, HeatmapEvidence, Refiner, check_mode
+from ..refine import REFINE_MODES, Evidence, HeatmapEvidence, KeypointEvidence, Refiner, check_mode
 from .metrics import PCP3D, PanopticAP, detection_metrics
 
 __all__ = ["evaluate_samples", "evaluate_stages", "pose_matches", "evaluate_shelf_campus", "batches",
@@ -89,7 +89,9 @@ def evaluate_stages(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[li
                     stages: Sequence[str] = REFINE_MODES, pcp_head: str | None = "shelf", rank_by: str = "scores",
                     heatmap_peak_offset: float = 0.5) -> dict[str, dict[str, float]]:
     """:func:`evaluate_samples` for several refinement ``stages`` (``"none"``, ``"verify"``,
-    ``"full"``) from one network run per batch: ``{stage: metrics}``."""
+    ``"full"``) from one network run per batch: ``{stage: metrics}``. The refinement reads a
+    sample's ``"keypoint_pixels"`` / ``"keypoint_scores"`` where it has them (a 2D detector's
+    people), else its heatmaps."""
     for stage in stages:
         check_mode(stage, "refine")
     was_training = model.training
@@ -122,7 +124,11 @@ def evaluate_stages(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[li
                 roots = out.roots[b].cpu().numpy()[valid]
                 boxes = out.boxes[b].cpu().numpy()[valid]
                 gt14 = coco17_to_shelf14(gt, head=pcp_head)[0] if pcps is not None and pcp_head is not None else None
-                evidence = HeatmapEvidence(np.asarray(s["heatmaps"]), cfg.heatmap_geometry, heatmap_peak_offset)
+                if "keypoint_pixels" in s:  # the refinement reads the 2D people, as infer --keypoints does
+                    evidence: Evidence = KeypointEvidence(np.asarray(s["keypoint_pixels"]),
+                                                          np.asarray(s["keypoint_scores"]))
+                else:
+                    evidence = HeatmapEvidence(np.asarray(s["heatmaps"]), cfg.heatmap_geometry, heatmap_peak_offset)
                 for stage in stages:
                     t1 = time.perf_counter()
                     if stage == "none" or refiner is None:

@@ -33,7 +33,7 @@ import numpy as np
 from ..core.cameras import CameraRig
 from ..core.geometry import HeatmapGeometry
 from .association import (HeatmapEvidence, KeypointEvidence, Observations, flip_pairs, heatmap_observations,
-                          keypoint_costs, keypoint_observations, pose_pixels, pose_sizes)
+                          keypoint_costs, keypoint_observations, near_images, pose_pixels, pose_sizes)
 from .single_view import onto_rays
 from .gate import ProposalGate, gate_proposals, torso_joints
 from .prior import view_noise_px, with_prior
@@ -251,6 +251,7 @@ class Refiner:
         if evidence.num_views != V:
             raise ValueError(f"evidence: expected {V} views (the rig's), got {evidence.num_views}")
         proj, front, depth = pose_pixels(self.cams, poses)
+        front &= near_images(proj, self.rig.image_sizes)
         size = pose_sizes(proj, front)                                            # (K, V) pixels
         rematch = None
         if isinstance(evidence, KeypointEvidence):

@@ -27,7 +27,7 @@ from ..io.keypoints import to_model_joints
 from ..core.skeletons import SKELETONS, get_skeleton
 from .triangulation import RigArrays, project_pixels
 
-__all__ = ["KeypointEvidence", "HeatmapEvidence", "Observations", "pose_pixels", "keypoint_costs",
+__all__ = ["KeypointEvidence", "HeatmapEvidence", "Observations", "pose_pixels", "near_images", "keypoint_costs",
            "keypoint_observations", "heatmap_observations", "flip_pairs"]
 
 
@@ -105,6 +105,27 @@ def pose_pixels(cams: RigArrays, poses: np.ndarray) -> tuple[np.ndarray, np.ndar
     depth = z.reshape(K, J, -1).transpose(0, 2, 1)
     front = (depth > 0) & np.isfinite(px).all(axis=-1)
     return px, front, depth
+
+
+#: A joint that projects farther than this fraction of the image beyond its border counts as not
+#: seen by that view. A lens model's distortion polynomial is fitted inside the image and sends
+#: points far outside it anywhere (1e9-1e16 px on a Panoptic HD camera, for a pose beside it):
+#: such a pose's size in the view was enormous, its association cost to every 2D person there ~0,
+#: and it took 2D people from the poses they belonged to.
+IMAGE_MARGIN = 0.5
+
+
+def near_images(pixels: np.ndarray, image_sizes: Sequence[tuple[int, int] | None],
+                margin: float = IMAGE_MARGIN) -> np.ndarray:
+    """``(K, V, J, 2)`` pixels -> ``(K, V, J)``: within ``margin`` image sizes of view ``v``'s
+    image (``image_sizes[v]``; a view of unknown size bounds nothing)."""
+    V = pixels.shape[1]
+    if len(image_sizes) != V:
+        raise ValueError(f"image_sizes: expected {V}, one per view, got {len(image_sizes)}")
+    size = np.array([s if s is not None else (np.inf, np.inf) for s in image_sizes], dtype=np.float64)  # (V, 2)
+    lo, hi = -margin * size, (1.0 + margin) * size
+    with np.errstate(invalid="ignore"):
+        return ((pixels >= lo[None, :, None]) & (pixels <= hi[None, :, None])).all(axis=-1)
 
 
 def pose_sizes(pixels: np.ndarray, valid: np.ndarray) -> np.ndarray:

@@ -94,11 +94,15 @@ def load_pose_sources(data: DataSection, skeleton: str) -> PoseSources:
 
 
 class SceneDataset(torch.utils.data.Dataset):
-    """Synthetic scenes ``0 .. length-1`` of a seed as training samples (see :func:`collate`)."""
+    """Synthetic scenes ``0 .. length-1`` of a seed as training samples (see :func:`collate`).
+    With ``keypoints``, a sample also holds the 2D people the heatmaps were drawn from
+    (:meth:`~fastervoxelpose.datasets.synthetic.HeatmapSynthesizer.render_with_keypoints`), padded
+    to one count per view: ``"keypoint_pixels"`` ``(V, P, J, 2)`` (NaN: none) and
+    ``"keypoint_scores"`` ``(V, P, J)``."""
 
     def __init__(self, poses: PosePool, rig: CameraRig, model: ModelConfig, data: DataSection, seed: int,
-                 length: int, noise: bool | None = None) -> None:
-        self.rig, self.length, self.max_people = rig, int(length), data.max_people
+                 length: int, noise: bool | None = None, keypoints: bool = False) -> None:
+        self.rig, self.length, self.max_people, self.keypoints = rig, int(length), data.max_people, keypoints
         self.generator = SceneGenerator(poses, rig, model.space, skeleton=model.skeleton,
                                         rules=PlacementRules(max_people=data.max_people), seed=seed)
         noisy = data.detector_noise if noise is None else noise
@@ -119,8 +123,17 @@ class SceneDataset(torch.utils.data.Dataset):
         poses[:n] = scene.poses_mm[:n]
         vis = np.zeros((self.max_people, j), np.float32)
         vis[:n] = 1.0
-        return {"heatmaps": self.synth.render(scene), "poses": poses, "visibility": vis, "num_people": n,
-                "index": int(index)}
+        if not self.keypoints:
+            return {"heatmaps": self.synth.render(scene), "poses": poses, "visibility": vis, "num_people": n,
+                    "index": int(index)}
+        heatmaps, people = self.synth.render_with_keypoints(scene)
+        count = max([len(p) for p, _ in people] + [1])
+        pixels = np.full((len(people), count, j, 2), np.nan)
+        scores = np.zeros((len(people), count, j))
+        for v, (p, s) in enumerate(people):
+            pixels[v, :len(p)], scores[v, :len(p)] = p, s
+        return {"heatmaps": heatmaps, "poses": poses, "visibility": vis, "num_people": n, "index": int(index),
+                "keypoint_pixels": pixels, "keypoint_scores": scores}
 
 
 @dataclass(frozen=True)
@@ -308,11 +321,12 @@ def build_datasets(data: DataSection, model: ModelConfig, seed: int, train_lengt
 
 
 def heldout_scenes(model: FasterVoxelPose, tcfg: TrainingConfig, scenes: int, seed: int, clean: bool = False,
-                   adapt: bool = False) -> tuple[CameraRig, SceneDataset]:
+                   adapt: bool = False, keypoints: bool = False) -> tuple[CameraRig, SceneDataset]:
     """The rig and the held-out synthetic scenes of training config ``tcfg`` for ``model``
     (``fastervoxelpose eval --data synthetic``): people from the held-out mocap trials, detector
-    noise unless ``clean``; with ``adapt``, the model is first pointed at the config's capture
-    space and heatmap geometry (:meth:`~fastervoxelpose.models.FasterVoxelPose.adapt`)."""
+    noise unless ``clean``, each sample with its 2D people with ``keypoints`` (:class:`SceneDataset`);
+    with ``adapt``, the model is first pointed at the config's capture space and heatmap geometry
+    (:meth:`~fastervoxelpose.models.FasterVoxelPose.adapt`)."""
     with argument_names({"path": "data.rig"}):
         rig = load_rig(tcfg.data.rig, tcfg.data.rig_names)
     if adapt:
@@ -320,4 +334,4 @@ def heldout_scenes(model: FasterVoxelPose, tcfg: TrainingConfig, scenes: int, se
         model.adapt(target.space, target.heatmap_geometry, regrid=True)
     sources = load_pose_sources(tcfg.data, model.config.skeleton)
     return rig, SceneDataset(sources.holdout or sources.train, rig, model.config, tcfg.data, seed, scenes,
-                             noise=not clean)
+                             noise=not clean, keypoints=keypoints)
