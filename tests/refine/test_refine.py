@@ -218,6 +218,31 @@ def test_classic_ghosts_of_two_people_in_two_views_are_removed() -> None:
     assert sorted(result.ghosts) == [0, 2]
 
 
+def test_a_ghost_with_more_evidence_than_either_person_does_not_take_their_views() -> None:
+    """The ghost G is one person's rays in view 0 and another's in view 1, which meet exactly; X
+    is seen by views 0 and 2, Y by views 1 and 2, each partly occluded in view 2. G's agreeing
+    evidence (34 joints) is more than X's or Y's (29); by evidence alone G came first, took X's
+    view 0 and Y's view 1, and both people were dropped. The network's scores (G 0.4) decide."""
+    rig = load_rig("builtin:shelf")
+    ghost = standing_person(0, 0, 1.0, 0.4)
+    centres = [cam.centre for cam in rig]
+    x = centres[0] + 1.25 * (ghost - centres[0])      # on view 0's rays through the ghost's joints
+    y = centres[1] + 0.8 * (ghost - centres[1])       # on view 1's rays
+    views = detections(rig, [x, y])
+    assert (views[0][0, :, 2] > 0).all() and (views[1][1, :, 2] > 0).all() and (views[2][:, :, 2] > 0).all()
+    np.testing.assert_allclose(views[0][0, :, :2], rig[0].project(ghost)[0], atol=1e-6)
+    np.testing.assert_allclose(views[1][1, :, :2], rig[1].project(ghost)[0], atol=1e-6)
+    views[0][1, :, 2] = 0.0                            # Y not in view 0, X not in view 1
+    views[1][0, :, 2] = 0.0
+    views[2][:, 12:, 2] = 0.0                          # both occluded below the hips in view 2
+    for v in (3, 4):
+        views[v][:, :, 2] = 0.0
+    candidates = np.stack([ghost + 20.0, x - 20.0, y + 20.0])
+    result = refine_poses(candidates, np.array([0.4, 0.95, 0.9]), rig, evidence(views), "coco17")
+    assert_recovered(result, [x, y])
+    assert result.ghosts == [0]
+
+
 @pytest.mark.parametrize("name", ["panoptic", "pose2sim"])
 def test_distorted_rigs_refine_to_below_one_millimetre(name: str, rng: np.random.Generator) -> None:
     rig = pose2sim_rig() if name == "pose2sim" else load_rig("builtin:panoptic")

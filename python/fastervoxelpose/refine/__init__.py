@@ -293,7 +293,11 @@ class Refiner:
         agree_px = np.maximum(cfg.agree_fraction * size, min_px)                  # (K, V)
         first = self._triangulate(obs, agree_px, steps=1)  # only which views agree: one step suffices
         agree = first.used.reshape(K, J, V).transpose(0, 2, 1)
-        order = np.lexsort((-scores, -(obs.weights * agree).sum(axis=(1, 2))))
+        # best first: the agreeing evidence weighed by the network's score. A ghost of two people
+        # (one's rays in one view, the other's in another) can gather as much agreeing evidence as
+        # either; ranked by evidence alone it came first and took a view from each of them
+        evidence_weight = (obs.weights * agree).sum(axis=(1, 2))
+        order = np.lexsort((-scores, -evidence_weight, -evidence_weight * np.clip(scores, 0.0, None)))
         candidates = np.where(np.isfinite(first.points).reshape(K, J, 3), first.points.reshape(K, J, 3), poses)
         sel: Selection = select_poses(order, obs, agree, candidates, cfg.min_views, cfg.min_joints, cfg.nms_mm,
                                       rematch)

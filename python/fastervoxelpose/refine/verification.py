@@ -1,7 +1,7 @@
 """Verification: which candidate poses are people, and which 2D evidence is theirs.
 
-Candidates are visited best first (the most views-and-joints that agree with a first
-triangulation, then the network's score). Each takes the 2D evidence of every view that no
+Candidates are visited best first (the weight of their views-and-joints that agree with a first
+triangulation times the network's score; ties by that weight, then the score). Each takes the 2D evidence of every view that no
 earlier pose took; a candidate left with fewer than ``min_views`` supporting views (a view
 supports with ``min_joints`` joints) is a ghost: its evidence is explained by other poses, or it
 never had two views. A candidate within ``nms_mm`` (mean joint distance) of an accepted pose is
