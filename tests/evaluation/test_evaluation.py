@@ -96,7 +96,10 @@ def test_eval_command_on_held_out_synthetic_scenes(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "ap@25" in text and "mpjpe@500" in text and str(ckpt) in text
     doc = json.loads(out.read_text())
-    assert doc["results"][str(ckpt)]["frames"] == 4.0
+    assert doc["results"][str(ckpt)]["frames"] == 4.0 and doc["evidence"] == "heatmaps"
+    rc = cli_main(["eval", "--model", str(ckpt), "--config", str(config), "--scenes", "4", "--evidence", "keypoints",
+                   "--json", str(out)])
+    assert rc == 0 and json.loads(out.read_text())["evidence"] == "keypoints"
     assert cli_main(["eval", "--model", "no_such_model"]) == 2
 
 
