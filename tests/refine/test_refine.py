@@ -278,6 +278,8 @@ def test_a_pose_beside_a_camera_takes_no_one_from_that_view(rng: np.random.Gener
     inside = near_images(np.stack([pixels, pixels])[None], sizes)
     np.testing.assert_array_equal(inside, [[[True, True, False, False, False], [True] * 4 + [False]]])
     assert IMAGE_MARGIN == 0.5
+    np.testing.assert_array_equal(near_images(np.stack([pixels, pixels])[None], sizes, margin=0.0)[0, 1],
+                                  [True] * 4 + [False])  # an unknown size bounds nothing at any margin
     with pytest.raises(ValueError, match="image_sizes: expected 2"):
         near_images(np.stack([pixels, pixels])[None], sizes[:1])
 

@@ -122,8 +122,10 @@ def near_images(pixels: np.ndarray, image_sizes: Sequence[tuple[int, int] | None
     V = pixels.shape[1]
     if len(image_sizes) != V:
         raise ValueError(f"image_sizes: expected {V}, one per view, got {len(image_sizes)}")
-    size = np.array([s if s is not None else (np.inf, np.inf) for s in image_sizes], dtype=np.float64)  # (V, 2)
-    lo, hi = -margin * size, (1.0 + margin) * size
+    known = np.array([s is not None for s in image_sizes])
+    size = np.array([s if s is not None else (0, 0) for s in image_sizes], dtype=np.float64)   # (V, 2)
+    lo = np.where(known[:, None], -margin * size, -np.inf)
+    hi = np.where(known[:, None], (1.0 + margin) * size, np.inf)
     with np.errstate(invalid="ignore"):
         return ((pixels >= lo[None, :, None]) & (pixels <= hi[None, :, None])).all(axis=-1)
 
