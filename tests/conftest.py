@@ -40,6 +40,22 @@ def small_panoptic_checkpoint(path: Path) -> Path:
     return path
 
 
+class Recovering:
+    """A recovering proposal gate (:class:`fastervoxelpose.core.proposal_gates.RecoveringGate`)
+    that keeps every proposal and recovers ``extra`` ``(M, 3)``; ``seen``: the roots it was given."""
+
+    def __init__(self, extra: np.ndarray):
+        self.extra = np.asarray(extra, dtype=np.float64)
+        self.seen: np.ndarray | None = None
+
+    def __call__(self, roots: np.ndarray) -> np.ndarray:
+        return np.ones(len(roots), bool)
+
+    def recover(self, roots: np.ndarray) -> np.ndarray:
+        self.seen = roots
+        return self.extra
+
+
 def look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
     """R (world->camera) of a camera at `centre` looking at `target`, world z up, image y down."""
     forward = (target - centre) / np.linalg.norm(target - centre)

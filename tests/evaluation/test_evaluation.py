@@ -13,6 +13,7 @@ import pytest
 import torch
 import yaml
 
+from fastervoxelpose.core.proposal_gates import apply_proposal_gates
 from fastervoxelpose.core.skeletons import pose_root
 from fastervoxelpose.io.checkpoints import load_checkpoint, read_checkpoint_metadata, save_checkpoint
 from fastervoxelpose.cli import main as cli_main
@@ -32,14 +33,15 @@ DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
 
 class Oracle(torch.nn.Module):
-    """Returns the ground truth of the samples it is fed (in order) as its predictions."""
+    """Returns the ground truth of the samples it is fed (in order) as its predictions; the
+    proposal gates it is given keep or drop them (it has no bird's-eye map to recover into)."""
 
     def __init__(self, config: ModelConfig, samples: list[dict]):
         super().__init__()
         self.config, self.samples, self.k = config, samples, 0
         self.dummy = torch.nn.Parameter(torch.zeros(1))
 
-    def forward(self, heatmaps, rig):
+    def forward(self, heatmaps, rig, proposal_gates=None):
         b = heatmaps.shape[0]
         chunk = self.samples[self.k:self.k + b]
         self.k += b
@@ -51,7 +53,10 @@ class Oracle(torch.nn.Module):
         boxes = box_targets(poses, roots, vis, self.config.box_margin_mm, self.config.cube_size_mm,
                             self.config.visibility_threshold) * self.config.cube_size_mm
         scores = torch.where(valid, torch.rand(valid.shape), torch.full(valid.shape, float("-inf")))
-        return SimpleNamespace(poses=poses, valid=valid, scores=scores, roots=roots, boxes=boxes)
+        if proposal_gates is not None:
+            valid = torch.as_tensor(apply_proposal_gates(proposal_gates, roots.double().numpy(), valid.numpy()))
+        return SimpleNamespace(poses=poses, valid=valid, scores=scores, roots=roots, boxes=boxes,
+                               recovered=torch.zeros_like(valid))
 
 
 def tiny_dataset(count: int = 6):
@@ -260,8 +265,8 @@ class OracleWithGhosts(Oracle):
     """The ground truth plus, in the next free slot, a copy of the first person moved 2.5 m away
     (where no one stands: a ghost of the detector)."""
 
-    def forward(self, heatmaps, rig):
-        out = super().forward(heatmaps, rig)
+    def forward(self, heatmaps, rig, proposal_gates=None):
+        out = super().forward(heatmaps, rig, proposal_gates)
         for b in range(out.poses.shape[0]):
             n = int(out.valid[b].sum())
             if 0 < n < out.poses.shape[1]:
@@ -294,8 +299,8 @@ def test_three_stages_from_one_network_run():
 class ShiftedOracle(Oracle):
     """The ground truth moved 40 mm along x: a network that knows who is where, not exactly."""
 
-    def forward(self, heatmaps, rig):
-        out = super().forward(heatmaps, rig)
+    def forward(self, heatmaps, rig, proposal_gates=None):
+        out = super().forward(heatmaps, rig, proposal_gates)
         out.poses = out.poses + torch.tensor([40.0, 0.0, 0.0])
         return out
 

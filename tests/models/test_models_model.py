@@ -11,6 +11,7 @@ from fastervoxelpose.core.config import ModelConfig
 from fastervoxelpose.models import FasterVoxelPose, LossConfig, PoseTargets
 from fastervoxelpose.models.losses import match_proposals, substitute_boxes
 
+from conftest import Recovering
 from test_models_support import batch, panoptic_rig, small_config
 
 
@@ -84,6 +85,36 @@ def test_the_joint_network_runs_on_the_gated_proposals_only(rig):
         model(heatmaps, rig, proposal_gates=[])
     with pytest.raises(ValueError, match=r"proposal_gates\[0\]: expected"):
         model(heatmaps, rig, proposal_gates=[lambda r: np.ones(1, int)] * len(valid))
+
+
+def test_a_recovering_gate_gives_the_joint_network_its_roots(rig):
+    """A :class:`RecoveringGate`'s root, with every slot taken: one slot is added to each frame;
+    the recovered slot is valid, holds that root, the bird's-eye heatmap's value at its cell as
+    its score and a pose inside its cube; the other slots are the plain run's."""
+    cfg = small_config(min_score=float("-inf"))
+    model = spread_init(FasterVoxelPose(cfg)).eval()
+    heatmaps, poses, _ = batch(rig, cfg, [2, 1])
+    with torch.no_grad():
+        plain = model(heatmaps, rig)
+    k = cfg.max_people
+    assert plain.valid[0].all(), "the fixture needs every slot of frame 0 taken"
+    extra = np.array([[400.0, -300.0, 900.0]])
+    gate = Recovering(extra)
+    with torch.no_grad():
+        out = model(heatmaps, rig, proposal_gates=[gate, None])
+    np.testing.assert_allclose(gate.seen, plain.roots.numpy()[0][plain.valid.numpy()[0]], atol=1e-4)
+    assert out.valid.shape == (2, k + 1) and out.poses.shape[1] == out.height_heatmaps.shape[1] == k + 1
+    assert out.recovered.numpy().tolist() == [[False] * k + [True], [False] * (k + 1)]
+    assert not out.valid[1, k] and out.scores[1, k] == -torch.inf
+    np.testing.assert_allclose(out.roots[0, k].numpy(), extra[0], atol=1e-3)
+    cell = np.round((extra[0, :2] - cfg.space.origin_mm[:2]) / cfg.space.spacing_mm[:2]).astype(int)
+    assert float(out.scores[0, k]) == pytest.approx(float(out.bev_heatmap[0, cell[0], cell[1]]), abs=1e-6)
+    assert bool(((out.poses[0, k] - out.roots[0, k]).abs() <= cfg.cube_size_mm / 2 + 1e-3).all())
+    assert float(out.poses[0, k].abs().sum()) > 0
+    np.testing.assert_allclose(out.poses[:, :k].numpy()[plain.valid.numpy()], plain.poses.numpy()[plain.valid.numpy()],
+                               atol=1e-3)
+    with torch.no_grad():
+        assert not model(heatmaps, rig).recovered.any(), "no gate, nothing recovered"
 
 
 @pytest.mark.parametrize("people", [[0], [1], [3, 0]])

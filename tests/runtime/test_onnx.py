@@ -17,6 +17,7 @@ import torch
 
 pytest.importorskip("onnxruntime")
 
+from conftest import Recovering  # noqa: E402
 from fastervoxelpose.io.checkpoints import save_checkpoint  # noqa: E402
 from fastervoxelpose.cli import main  # noqa: E402
 from fastervoxelpose.core.config import TRAINING_ONLY_KEYS, ModelConfig  # noqa: E402
@@ -113,6 +114,22 @@ def test_coverage_input_model_matches_torch(tmp_path):
     with torch.no_grad():
         ref = model(torch.from_numpy(hm), rig)
     assert_outputs_match(ref, onnx_model(hm, rig))
+
+
+def test_recovered_proposals_match_torch(tmp_path):
+    """A recovering gate's roots (:mod:`fastervoxelpose.refine.recovery`): every slot of the
+    small model is taken, so both paths add slots, and they give the same outputs there."""
+    model = small_model()
+    rig = load_rig("builtin:shelf")
+    export_onnx(model, tmp_path / "onnx")
+    onnx_model = OnnxModel(tmp_path / "onnx", threads=1)
+    hm = scene_heatmaps(model, rig, 2)
+    gates = [Recovering(np.array([[900.0, -600.0, 950.0], [-300.0, 200.0, 900.0]])), None]
+    with torch.no_grad():
+        ref = model(torch.from_numpy(hm), rig, proposal_gates=gates)
+    got = onnx_model(hm, rig, proposal_gates=gates)
+    assert ref.recovered.numpy().sum() == 2 and np.array_equal(ref.recovered.numpy(), got.recovered)
+    assert_outputs_match(ref, got)
 
 
 def test_inference_imports_no_torch(tmp_path):

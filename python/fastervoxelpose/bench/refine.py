@@ -2,7 +2,9 @@
 (:mod:`fastervoxelpose.refine`) per person per frame, on the real Shelf rig (5 cameras), for
 keypoint and heatmap evidence of 1-10 standing people, against a plain per-point loop (OpenCV
 undistortion, SVD DLT, scipy Gauss-Newton per joint) that triangulates the same joints from the
-same views, measured in the same run. ``--reference`` also times the stage on the numpy kernels
+same views, measured in the same run; and the proposal gate's recovery
+(:mod:`fastervoxelpose.refine.recovery`) with keypoints, with proposals on every person but one
+(who is recovered). ``--reference`` also times the stage on the numpy kernels
 it had before the Rust core (:mod:`.refine_reference`), interleaved call by call with the Rust
 one so that both see the same machine load.
 
@@ -96,12 +98,13 @@ def rust_and_numpy_median_ms(call: Callable[[], object], repeats: int, warmup: i
 
 def refine_benchmark(people: tuple[int, ...] = (1, 2, 4, 8), repeats: int = 20, seed: int = 0,
                      reference: bool = False) -> list[dict[str, Any]]:
-    """Per people count: ms per frame of the refinement with keypoints and with heatmaps, and of
-    the per-point baseline on the same joints; with ``reference``, also of the refinement on the
+    """Per people count: ms per frame of the refinement with keypoints and with heatmaps, of the
+    gate's recovery (``recovery_ms``) and of the per-point baseline on the same joints; with ``reference``, also of the refinement on the
     numpy kernels (``keypoints_numpy_ms``, ``heatmaps_numpy_ms``), interleaved with the Rust one."""
     rig = load_rig("builtin:shelf")
     geometry = HeatmapGeometry.letterbox((1032, 776), (800, 608), (200, 152))
     refiner = Refiner(rig, "coco17")
+    gated = Refiner(rig, "coco17", root_joints=(11, 12))
     rng = np.random.default_rng(seed)
     rows = []
     for n in people:
@@ -124,6 +127,10 @@ def refine_benchmark(people: tuple[int, ...] = (1, 2, 4, 8), repeats: int = 20, 
                 row[f"{name}_ms"], row[f"{name}_numpy_ms"] = rust_and_numpy_median_ms(stage, repeats)
             else:
                 row[f"{name}_ms"] = median_ms(stage, repeats)
+        roots = truth[:, [11, 12]].mean(axis=1)[1:]          # everyone's root but the first person's
+        gate = gated.proposal_gate(keypoints)
+        assert gate is not None  # keypoints and root joints: a gate
+        row["recovery_ms"] = median_ms(lambda: gate.recover(roots), repeats)
         row["per_point_ms"] = median_ms(lambda: per_point_triangulation(rig, px, w), max(3, repeats // 5), 1)
         rows.append(row)
     return rows
@@ -143,13 +150,15 @@ def run(args: argparse.Namespace) -> int:
     rows = refine_benchmark(tuple(args.people), args.repeats, reference=args.reference)
     print("Verification and refinement (fastervoxelpose.refine) on the real Shelf rig (5 cameras, 1032x776), "
           f"standing people, median of {args.repeats} calls, one thread. Machine: {machine_summary()}")
+    print("Recovery: the proposal gate's proposals from the 2D people no proposal explains (keypoints, "
+          "proposals on every person but one).")
     print("Baseline: a per-point loop (OpenCV undistortion, SVD DLT, scipy least squares) on the same joints, "
           "triangulation only.")
     if args.reference:
         print("numpy: the same stage on its numpy kernels (before the Rust core), interleaved call by call.")
     numpy_head = f"  {'numpy ms/p':>10}  {'x':>5}" if args.reference else ""
     head = (f"{'people':>6}  {'keypoints ms':>12}  {'ms/person':>9}{numpy_head}  {'heatmaps ms':>11}  "
-            f"{'ms/person':>9}{numpy_head}  {'per-point ms':>12}  {'ratio':>6}  target")
+            f"{'ms/person':>9}{numpy_head}  {'recovery ms':>11}  {'per-point ms':>12}  {'ratio':>6}  target")
     print(head)
     print("-" * len(head))
     for r in rows:
@@ -160,6 +169,6 @@ def run(args: argparse.Namespace) -> int:
             if args.reference:
                 cell += f"  {r[f'{name}_numpy_ms'] / n:10.2f}  {r[f'{name}_numpy_ms'] / r[f'{name}_ms']:4.1f}x"
             cells.append(cell)
-        print(f"{n:6d}  {cells[0]}  {cells[1]}  {r['per_point_ms']:12.2f}  "
+        print(f"{n:6d}  {cells[0]}  {cells[1]}  {r['recovery_ms']:11.2f}  {r['per_point_ms']:12.2f}  "
               f"{r['per_point_ms'] / r['keypoints_ms']:5.1f}x  <= {TARGET_MS_PER_PERSON:.1f} ms/person")
     return 0

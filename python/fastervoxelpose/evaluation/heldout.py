@@ -111,28 +111,34 @@ def evaluate_stages(model: FasterVoxelPose, rig: CameraRig, samples: Iterable[li
     try:
         for chunk in samples:
             hm = torch.from_numpy(np.stack([s["heatmaps"] for s in chunk]))
+            # the refinement reads the 2D people where a sample has them, as infer --keypoints does
+            evidences: list[Evidence] = [
+                KeypointEvidence(np.asarray(s["keypoint_pixels"]), np.asarray(s["keypoint_scores"]))
+                if "keypoint_pixels" in s else
+                HeatmapEvidence(np.asarray(s["heatmaps"]), cfg.heatmap_geometry, heatmap_peak_offset) for s in chunk]
+            # every proposal stays (the network-only stage is all of them), but the gate's recovered
+            # proposals join them for the refinement's stages, as they do in infer
             t0 = time.perf_counter()
-            out = model(hm, rig)
+            out = model(hm, rig) if refiner is None else \
+                model(hm, rig, proposal_gates=[refiner.proposal_gate(e, gating=False) for e in evidences])
             seconds += time.perf_counter() - t0
             for b, s in enumerate(chunk):
                 n = int(s["num_people"])
                 gt = np.asarray(s["poses"], np.float64)[:n]
                 vis = np.asarray(s["visibility"], np.float64)[:n]
                 valid = out.valid[b].cpu().numpy()
+                network = ~out.recovered[b].cpu().numpy()[valid]  # the detector's own proposals
                 poses = out.poses[b].cpu().numpy()[valid]
                 score = getattr(out, rank_by)[b].cpu().numpy()[valid]
                 roots = out.roots[b].cpu().numpy()[valid]
                 boxes = out.boxes[b].cpu().numpy()[valid]
                 gt14 = coco17_to_shelf14(gt, head=pcp_head)[0] if pcps is not None and pcp_head is not None else None
-                if "keypoint_pixels" in s:  # the refinement reads the 2D people, as infer --keypoints does
-                    evidence: Evidence = KeypointEvidence(np.asarray(s["keypoint_pixels"]),
-                                                          np.asarray(s["keypoint_scores"]))
-                else:
-                    evidence = HeatmapEvidence(np.asarray(s["heatmaps"]), cfg.heatmap_geometry, heatmap_peak_offset)
+                evidence = evidences[b]
                 for stage in stages:
                     t1 = time.perf_counter()
                     if stage == "none" or refiner is None:
-                        p, sc, keep = poses, score, np.arange(len(poses))
+                        keep = np.flatnonzero(network)
+                        p, sc = poses[keep], score[keep]
                     else:
                         # the gate on the network's roots: as if it ran before the joint network
                         # (each proposal's joints are its own, so the poses that pass are the same)

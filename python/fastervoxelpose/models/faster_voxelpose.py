@@ -37,7 +37,7 @@ from torch import nn
 from ..core.cameras import CameraRig
 from ..core.config import ModelConfig
 from ..core.geometry import HeatmapGeometry
-from ..core.proposal_gates import ProposalGate, apply_proposal_gates
+from ..core.proposal_gates import ProposalGate, apply_proposal_gates, recovered_proposals
 from ..core.skeletons import pose_root
 from ..core.space import Space
 from ..volume import NoGradientWarning, PreparedHeatmaps, VolumeBuilder
@@ -76,6 +76,8 @@ class PoseOutput:
         bev_heatmap: ``(B, X, Y)`` raw root heatmap; height_heatmaps: ``(B, K, Z)``.
         matched: ``(B, K)`` ground-truth index of each slot, -1 for none (only with targets).
         losses: the weighted loss terms (only with targets); ``loss`` is their sum.
+        recovered: ``(B, K)`` the slots whose root a proposal gate recovered from the 2D
+            evidence (:mod:`fastervoxelpose.refine.recovery`) instead of the detector's peaks.
         person_planes: only with ``forward(..., keep_planes=True)``: ``(B, K, 3, J, N, N)`` the
             xy/xz/yz planes the joint network saw (:class:`~fastervoxelpose.volume.PersonPlanes`),
             zero on the slots it did not run on; ``cube_origins`` ``(B, K, 3)`` world mm of each
@@ -94,6 +96,7 @@ class PoseOutput:
     height_heatmaps: torch.Tensor
     matched: torch.Tensor | None = None
     losses: dict[str, torch.Tensor] = field(default_factory=dict)
+    recovered: torch.Tensor | None = None
     person_planes: torch.Tensor | None = None
     cube_origins: torch.Tensor | None = None
     cube_spacing_mm: float | None = None
@@ -230,7 +233,10 @@ class FasterVoxelPose(nn.Module):
             proposal_gates: inference only: per frame of the batch, None or a callable that
                 takes the roots ``(K, 3)`` (world mm, float64 numpy) of the frame's valid
                 proposals and returns ``(K,)`` bool, the ones the joint network runs on; the
-                others leave ``valid`` (e.g. :meth:`fastervoxelpose.refine.Refiner.proposal_gate`).
+                others leave ``valid`` (e.g. :meth:`fastervoxelpose.refine.Refiner.proposal_gate`). A
+                :class:`~fastervoxelpose.core.proposal_gates.RecoveringGate` also puts the roots
+                it recovers into the frame's free slots (``recovered``), with the bird's-eye
+                maps' box and score at their cells.
 
         Returns:
             a :class:`PoseOutput`.
@@ -275,11 +281,28 @@ class FasterVoxelPose(nn.Module):
         scores = proposal_scores(peaks.values, peaks.is_peak, z_peak.reshape(batch, k))
         boxes = gather_cells(det.size.detach().float(), peaks.cells).clamp(min=0.0)  # / cube size
         valid = peaks.is_peak & (scores > cfg.min_score)
+        recovered = torch.zeros_like(valid)
         if proposal_gates is not None:
             if targets is not None:
                 raise ValueError("proposal_gates: inference only (the training path runs on the matched proposals)")
-            valid = torch.as_tensor(apply_proposal_gates(proposal_gates, roots.detach().cpu().double().numpy(),
-                                                         valid.cpu().numpy()), device=valid.device)
+            roots_np = roots.detach().cpu().double().numpy()
+            gated = apply_proposal_gates(proposal_gates, roots_np, valid.cpu().numpy())
+            roots_np, gated, cells_np, recovered_np = recovered_proposals(
+                proposal_gates, roots_np, gated, peaks.cells.cpu().numpy(), cfg.space.origin_mm, cfg.space.spacing_mm,
+                cfg.space.voxels)
+            valid = torch.as_tensor(gated, device=valid.device)
+            recovered = torch.as_tensor(recovered_np, device=valid.device)
+            if recovered_np.any():  # the detector's own maps at the recovered roots
+                more = recovered.shape[1] - k  # slots added for recovered roots without a free one
+                cells = torch.as_tensor(cells_np, device=peaks.cells.device)
+                roots = torch.as_tensor(roots_np, dtype=roots.dtype, device=roots.device)
+                boxes = torch.where(recovered[..., None], gather_cells(det.size.detach().float(), cells).clamp(min=0.0),
+                                    torch.cat([boxes, boxes.new_zeros((batch, more, 2))], dim=1))
+                scores = torch.where(recovered, gather_cells(det.heatmap.detach().float()[:, None], cells)[..., 0],
+                                     torch.cat([scores, scores.new_full((batch, more), -torch.inf)], dim=1))
+                height_maps = torch.cat([height_maps, height_maps.new_zeros((batch, more, height_maps.shape[-1]))],
+                                        dim=1)
+                k += more
 
         matched = None
         losses: dict[str, torch.Tensor] = {}
@@ -331,7 +354,7 @@ class FasterVoxelPose(nn.Module):
         return PoseOutput(poses=poses, scores=scores, valid=valid, roots=roots, boxes=boxes_mm,
                           plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
                           bev_heatmap=det.heatmap.float(), height_heatmaps=height_maps, matched=matched,
-                          losses=losses, **kept)
+                          losses=losses, recovered=recovered, **kept)
 
     def prepare(self, heatmaps: Any, rig: CameraRig, *, layout: Layout = "auto") -> "PreparedInput":
         """The first geometry stage of :meth:`forward` alone: checks the heatmaps and builds the

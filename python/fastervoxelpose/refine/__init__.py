@@ -6,7 +6,9 @@ valid detections) and that frame's 2D evidence, and
 
 0. **gates** the detector's proposals (:mod:`.gate`, before the joint network where the caller
    gives the model :meth:`Refiner.proposal_gate`): a proposal whose root no two views see is a
-   ghost, and the joint network never runs on it;
+   ghost, and the joint network never runs on it; with keypoint evidence it also *recovers*
+   proposals from the 2D people that no proposal explains, two views' worth triangulated
+   (:mod:`.recovery`): the people the detector's bird's-eye map merged with a neighbour;
 1. **associates** every pose with every view: the 2D person that matches its reprojection best
    (keypoints, :class:`KeypointEvidence`) or, per joint, the sub-pixel heatmap peak near the
    projected joint (heatmaps, :class:`HeatmapEvidence`); see :mod:`.association`;
@@ -37,10 +39,11 @@ from .association import (HeatmapEvidence, KeypointEvidence, Observations, flip_
 from .single_view import onto_rays
 from .gate import ProposalGate, gate_proposals, torso_joints
 from .prior import view_noise_px, with_prior
+from .recovery import recovered_roots
 from .triangulation import RigArrays, Triangulation, project_pixels, triangulate
 from .verification import Selection, select_poses
 
-__all__ = ["REFINE_MODES", "ProposalGate", "RefineConfig", "RefinedPoses", "KeypointEvidence", "HeatmapEvidence", "Refiner",
+__all__ = ["REFINE_MODES", "ProposalGate", "FrameGate", "RefineConfig", "RefinedPoses", "KeypointEvidence", "HeatmapEvidence", "Refiner",
            "refine_poses", "frame_evidence", "check_mode"]
 
 #: The refinement modes, from the most to the least work.
@@ -82,6 +85,11 @@ class RefineConfig:
             noise (:mod:`.prior`); 0 triangulates from the views alone.
         gate_mm: the proposal gate (:mod:`.gate`): how far, mm at its depth, a proposal's root
             may be from a 2D root in a view that supports it; 0 turns the gate off.
+        recover: keypoint evidence: the gate also recovers proposals from the 2D people that no
+            proposal explains (:mod:`.recovery`), for the people the detector missed.
+        recover_explain_mm: a proposal's root within this of a 2D person's root (mm at its
+            depth) explains that 2D person.
+        recover_min_joints: joints two views' 2D people must share to make a proposal.
     """
 
     min_views: int = 2
@@ -99,14 +107,18 @@ class RefineConfig:
     single_view_rays: bool = True
     prior_mm: float = 50.0
     gate_mm: float = 300.0
+    recover: bool = True
+    recover_explain_mm: float = 150.0
+    recover_min_joints: int = 8
 
     def __post_init__(self) -> None:
-        for name in ("min_views", "min_joints", "max_window", "gauss_newton_steps"):
+        for name in ("min_views", "min_joints", "max_window", "gauss_newton_steps", "recover_min_joints"):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < (2 if name in ("min_views", "max_window") else 0):
                 raise ValueError(f"{name}: expected an integer >= {2 if name in ('min_views', 'max_window') else 0}, "
                                  f"got {value!r}")
-        for name in ("association_gate", "agree_fraction", "agree_min_px", "nms_mm", "window_mm", "wide_factor"):
+        for name in ("association_gate", "agree_fraction", "agree_min_px", "nms_mm", "window_mm", "wide_factor",
+                     "recover_explain_mm"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a finite value > 0, got {value!r}")
@@ -183,6 +195,38 @@ def _shifted(network: np.ndarray, refined: np.ndarray, triangulated: np.ndarray,
     return network + np.where((count >= min_joints)[:, None], shift, 0.0)[:, None, :]
 
 
+@dataclass(frozen=True)
+class FrameGate:
+    """One frame's proposal gate (:meth:`Refiner.proposal_gate`), a
+    :class:`~fastervoxelpose.core.proposal_gates.RecoveringGate`: called on the proposals' roots,
+    which of them two views see (:mod:`.gate`; all of them without ``gating``); ``recover``, the
+    roots of the people the 2D people show and those proposals miss (:mod:`.recovery`; keypoint
+    evidence with ``RefineConfig.recover``, else none)."""
+
+    refiner: "Refiner"
+    evidence: Evidence
+    gating: bool = True
+
+    def _passes(self, roots: np.ndarray) -> np.ndarray:
+        r, cfg = self.refiner, self.refiner.config
+        assert r.root_joints is not None  # proposal_gate makes no FrameGate without them
+        return gate_proposals(r.cams, roots, self.evidence, r.root_joints, cfg.gate_mm, cfg.min_views, cfg.min_peak,
+                              image_sizes=r.rig.image_sizes, torso=r.torso)
+
+    def __call__(self, roots: np.ndarray) -> np.ndarray:
+        return self._passes(roots) if self.gating else np.ones(len(roots), dtype=bool)
+
+    def recover(self, roots: np.ndarray) -> np.ndarray:
+        r, cfg = self.refiner, self.refiner.config
+        if not cfg.recover or not isinstance(self.evidence, KeypointEvidence) or r.root_joints is None:
+            return np.zeros((0, 3))
+        roots = np.asarray(roots, dtype=np.float64).reshape(-1, 3)
+        if not self.gating and len(roots):
+            roots = roots[self._passes(roots)]
+        return recovered_roots(r.cams, roots, self.evidence, r.root_joints, r.rig.image_sizes, r.pairs,
+                               cfg.recover_explain_mm, cfg.recover_min_joints, cfg.agree_fraction, cfg.agree_min_px)
+
+
 class Refiner:
     """:func:`refine_poses` for one rig, with its camera arrays prepared once (use it per frame).
 
@@ -201,20 +245,18 @@ class Refiner:
         self.root_joints = None if root_joints is None else tuple(int(j) for j in root_joints)
         self.torso = torso_joints(skeleton)
 
-    def proposal_gate(self, evidence: Evidence | None, mode: str = "full") -> ProposalGate | None:
+    def proposal_gate(self, evidence: Evidence | None, mode: str = "full", gating: bool = True) -> "FrameGate | None":
         """The frame's proposal gate for the model (``model(..., proposal_gates=[gate])``): the
-        joint network then skips the proposals this refiner would drop as ghosts anyway. None
-        where there is no gate (no evidence, no ``root_joints``, ``gate_mm`` 0, mode ``"none"``)."""
-        check_mode(mode)
-        cfg = self.config
-        if evidence is None or self.root_joints is None or cfg.gate_mm == 0 or mode == "none":
-            return None
-        root_joints = self.root_joints
+        joint network then skips the proposals this refiner would drop as ghosts anyway, and runs
+        on the proposals it recovers (:class:`FrameGate`). None where there is no gate (no
+        evidence, no ``root_joints``, ``gate_mm`` 0, mode ``"none"``).
 
-        def gate(roots: np.ndarray) -> np.ndarray:
-            return gate_proposals(self.cams, roots, evidence, root_joints, cfg.gate_mm, cfg.min_views, cfg.min_peak,
-                                  image_sizes=self.rig.image_sizes, torso=self.torso)
-        return gate
+        ``gating=False`` keeps every proposal but recovers as the gate would (the evaluation's
+        network-only stage is the detector's proposals, all of them)."""
+        check_mode(mode)
+        if evidence is None or self.root_joints is None or self.config.gate_mm == 0 or mode == "none":
+            return None
+        return FrameGate(self, evidence, gating)
 
     def __call__(self, poses: np.ndarray, scores: np.ndarray, evidence: Evidence | None,
                  mode: str = "full", roots: np.ndarray | None = None) -> RefinedPoses:

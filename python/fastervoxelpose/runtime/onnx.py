@@ -38,7 +38,7 @@ from ..core.array_ops import (PLANE_AXES, fuse_planes, height_from_heatmap, prop
 from ..core.config import ModelConfig
 from ..core.coverage import coverage_maps, image_masks
 from ..core.geometry import HeatmapGeometry
-from ..core.proposal_gates import ProposalGate, apply_proposal_gates
+from ..core.proposal_gates import ProposalGate, apply_proposal_gates, recovered_proposals
 from ..core.space import Space
 
 __all__ = ["NETWORKS", "OnnxOutput", "OnnxModel"]
@@ -59,7 +59,8 @@ class OnnxOutput:
     ``poses`` (B, K, J, 3) mm (zero where not ``valid``), ``scores`` (B, K), ``valid`` (B, K),
     ``roots`` (B, K, 3), ``boxes`` (B, K, 2) mm, ``plane_poses`` (B, K, 3, J, 2),
     ``plane_weights`` (B, K, 3, J), ``joint_confidence`` (B, K), ``bev_heatmap`` (B, X, Y),
-    ``height_heatmaps`` (B, K, Z); with ``keep_planes``, ``person_planes`` (B, K, 3, J, N, N),
+    ``height_heatmaps`` (B, K, Z), ``recovered`` (B, K); with ``keep_planes``, ``person_planes``
+    (B, K, 3, J, N, N),
     ``cube_origins`` (B, K, 3) and ``cube_spacing_mm`` (None otherwise)."""
 
     poses: np.ndarray
@@ -72,6 +73,7 @@ class OnnxOutput:
     joint_confidence: np.ndarray
     bev_heatmap: np.ndarray
     height_heatmaps: np.ndarray
+    recovered: np.ndarray | None = None
     person_planes: np.ndarray | None = None
     cube_origins: np.ndarray | None = None
     cube_spacing_mm: float | None = None
@@ -221,8 +223,22 @@ class OnnxModel:
         scores = proposal_scores(values, is_peak, z_peak.reshape(batch, k)).astype(np.float32)
         boxes = np.clip(_gather_cells(size, cells), 0.0, None)
         valid = is_peak & (scores > cfg.min_score)
+        recovered = np.zeros_like(valid)
         if proposal_gates is not None:
             valid = apply_proposal_gates(proposal_gates, roots, valid)
+            rec_roots, valid, rec_cells, recovered = recovered_proposals(
+                proposal_gates, roots, valid, cells, space.origin_mm, space.spacing_mm, space.voxels)
+            if recovered.any():  # the detector's own maps at the recovered roots
+                more = recovered.shape[1] - k  # slots added for recovered roots without a free one
+                roots = rec_roots.astype(roots.dtype)
+                boxes = np.where(recovered[..., None], np.clip(_gather_cells(size, rec_cells), 0.0, None),
+                                 np.concatenate([boxes, np.zeros((batch, more, 2), boxes.dtype)], axis=1))
+                scores = np.where(recovered, _gather_cells(heat[:, None], rec_cells)[..., 0],
+                                  np.concatenate([scores, np.full((batch, more), -np.inf, scores.dtype)], axis=1)
+                                  ).astype(np.float32)
+                height_maps = np.concatenate([height_maps, np.zeros((batch, more, height_maps.shape[-1]),
+                                                                    height_maps.dtype)], axis=1)
+                k += more
         boxes_mm = (boxes * np.float32(cfg.cube_size_mm)).astype(np.float32)
 
         poses = np.zeros((batch, k, j, 3), np.float32)
@@ -271,4 +287,4 @@ class OnnxModel:
             kept["cube_spacing_mm"] = None if plane_spacing is None else float(plane_spacing)
         return OnnxOutput(poses=poses, scores=scores, valid=valid, roots=roots.astype(np.float32), boxes=boxes_mm,
                           plane_poses=plane_poses, plane_weights=plane_weights, joint_confidence=confidence,
-                          bev_heatmap=heat, height_heatmaps=height_maps, **kept)
+                          bev_heatmap=heat, height_heatmaps=height_maps, recovered=recovered, **kept)
