@@ -117,6 +117,8 @@ def recovered_roots(cams: RigArrays, roots: np.ndarray, evidence: KeypointEviden
     V, P, J = evidence.pixels.shape[:3]
     explained = explained_people(cams, roots, people_roots, explain_mm)              # (K, V, P)
     has_root = np.isfinite(people_roots).all(axis=-1)
+    if not (has_root & ~explained.any(axis=0)).any():  # every 2D person explained: the usual frame
+        return np.zeros((0, 3))
     seen = (evidence.scores > 0) & np.isfinite(evidence.pixels).all(axis=-1)            # (V, P, J)
     sizes = pose_sizes(evidence.pixels, seen)                                         # (V, P)
     pairs = _pairs(explained, has_root, seen, min_joints)
