@@ -81,10 +81,11 @@ def test_shipped_weights_load_and_run_as_before(path: Path) -> None:
     np.testing.assert_allclose(np.asarray(got["scores"])[valid], np.asarray(reference["scores"])[valid], atol=1e-5)
     # Not bit equality: float32 values of ~1,000 mm hold ~6e-5 mm per last bit, and another torch's
     # kernels sum in another order (torch 2.16 against the reference's: roots 1.2e-4 mm, 1.9e-7
-    # relative; the joints, through four CNNs and a soft-argmax, 7.3e-4 mm). A micrometre is far
-    # below anything a pose means and far above float32 round-off.
+    # relative; the joints, through four CNNs and a soft-argmax, 7.3e-4 mm; on an AVX-512 AMD EPYC,
+    # Zen 5, 1.16e-3 mm at 395 mm, 2.9e-6 relative). A micrometre plus 1e-5 of the value (10 um
+    # at a metre) is far below anything a pose means and far above float32 round-off.
     np.testing.assert_allclose(got["roots"], reference["roots"], rtol=1e-6, atol=1e-5)
-    np.testing.assert_allclose(got["poses"], reference["poses"], rtol=0, atol=1e-3)
+    np.testing.assert_allclose(got["poses"], reference["poses"], rtol=1e-5, atol=1e-3)
     assert np.abs(np.asarray(got["poses"])).max() > 0, "no proposal ran the joint network"
     peak = frame_output(path, "peak")
     np.testing.assert_allclose(np.asarray(peak["scores"])[valid], np.asarray(reference["scores"])[valid], atol=1e-5)
