@@ -108,8 +108,8 @@ class RefineConfig:
     prior_mm: float = 50.0
     gate_mm: float = 300.0
     recover: bool = True
-    recover_explain_mm: float = 150.0
-    recover_min_joints: int = 8
+    recover_explain_mm: float = 100.0
+    recover_min_joints: int = 6
 
     def __post_init__(self) -> None:
         for name in ("min_views", "min_joints", "max_window", "gauss_newton_steps", "recover_min_joints"):

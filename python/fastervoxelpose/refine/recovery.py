@@ -13,7 +13,7 @@ same one, whose roots meet (within twice the agreement below), is triangulated j
 person's size in the smaller view, but at least ``agree_min_px``) and lie within
 :data:`MAX_REACH_MM` of their root, is one person; its triangulated root, unless a proposal's root
 is within :data:`SAME_PERSON_MM` of it, is a proposal for the joint network. Two people at random
-agree on few joints along the epipolar lines, and the median over eight or more of them does not
+agree on few joints along the epipolar lines, and the median over six or more of them does not
 pass by chance; a person's own detector swap of left and right moves a few joints only.
 
 But two people who stand on the same epipolar lines (cameras at one height, people of one height
@@ -94,8 +94,8 @@ def _pairs(explained: np.ndarray, has_root: np.ndarray, seen: np.ndarray, min_jo
 
 
 def recovered_roots(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence, root_joints: Sequence[int],
-                    image_sizes: Sequence[tuple[int, int] | None], flip: np.ndarray, explain_mm: float = 150.0,
-                    min_joints: int = 8, agree_fraction: float = 0.03, agree_min_px: float = 4.0) -> np.ndarray:
+                    image_sizes: Sequence[tuple[int, int] | None], flip: np.ndarray, explain_mm: float = 100.0,
+                    min_joints: int = 6, agree_fraction: float = 0.03, agree_min_px: float = 4.0) -> np.ndarray:
     """The roots ``(M, 3)`` (world mm, best first) of the people that the 2D people no proposal
     explains show to two views or more (see the module docstring).
 
