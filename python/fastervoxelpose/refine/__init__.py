@@ -218,7 +218,8 @@ class FrameGate:
 
     def recover(self, roots: np.ndarray) -> np.ndarray:
         r, cfg = self.refiner, self.refiner.config
-        if not cfg.recover or not isinstance(self.evidence, KeypointEvidence) or r.root_joints is None:
+        assert r.root_joints is not None  # proposal_gate makes no FrameGate without them
+        if not cfg.recover or not isinstance(self.evidence, KeypointEvidence):
             return np.zeros((0, 3))
         roots = np.asarray(roots, dtype=np.float64).reshape(-1, 3)
         if not self.gating and len(roots):

@@ -33,24 +33,40 @@ from ..core.skeletons import SKELETONS, get_skeleton
 from .association import HeatmapEvidence, KeypointEvidence, heatmap_observations
 from .triangulation import RigArrays, project_pixels
 
-__all__ = ["ProposalGate", "TORSO_HEIGHTS_MM", "torso_joints", "root_support", "views_imaging", "gate_proposals"]
+__all__ = ["ProposalGate", "TORSO_HEIGHTS_MM", "torso_joints", "people_roots", "roots_near", "root_support",
+           "views_imaging", "gate_proposals"]
+
+
+def people_roots(evidence: KeypointEvidence, root_joints: Sequence[int]) -> np.ndarray:
+    """``(V, P, 2)`` each 2D person's root: the mean of the root joints it has (NaN: none)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", category=RuntimeWarning)  # all-NaN rows: no root
+        return np.nanmean(evidence.pixels[:, :, list(root_joints)], axis=2)
+
+
+def roots_near(cams: RigArrays, roots: np.ndarray, people: np.ndarray,
+               mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Which 2D roots ``people`` ``(V, P, 2)`` (:func:`people_roots`) each root ``(K, 3)``
+    projects onto within ``mm`` at its depth: ``near`` ``(K, V, P)`` (in front of the camera
+    only), and the roots' ``pixels`` ``(K, V, 2)``, ``front`` ``(K, V)`` and that radius in
+    pixels ``(K, V)``."""
+    pixels, depth = project_pixels(cams, roots)                                  # (K, V, 2), (K, V)
+    front = depth > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        radius_px = mm * cams.focal.mean(axis=1)[None, :] / np.where(front, depth, np.inf)   # (K, V)
+        near = np.linalg.norm(pixels[:, :, None, :] - people[None], axis=-1) <= radius_px[..., None]
+    return near & front[..., None], pixels, front, radius_px
 
 
 def _keypoint_support(cams: RigArrays, roots: np.ndarray, evidence: KeypointEvidence,
                       root_joints: Sequence[int], gate_mm: float) -> np.ndarray:
-    pixels, depth = project_pixels(cams, roots)                                  # (K, V, 2), (K, V)
-    front = depth > 0
+    people = people_roots(evidence, root_joints)
+    near, pixels, front, gate_px = roots_near(cams, roots, people, gate_mm)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", category=RuntimeWarning)  # all-NaN rows: no root, no box
-        people_roots = np.nanmean(evidence.pixels[:, :, list(root_joints)], axis=2)   # (V, P, 2)
+        warnings.simplefilter("ignore", category=RuntimeWarning)  # all-NaN rows: no box
         lo = np.nanmin(evidence.pixels, axis=2)                                       # (V, P, 2)
         hi = np.nanmax(evidence.pixels, axis=2)
-    focal = cams.focal.mean(axis=1)                                                   # (V,)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        gate_px = gate_mm * focal[None, :] / np.where(front, depth, np.inf)           # (K, V)
-    offset = pixels[:, :, None, :] - people_roots[None]                              # (K, V, P, 2)
-    near = np.linalg.norm(offset, axis=-1) <= gate_px[..., None]
-    no_root = ~np.isfinite(people_roots).all(axis=-1)                                 # (V, P)
+    no_root = ~np.isfinite(people).all(axis=-1)                                       # (V, P)
     grow = gate_px[..., None, None]
     inside = ((pixels[:, :, None, :] >= lo[None] - grow) & (pixels[:, :, None, :] <= hi[None] + grow)).all(axis=-1)
     return front & (near | (no_root[None] & inside)).any(axis=-1)

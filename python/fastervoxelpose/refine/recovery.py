@@ -22,20 +22,20 @@ holds the recovered root must show a 2D person on the triangulated joints (withi
 :data:`THIRD_VIEW_COST`): the people recovered are those that two views see and the others
 cannot, or that three views or more show.
 
-The proposals are made before the joint network (:meth:`fastervoxelpose.refine.FrameGate.recover`, called by the models
-through :func:`fastervoxelpose.core.proposal_gates.recovered_proposals`), so the recovered person
-gets the network's whole pose and the verification and refinement treat it as any other.
+The proposals are made before the joint network (:meth:`fastervoxelpose.refine.FrameGate.recover`,
+called by the models through :func:`fastervoxelpose.core.proposal_gates.recovered_proposals`), so
+the recovered person gets the network's whole pose, and the verification and refinement treat it
+as any other.
 """
 
 from __future__ import annotations
 
-import warnings
 from typing import Sequence
 
 import numpy as np
 
 from .association import KeypointEvidence, keypoint_costs, pose_pixels, pose_sizes
-from .gate import views_imaging
+from .gate import people_roots, roots_near, views_imaging
 from .triangulation import RigArrays, project_pixels, triangulate
 
 __all__ = ["MAX_REACH_MM", "SAME_PERSON_MM", "THIRD_VIEW_COST", "explained_people", "recovered_roots"]
@@ -56,24 +56,12 @@ SAME_PERSON_MM = 250.0
 THIRD_VIEW_COST = 0.09
 
 
-def _people_roots(evidence: KeypointEvidence, root_joints: Sequence[int]) -> np.ndarray:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", category=RuntimeWarning)  # a 2D person without root joints
-        return np.nanmean(evidence.pixels[:, :, list(root_joints)], axis=2)           # (V, P, 2)
-
-
-def explained_people(cams: RigArrays, roots: np.ndarray, people_roots: np.ndarray, explain_mm: float) -> np.ndarray:
+def explained_people(cams: RigArrays, roots: np.ndarray, people: np.ndarray, explain_mm: float) -> np.ndarray:
     """``(K, V, P)`` bool: the 2D people (their roots ``(V, P, 2)``, NaN: none) on whose root each
     of ``roots`` ``(K, 3)`` projects, within ``explain_mm`` at its depth."""
-    V, P = people_roots.shape[:2]
     if not len(roots):
-        return np.zeros((0, V, P), bool)
-    pixels, depth = project_pixels(cams, roots)                                       # (K, V, 2), (K, V)
-    front = depth > 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        reach = explain_mm * cams.focal.mean(axis=1)[None] / np.where(front, depth, np.inf)   # (K, V)
-        near = np.linalg.norm(pixels[:, :, None] - people_roots[None], axis=-1) <= reach[..., None]
-    return near & front[..., None]
+        return np.zeros((0, *people.shape[:2]), bool)
+    return roots_near(cams, roots, people, explain_mm)[0]
 
 
 def _pairs(explained: np.ndarray, has_root: np.ndarray, seen: np.ndarray, min_joints: int) -> np.ndarray:
@@ -113,53 +101,56 @@ def recovered_roots(cams: RigArrays, roots: np.ndarray, evidence: KeypointEviden
             agrees, as a fraction of the person's size in the view (and at least these pixels).
     """
     roots = np.asarray(roots, dtype=np.float64).reshape(-1, 3)
-    people_roots = _people_roots(evidence, root_joints)
+    people = people_roots(evidence, root_joints)                                     # (V, P, 2)
     V, P, J = evidence.pixels.shape[:3]
-    explained = explained_people(cams, roots, people_roots, explain_mm)              # (K, V, P)
-    has_root = np.isfinite(people_roots).all(axis=-1)
+    explained = explained_people(cams, roots, people, explain_mm)                    # (K, V, P)
+    has_root = np.isfinite(people).all(axis=-1)
     if not (has_root & ~explained.any(axis=0)).any():  # every 2D person explained: the usual frame
         return np.zeros((0, 3))
     seen = (evidence.scores > 0) & np.isfinite(evidence.pixels).all(axis=-1)            # (V, P, J)
     sizes = pose_sizes(evidence.pixels, seen)                                         # (V, P)
     pairs = _pairs(explained, has_root, seen, min_joints)
-    if len(pairs):
-        # the roots first: most pairs are two people, whose roots the epipolar lines already part
-        a, p, b, q = pairs.T
-        limit = np.maximum(agree_fraction * np.minimum(sizes[a, p], sizes[b, q]), agree_min_px)
-        pixels = np.full((len(pairs), V, 2), np.nan)
-        pixels[np.arange(len(pairs)), a], pixels[np.arange(len(pairs)), b] = people_roots[a, p], people_roots[b, q]
-        tri = triangulate(cams, pixels, np.isfinite(pixels[..., 0]).astype(np.float64), np.inf, steps=1)
-        residual = np.fmax(tri.residual_px[np.arange(len(pairs)), a], tri.residual_px[np.arange(len(pairs)), b])
-        pairs = pairs[residual <= 2.0 * limit]
+    if not len(pairs):
+        return np.zeros((0, 3))
+    a, p, b, q = pairs.T
+    rows = np.arange(len(pairs))
+    limit = np.maximum(agree_fraction * np.minimum(sizes[a, p], sizes[b, q]), agree_min_px)    # (N,)
+    # the roots first: most pairs are two people, whose roots the epipolar lines already part
+    pixels = np.full((len(pairs), V, 2), np.nan)
+    pixels[rows, a], pixels[rows, b] = people[a, p], people[b, q]
+    tri = triangulate(cams, pixels, np.isfinite(pixels[..., 0]).astype(np.float64), np.inf, steps=1)
+    meet = np.fmax(tri.residual_px[rows, a], tri.residual_px[rows, b]) <= 2.0 * limit
+    pairs, limit = pairs[meet], limit[meet]
     if not len(pairs):
         return np.zeros((0, 3))
     n = len(pairs)
+    a, p, b, q = pairs.T
+    rows = np.arange(n)
+    both = seen[a, p] & seen[b, q]                                                   # (n, J)
     pixels = np.full((n, J, V, 2), np.nan)
     weights = np.zeros((n, J, V))
-    for i, (a, p, b, q) in enumerate(pairs):
-        both = seen[a, p] & seen[b, q]
-        for v, person in ((a, p), (b, q)):
-            pixels[i, both, v] = evidence.pixels[v, person, both]
-            weights[i, both, v] = evidence.scores[v, person, both]
+    pixels[rows, :, a] = np.where(both[..., None], evidence.pixels[a, p], np.nan)
+    pixels[rows, :, b] = np.where(both[..., None], evidence.pixels[b, q], np.nan)
+    weights[rows, :, a] = np.where(both, evidence.scores[a, p], 0.0)
+    weights[rows, :, b] = np.where(both, evidence.scores[b, q], 0.0)
     # no agreement gate in the triangulation itself: two views have no outlier to drop
     tri = triangulate(cams, pixels.reshape(n * J, V, 2), weights.reshape(n * J, V), np.inf, steps=2)
     points = tri.points.reshape(n, J, 3)
     residual = np.nanmax(np.where(weights.reshape(n * J, V) > 0, tri.residual_px, np.nan).reshape(n, J, V),
                          axis=-1, initial=-np.inf)
     candidates: list[tuple[float, int, np.ndarray]] = []
-    for i, (a, p, b, q) in enumerate(pairs):
-        limit = max(agree_fraction * min(sizes[a, p], sizes[b, q]), agree_min_px)
+    for i in range(n):
         placed = np.isfinite(points[i]).all(axis=-1) & np.isfinite(residual[i])
         if placed.sum() < min_joints or not placed[list(root_joints)].all():
             continue
         median = float(np.median(residual[i, placed]))
-        agree = placed & (residual[i] <= limit)
+        agree = placed & (residual[i] <= limit[i])
         root = points[i, list(root_joints)].mean(axis=0)
-        if median > limit or not agree[list(root_joints)].all() \
+        if median > limit[i] or not agree[list(root_joints)].all() \
                 or np.linalg.norm(points[i, agree] - root, axis=-1).max() > MAX_REACH_MM \
                 or (len(roots) and np.linalg.norm(roots - root, axis=1).min() < SAME_PERSON_MM):
             continue
-        candidates.append((median / limit - int(agree.sum()), i, root))
+        candidates.append((median / limit[i] - int(agree.sum()), i, root))
     if candidates:
         # two people on one pair of epipolar lines agree as well as one person does (a ghost
         # between them): every other view whose image holds the root must show the person
@@ -170,8 +161,8 @@ def recovered_roots(cams: RigArrays, roots: np.ndarray, evidence: KeypointEviden
         costs = keypoint_costs(proj, front, evidence, flip, min_joints)                 # (C, V, P)
         shown = np.asarray((costs <= THIRD_VIEW_COST).any(axis=-1))
         imaged = views_imaging(cams, np.array([c[2] for c in candidates]), image_sizes)
-        rows = np.arange(len(candidates))
-        shown[rows, pairs[which, 0]] = shown[rows, pairs[which, 2]] = True  # the pair's own views
+        each = np.arange(len(candidates))
+        shown[each, pairs[which, 0]] = shown[each, pairs[which, 2]] = True  # the pair's own views
         candidates = [c for c, ok in zip(candidates, (shown | ~imaged).all(axis=1)) if ok]
     used: set[tuple[int, int]] = set()
     out: list[np.ndarray] = []
